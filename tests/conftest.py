@@ -2,6 +2,14 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Random tests draw only valid inputs; in CI they also run derandomized (a fixed seed, no example
+# database), so a CI verdict never depends on luck. Locally they explore, keeping their database out
+# of the checkout (``.hypothesis/`` is git-ignored). ``--hypothesis-profile=ci`` selects it by hand.
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 # Small-matrix BLAS calls (scipy expm of 6x6 in the switching-function check) run ~100x slower with

@@ -94,7 +94,9 @@ def test_random_problem_documents_raise_only_problem_error(doc):
 # -- solution files --------------------------------------------------------------------
 
 PLANT = LinearWireBonder(inertia_factor=1.6)
-DEG = st.floats(-30.0, 120.0, allow_nan=False)
+# Valid angles only: no subnormals, and moves of at least 1e-3 deg (a 5e-324 deg "move" is 0 rad: no move).
+DEG = st.floats(-30.0, 120.0, allow_nan=False, allow_subnormal=False)
+MIN_MOVE_DEG = 1e-3
 
 
 def synthetic_solution(start_deg: float, end_deg: float, limit: float, durations: list[float]) -> Solution:
@@ -112,7 +114,7 @@ def synthetic_solution(start_deg: float, end_deg: float, limit: float, durations
 
 
 moves = st.tuples(DEG, DEG, st.floats(1e-3, 1e3), st.lists(st.floats(1e-6, 1e-2), min_size=1, max_size=8)).filter(
-    lambda m: m[0] != m[1])
+    lambda m: abs(m[0] - m[1]) >= MIN_MOVE_DEG)
 
 
 @SETTINGS
