@@ -127,7 +127,7 @@ def _to_rad(unit: str, v: float) -> float:
 
 
 MOVE_KEYS = {"name", "start", "end", "unit", "start_state", "end_state", "torque_limit", "vibration_limit",
-             "vibration_budget", "terminal_velocity"}
+             "vibration_budget", "terminal_velocity", "drive_rate_hz", "torque_reserve"}
 
 
 def parse_move(t: dict, plant: Plant) -> Move:
@@ -161,9 +161,11 @@ def parse_move(t: dict, plant: Plant) -> Move:
         raise ProblemError("move.end: required (or move.end_state)")
     tv = t.get("terminal_velocity")
     kw: dict[str, Any] = {}
-    for k in ("torque_limit", "vibration_limit", "vibration_budget"):
+    for k in ("torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz"):
         if k in t:
             kw[k] = positive(f"move.{k}", t[k])
+    if "torque_reserve" in t:
+        kw["torque_reserve"] = finite("move.torque_reserve", t["torque_reserve"])
     if tv is not None:
         kw["terminal_velocity"] = _to_rad(unit, finite("move.terminal_velocity", tv))
     name = t.get("name", "")
@@ -224,7 +226,8 @@ def parse_scenarios(t: dict) -> tuple[dict[str, float], ...]:
 def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
     """``[cycle]``: waypoints (in ``unit``), names, ``dwell_total`` (ms); limits from ``[move]``."""
     no_unknown_keys("cycle", t, {"waypoints", "unit", "names", "dwell_total"})
-    no_unknown_keys("move", move_t, {"torque_limit", "vibration_limit", "vibration_budget"})
+    no_unknown_keys("move", move_t, {"torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz",
+                                     "torque_reserve"})
     unit = choice("cycle.unit", t.get("unit", "deg"), UNITS)
     wp = t.get("waypoints")
     if not isinstance(wp, list):
@@ -236,8 +239,10 @@ def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
     if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
         raise ProblemError("cycle.names: expected a list of strings")
     dwell_ms = positive("cycle.dwell_total", t.get("dwell_total", 160.8)) if "dwell_total" in t else 160.8
-    limits = ("torque_limit", "vibration_limit", "vibration_budget")
-    kw = {k: positive(f"move.{k}", move_t[k]) for k in limits if k in move_t}
+    limits = ("torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz")
+    kw: dict[str, Any] = {k: positive(f"move.{k}", move_t[k]) for k in limits if k in move_t}
+    if "torque_reserve" in move_t:
+        kw["torque_reserve"] = finite("move.torque_reserve", move_t["torque_reserve"])
     template = Move(0.0, 1.0, **kw)
     return Cycle.build(wp, names, dwell_ms * 1e-3, template)
 

@@ -30,6 +30,11 @@ class Move:
         instead of at rest (the thesis's "search velocity" future work)
     start_state, end_state : full state vectors (for ``lti`` plants); override start/end rest
     name : label used in reports and file names
+    drive_rate_hz : if set, the drive's sample rate (Hz): the command is designed piecewise
+        constant on the grid ``k / drive_rate_hz`` (zero-order hold, what the drive plays) and the
+        move time is a whole number of samples
+    torque_reserve : fraction of ``torque_limit`` kept out of the design for the feedback loop
+        (``0 <= torque_reserve < 1``); the design uses :attr:`design_torque_limit`
     """
 
     start: float
@@ -41,6 +46,8 @@ class Move:
     start_state: tuple[float, ...] | None = None
     end_state: tuple[float, ...] | None = None
     name: str = ""
+    drive_rate_hz: float | None = None
+    torque_reserve: float = 0.0
 
     def __post_init__(self) -> None:
         finite("move.start", self.start)
@@ -51,12 +58,22 @@ class Move:
             positive("move.vibration_budget", self.vibration_budget)
         if self.terminal_velocity is not None:
             finite("move.terminal_velocity", self.terminal_velocity)
+        if self.drive_rate_hz is not None:
+            positive("move.drive_rate_hz", self.drive_rate_hz)
+        reserve = finite("move.torque_reserve", self.torque_reserve)
+        if not 0.0 <= reserve < 1.0:
+            raise ProblemError(f"move.torque_reserve: must be in [0, 1), got {self.torque_reserve!r}")
         for key in ("start_state", "end_state"):
             v = getattr(self, key)
             if v is not None:
                 object.__setattr__(self, key, tuple(finite(f"move.{key}[{i}]", x) for i, x in enumerate(v)))
         if self.start == self.end and not self.terminal_velocity and self.start_state == self.end_state:
             raise ProblemError(f"move.end: must differ from move.start (both {self.start:g})")
+
+    @property
+    def design_torque_limit(self) -> float:
+        """The input limit the design may use: ``torque_limit * (1 - torque_reserve)``."""
+        return self.torque_limit * (1.0 - self.torque_reserve)
 
     @property
     def direction(self) -> float:

@@ -94,7 +94,7 @@ class DesignContext:
 
     @property
     def limit(self) -> float:
-        return self.move.torque_limit
+        return self.move.design_torque_limit
 
     @property
     def end_mode(self) -> str:
@@ -244,7 +244,7 @@ def make_context(
     rb = plant.rigid_body()
     if move.amplitude == 0.0:
         raise InfeasibleMoveError("move: zero amplitude")
-    rigid = time_from_amplitude(move.amplitude, move.torque_limit, rb.inertia, rb.damping)
+    rigid = time_from_amplitude(move.amplitude, move.design_torque_limit, rb.inertia, rb.damping)
     return DesignContext(
         plant=design, scenarios=plants, move=move, x_start=x_start, x_end=x_end, rigid=rigid,
         transcription=transcription or MultipleShooting(), solver=solver or SolverOptions(),
