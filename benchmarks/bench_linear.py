@@ -61,8 +61,8 @@ from wb_ocp.analysis import evaluate  # noqa: E402
 from wb_ocp.baselines.pao_lsq import solve_lsq  # noqa: E402
 from wb_ocp.baselines.rigid_body import time_from_amplitude  # noqa: E402
 from wb_ocp.command import Command  # noqa: E402
+from wb_ocp.design import solve  # noqa: E402
 from wb_ocp.io import load_problem  # noqa: E402
-from wb_ocp.ocp.solve import solve  # noqa: E402
 from wb_ocp.plants.linear import LinearWireBonder  # noqa: E402
 from wb_ocp.plants.lti import LTIPlant  # noqa: E402
 

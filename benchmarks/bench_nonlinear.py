@@ -52,12 +52,9 @@ from _common import clean_json, environment, markdown_table, opti_rk4_continuity
 from wb_ocp.analysis import evaluate  # noqa: E402
 from wb_ocp.baselines.rigid_body import time_from_amplitude  # noqa: E402
 from wb_ocp.command import Command  # noqa: E402
+from wb_ocp.design import solve, solve_problem  # noqa: E402
 from wb_ocp.io import load_problem, write_atomic  # noqa: E402
-from wb_ocp.ocp.solve import (
-    _STEPPERS,  # noqa: E402
-    solve,  # noqa: E402
-)
-from wb_ocp.ocp.transcription import SOLVER_CACHE  # noqa: E402
+from wb_ocp.ocp.cache import CACHE  # noqa: E402
 from wb_ocp.plants import LinearWireBonder, NonlinearWireBonder  # noqa: E402
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems" / "nonlinear"
@@ -149,8 +146,7 @@ def verify(command: Any, plant: NonlinearWireBonder, move: Any) -> dict[str, Any
 
 
 def run_wb_ocp(prob: Any, robust: int, repeats: int) -> dict[str, Any]:
-    SOLVER_CACHE.clear()
-    _STEPPERS.clear()
+    CACHE.clear()
     runs, sol = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -241,11 +237,11 @@ def open_loop_finding(prob: Any, nonlinear_sol: Any) -> dict[str, Any]:
 
 def robust_scenarios(repeats: int) -> dict[str, Any]:
     prob = load_problem(PROBLEMS / "descent_first_bond_robust.toml")
-    SOLVER_CACHE.clear()
+    CACHE.clear()
     times, sol = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        sol = prob.solve()
+        sol = solve_problem(prob)
         times.append(time.perf_counter() - t0)
     evals = {}
     for w in (0.95, 0.975, 1.0, 1.025, 1.05):

@@ -32,8 +32,8 @@ from wb_ocp.analysis.sensitivity import LEVELS, sensitivity_curve  # noqa: E402
 from wb_ocp.baselines.current_waveform import CURRENT_MOVE_TIMES_S, current_command, torque_optimised_command  # noqa: E402
 from wb_ocp.baselines.pao_lsq import solve_lsq  # noqa: E402
 from wb_ocp.baselines.shapers import shaped_bang_bang  # noqa: E402
+from wb_ocp.design import solve  # noqa: E402
 from wb_ocp.io import load_problem  # noqa: E402
-from wb_ocp.ocp import solve  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 MOVES = ["descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset"]

@@ -57,7 +57,7 @@ def run_case(case: dict[str, Any]) -> dict[str, Any]:
     """Solve and re-simulate one case; returns the case with ``ok`` and the numbers."""
     from wb_ocp import LinearWireBonder, Move, MultipleShooting, NonlinearWireBonder, evaluate, solve
     from wb_ocp.errors import WbOcpError
-    from wb_ocp.ocp.solve import NONLINEAR_NODES_PER_SEGMENT
+    from wb_ocp.ocp.context import NONLINEAR_NODES_PER_SEGMENT
 
     out = dict(case)
     if case["kind"] == "linear":

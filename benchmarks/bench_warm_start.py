@@ -8,7 +8,7 @@ nonlinear slider-crank, reset 30.3 deg -> first bond 0 deg, r = 1) it measures
 * **warm, same move**: ``solve(..., warm_start=cold)`` (the bang-bang front end takes the
   arc signs and durations from the warm start and skips its grid stage);
 * **warm, nearby move**: omega +2 %, end angle +1 deg, warm-started from the cold solution;
-* **Newton**: :func:`wb_ocp.warm.newton_resolve` on the same and the nearby move (first call
+* **Newton**: :func:`wb_ocp.resolve` on the same and the nearby move (first call
   builds its CasADi Function; then the median), and how far its move time is from the NLP's
   warm-started solution of the same move (same arcs; ``rel_diff_vs_nlp``) and from the cold
   NLP solution (``rel_diff_vs_cold_nlp``, which may have found other arcs).
@@ -51,9 +51,9 @@ def _timed(fn, repeats: int) -> tuple[Any, list[float], list[float], list[int]]:
 
 
 def case(label: str, plant, move, robust: int, transcription, repeats: int) -> dict[str, Any]:
+    from wb_ocp import resolve as newton_resolve
     from wb_ocp import solve
     from wb_ocp.errors import WbOcpError
-    from wb_ocp.warm import newton_resolve
 
     near_plant = plant.scaled(omega_scale=1.02)
     near_move = move.replace(end=move.end + math.radians(1.0))
@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     from _common import environment, markdown_table, write_results
 
     from wb_ocp import LinearWireBonder, Move, MultipleShooting, NonlinearWireBonder
-    from wb_ocp.ocp.solve import NONLINEAR_NODES_PER_SEGMENT
+    from wb_ocp.ocp.context import NONLINEAR_NODES_PER_SEGMENT
 
     # Source: SPEC 4.1 (Table 7.1/7.3) descent to first bond 0.5288 rad at 1.08 J; SPEC 4.2 reset 30.3 -> 0 deg
     cases = [("linear, descent first bond", LinearWireBonder(inertia_factor=1.08), Move(0.5288, 0.0), r,
@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
           f"average {env.get('load_average_1_5_15')} (the machine was shared; medians). Times in ms as wall / NLP "
           "(IPOPT alone); "
           "cold = no warm start with the NLP solvers already built (cached). Nearby move: omega +2 %, end +1 deg. "
-          "Newton = `wb_ocp.warm.newton_resolve` (damped Newton on the arc durations with one compiled CasADi "
+          "Newton = `wb_ocp.resolve` (damped Newton on the arc durations with one compiled CasADi "
           "Function; for the nonlinear plant, which has more arcs than end conditions, on the KKT conditions); "
           "median and, as the least disturbed sample on a shared machine, min.\n\n"
           + markdown_table(["case", "cold", "warm same move", "speed-up same (NLP / wall)", "cold nearby",

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from wb_ocp.analysis import evaluate
+from wb_ocp.design import solve, solve_problem
 from wb_ocp.io import load_problem
-from wb_ocp.ocp import Move, solve
+from wb_ocp.ocp import Move
 from wb_ocp.plants import LinearWireBonder, TwoMassPlant
 
 MOVES = ["descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset"]
@@ -75,7 +76,7 @@ def test_two_mass_just_above_rigid_bound(problems_dir):
     # Source: thesis 6.6 -- rigid bound 0.4000 s, flexible time-optimal just above it.
     # wb_ocp: 0.40549 s (robust 0); the rigid bound of this plant is 0.40002 s.
     prob = load_problem(problems_dir / "two_mass.toml")
-    sol = prob.solve()
+    sol = solve_problem(prob)
     assert 0.4000 < sol.move_time_s < 0.4100
     assert sol.move_time_s == pytest.approx(0.40549, abs=2e-4)
     assert sol.checks["switching_function"]["sign_agreement"] == 1.0
@@ -85,20 +86,20 @@ def test_two_mass_just_above_rigid_bound(problems_dir):
 
 def test_double_integrator_textbook(problems_dir):
     # Source: Kirk (1970) Example 5.4-1: xdd = u, |u| <= 1, (1, 0) -> (0, 0): t_f = 2 s, switch at 1 s
-    sol = load_problem(problems_dir / "double_integrator.toml").solve()
+    sol = solve_problem(load_problem(problems_dir / "double_integrator.toml"))
     assert sol.move_time_s == pytest.approx(2.0, abs=1e-7)
     assert sol.switch_times_s == pytest.approx([1.0], abs=1e-7)
     assert sol.command.values[0] == pytest.approx(-1.0)
 
 
 def test_solver_is_reused_for_a_second_move():
-    from wb_ocp.ocp.transcription import SOLVER_CACHE
+    from wb_ocp.ocp.cache import CACHE
 
     p = LinearWireBonder(inertia_factor=1.15)
     solve(p, Move(0.0, 0.25), robust=1)
-    hits = SOLVER_CACHE.hits
+    hits = CACHE.hits
     s2 = solve(p, Move(0.0, 0.26), robust=1)
-    assert SOLVER_CACHE.hits > hits
+    assert CACHE.hits > hits
     assert s2.stats["build_time_s"] == 0.0
 
 

@@ -15,6 +15,7 @@ from wb_ocp.analysis.closed_loop import (
     simulate_closed_loop,
 )
 from wb_ocp.cli import main
+from wb_ocp.design import solve_problem
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import load_problem, save_solution
 from wb_ocp.plants import NonlinearWireBonder
@@ -24,7 +25,7 @@ from wb_ocp.plants import NonlinearWireBonder
 def thesis_solution():
     # the thesis's way: robust bang-bang on the linear model (ascent to loop, 1.15 J)
     prob = load_problem(PROBLEMS / "thesis" / "ascent_loop.toml")
-    return prob.solve()
+    return solve_problem(prob)
 
 
 @pytest.fixture(scope="module")

@@ -100,7 +100,8 @@ def test_progress_and_reevaluation(linear_cycle_own):
 def test_gravity_compensation_adds_the_hold_torque():
     # a linear-model command on the nonlinear plant gets the gravity torque along the planned angle
     from wb_ocp.analysis import simulate
-    from wb_ocp.ocp import Move, solve
+    from wb_ocp.design import solve
+    from wb_ocp.ocp import Move
 
     lin = LinearWireBonder(inertia_factor=1.15)
     sol = solve(lin, Move(0.0, math.radians(16.5), name="ascent_loop"), robust=1)

@@ -9,11 +9,11 @@ from tests.conftest import PROBLEMS
 from wb_ocp.analysis import evaluate
 from wb_ocp.analysis.sensitivity import sensitivity_curve
 from wb_ocp.cli import main
+from wb_ocp.design import solve
 from wb_ocp.errors import ProblemError
 from wb_ocp.front_ends import FRONT_ENDS, RampedSinusoid, SCurve, get_front_end
 from wb_ocp.front_ends.ramped_sinusoid import basis, residual_phasors
 from wb_ocp.io import load_problem
-from wb_ocp.ocp import solve
 
 CLAMP = PROBLEMS / "thesis" / "ascent_clamp.toml"
 FRONT = ("ramped-sinusoid", "s-curve")

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from wb_ocp import Command, Move, Solution
 from wb_ocp.errors import ProblemError, SolutionFileError
+from wb_ocp.front_ends.bang_bang import BangBangDecision
 from wb_ocp.io import loads_problem, parse_problem, solution_from_dict, solution_to_dict
 from wb_ocp.plants import LinearWireBonder
 
@@ -108,7 +109,7 @@ def synthetic_solution(start_deg: float, end_deg: float, limit: float, durations
     states = np.outer(np.linspace(move.start, move.end, len(durations) + 1), [1.0, 0.0, 1.0, 0.0])
     return Solution(status="optimal", command=cmd, move=move, plant_spec=PLANT.spec(), front_end="bang-bang",
                     front_end_options={"refine": True},
-                    decision={"signs": signs, "durations_s": [float(d) for d in durations]},
+                    decision=BangBangDecision(signs=tuple(signs), durations_s=tuple(float(d) for d in durations)),
                     node_times_s=knots, node_states=states, scenario_specs=[PLANT.spec()],
                     stats={"iterations": 3, "solve_time_s": 0.01}, checks={}, problem={"robust": 0})
 

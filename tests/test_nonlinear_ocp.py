@@ -13,9 +13,10 @@ import pytest
 
 from wb_ocp.analysis import evaluate
 from wb_ocp.cli import main
+from wb_ocp.design import solve, solve_problem
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import load_problem, load_solution, loads_problem, save_solution
-from wb_ocp.ocp import Move, MultipleShooting, solve
+from wb_ocp.ocp import Move, MultipleShooting
 from wb_ocp.plants import NonlinearWireBonder
 
 MOVES = ["descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset"]
@@ -33,7 +34,7 @@ def designs():
     for name in MOVES:
         prob = load_problem(PROBLEMS / "nonlinear" / f"{name}.toml")
         for r in (0, 1):
-            out[name, r] = (prob, prob.solve(robust=r))
+            out[name, r] = (prob, solve_problem(prob, robust=r))
     return out
 
 
@@ -42,7 +43,7 @@ def robust_design():
     from tests.conftest import PROBLEMS
 
     prob = load_problem(PROBLEMS / "nonlinear" / "descent_first_bond_robust.toml")
-    return prob, prob.solve()
+    return prob, solve_problem(prob)
 
 
 def test_problem_files_close_the_bond_cycle(problems_dir):
@@ -172,7 +173,7 @@ def test_mapped_and_inlined_graphs_agree():
 
 def test_linear_design_evaluated_on_nonlinear_plant_by_cli(tmp_path, capsys, problems_dir):
     prob = load_problem(problems_dir / "thesis" / "descent_first_bond.toml")
-    sol = prob.solve()
+    sol = solve_problem(prob)
     path = save_solution(sol, tmp_path / "linear.json")
     capsys.readouterr()
     assert main(["simulate", str(path), "--plant", "nonlinear", "--json"]) == 0

@@ -10,9 +10,9 @@ from wb_ocp.analysis import evaluate
 from wb_ocp.analysis.sensitivity import LEVELS, band_truncated, insensitivity, sensitivity_curve
 from wb_ocp.baselines.shapers import shaped_bang_bang
 from wb_ocp.cli import main
+from wb_ocp.design import solve
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import load_problem, save_solution
-from wb_ocp.ocp import solve
 
 
 @pytest.fixture(scope="module")

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from wb_ocp import LinearWireBonder, Move, load_solution, save_solution, simulate, solve
+from wb_ocp import resolve as newton_resolve
 from wb_ocp.analysis.report import nominal_plant
 from wb_ocp.cli import main
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import solution_from_dict, solution_to_dict
-from wb_ocp.warm import newton_resolve
 
 # Source: thesis Table 7.1/7.3 ascent to loop, 0.2882 rad at 1.15 J (SPEC 4.1); r=1 as in Table 7.7
 PLANT = LinearWireBonder(inertia_factor=1.15)

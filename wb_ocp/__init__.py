@@ -7,6 +7,9 @@ The stable top-level API::
     sol = wb_ocp.solve(plant, wb_ocp.Move(0.5288, 0.0), "bang-bang", robust=1)
     report, traj = wb_ocp.evaluate(sol, plant)
     wb_ocp.save_solution(sol, "descent.json")
+
+Every name is loaded on first use (PEP 562), so ``import wb_ocp`` costs nothing and importing one
+layer (``wb_ocp.plants``) does not load the layers above it (see ``docs/architecture.md``).
 """
 
 from __future__ import annotations
@@ -16,39 +19,41 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-from .analysis import Trajectory, evaluate, simulate  # noqa: E402
-from .command import Command  # noqa: E402
-from .errors import InfeasibleMoveError, ProblemError, SolutionFileError, SolveError, WbOcpError  # noqa: E402
-from .io import export_csv, load_problem, load_solution, loads_problem, save_solution  # noqa: E402
-from .ocp.problem import Cycle, Move, Problem, SolverOptions  # noqa: E402
-from .ocp.solve import solve  # noqa: E402
-from .ocp.transcription import MultipleShooting  # noqa: E402
-from .params import THESIS_MACHINE, MachineParams  # noqa: E402
-from .plants import LinearWireBonder, LTIPlant, NonlinearWireBonder, TwoMassPlant, from_spec  # noqa: E402
-from .solution import Solution  # noqa: E402
-
-# modules loaded on first use (they import more, or build on the ones above)
-_LAZY = {
+#: name -> (module, attribute or None for the module itself)
+_API: dict[str, tuple[str, str | None]] = {
+    **{n: ("wb_ocp.analysis", n) for n in ("Trajectory", "evaluate", "simulate")},
+    "Command": ("wb_ocp.command", "Command"),
+    **{n: ("wb_ocp.errors", n) for n in ("InfeasibleMoveError", "ProblemError", "SolutionFileError", "SolveError",
+                                         "WbOcpError")},
+    **{n: ("wb_ocp.io", n) for n in ("export_csv", "load_problem", "load_solution", "loads_problem",
+                                     "save_solution")},
+    **{n: ("wb_ocp.ocp.problem", n) for n in ("Cycle", "Move", "Problem", "SolverOptions")},
+    "MultipleShooting": ("wb_ocp.ocp.transcription", "MultipleShooting"),
+    **{n: ("wb_ocp.design", n) for n in ("solve", "solve_problem", "resolve")},
+    "newton_resolve": ("wb_ocp.design", "resolve"),
+    **{n: ("wb_ocp.params", n) for n in ("THESIS_MACHINE", "MachineParams")},
+    **{n: ("wb_ocp.plants", n) for n in ("LinearWireBonder", "LTIPlant", "NonlinearWireBonder", "TwoMassPlant",
+                                         "from_spec")},
+    "Solution": ("wb_ocp.solution", "Solution"),
     "solve_cycle": ("wb_ocp.cycle", "solve_cycle"),
     "sensitivity": ("wb_ocp.analysis.sensitivity", None),
     "closed_loop": ("wb_ocp.analysis.closed_loop", None),
     "sweep": ("wb_ocp.sweep", None),
-    "newton_resolve": ("wb_ocp.warm", "newton_resolve"),
 }
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        mod, attr = _LAZY[name]
+    if name in _API:
+        mod, attr = _API[name]
         m = import_module(mod)
-        return getattr(m, attr) if attr else m
+        value = getattr(m, attr) if attr else m
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'wb_ocp' has no attribute {name!r}")
 
 
-__all__ = [
-    "__version__", "MachineParams", "THESIS_MACHINE", "LinearWireBonder", "NonlinearWireBonder", "LTIPlant",
-    "TwoMassPlant", "from_spec", "Move", "Problem", "Cycle", "SolverOptions", "MultipleShooting", "solve",
-    "Solution", "Command", "simulate", "evaluate", "Trajectory", "load_problem", "loads_problem", "save_solution",
-    "load_solution", "export_csv", "WbOcpError", "ProblemError", "SolveError", "InfeasibleMoveError",
-    "SolutionFileError", "solve_cycle", "sensitivity", "closed_loop", "sweep", "newton_resolve",
-]
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_API])
+
+
+__all__ = ["__version__", *_API]

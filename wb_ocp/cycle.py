@@ -39,9 +39,10 @@ from .analysis.simulate import Trajectory, simulate
 from .analysis.vibration import VibrationReport, evaluate
 from .command import Command
 from .errors import ProblemError, SolveError
+from .ocp.context import default_transcription
 from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
-from .ocp.solve import default_transcription
 from .ocp.transcription import MultipleShooting
+from .parallel import process_pool, worth_a_pool
 from .plants.base import Plant
 from .solution import Solution
 from .validation import integer
@@ -378,7 +379,7 @@ def solve_cycle(
             progress(len(moves), n, cm)
 
     workers = integer("workers", workers, 1, 64)
-    if workers == 1 or n == 1:
+    if not worth_a_pool(n, workers):
         for job in jobs:
             done(_design_move(job))
     else:
@@ -390,7 +391,7 @@ def solve_cycle(
 
 def _design_move(job: dict[str, Any]) -> CycleMove:
     """Design and evaluate one move of a cycle (``job`` as built by :func:`solve_cycle`)."""
-    from .ocp.solve import solve
+    from .design import solve
 
     pl = job["plant"]
     try:
@@ -420,9 +421,8 @@ def _design_remote(job: dict[str, Any]) -> tuple[int, dict[str, Any], dict[str, 
 
 
 def _design_parallel(jobs: list[dict[str, Any]], workers: int, done: Callable[[CycleMove], None]) -> None:
-    """Design the moves in ``workers`` processes (fork), calling ``done`` as each finishes."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """Design the moves in ``workers`` processes (:mod:`wb_ocp.parallel`), calling ``done`` as each finishes."""
+    from concurrent.futures import as_completed
 
     from .io import solution_from_dict, solution_to_dict
 
@@ -433,7 +433,7 @@ def _design_parallel(jobs: list[dict[str, Any]], workers: int, done: Callable[[C
         if r["warm_start"] is not None:
             r["warm_start"] = solution_to_dict(r["warm_start"])
         remote.append(r)
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+    with process_pool(workers) as pool:
         futures = [pool.submit(_design_remote, r) for r in remote]
         for fut in as_completed(futures):
             i, sol_d, rep_d = fut.result()
@@ -460,8 +460,6 @@ def cycle_plants(plant: Plant, cycle: Cycle, kind: str | None = None) -> list[Pl
 
 def with_amplifier_lag(plant: Plant) -> Plant:
     """``plant`` with the amplifier lag (wire-bonder plants), for designing against a lagged evaluation plant."""
-    if not hasattr(plant, "with_amplifier_lag"):
-        raise ProblemError(f"plant: kind {plant.kind!r} has no amplifier lag")
     return plant.with_amplifier_lag()
 
 

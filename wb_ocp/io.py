@@ -20,11 +20,10 @@ import numpy as np
 from . import __version__
 from .command import Command
 from .errors import ProblemError, SolutionFileError
+from .front_ends import FRONT_ENDS
 from .ocp.problem import SCENARIO_KEYS, Cycle, Move, Problem, SolverOptions
 from .ocp.transcription import MultipleShooting
-from .params import THESIS_MACHINE, MachineParams
-from .plants import PLANT_KINDS, LinearWireBonder, LTIPlant, NonlinearWireBonder, Plant, TwoMassPlant
-from .plants.linear import SCALE_KEYS
+from .plants import Plant, from_spec, from_table
 from .solution import Solution
 from .validation import choice, finite, integer, no_unknown_keys, positive
 
@@ -36,8 +35,6 @@ else:  # pragma: no cover
 SOLUTION_SCHEMA = "wb_ocp.solution"
 SOLUTION_VERSION = 1
 UNITS = ("deg", "rad", "m")
-FRONT_END_KINDS_HINT = ("bang-bang", "ramped-sinusoid", "s-curve")
-PARAM_KEYS = tuple(f for f in MachineParams.__dataclass_fields__)
 
 # ---------------------------------------------------------------------------------------
 # atomic writing
@@ -81,45 +78,9 @@ def _table(doc: dict, key: str, required: bool = False) -> dict:
     return v
 
 
-def _bool(key: str, v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise ProblemError(f"{key}: expected true or false, got {v!r}")
-    return v
-
-
 def parse_plant(t: dict, section: str = "plant") -> Plant:
-    """Build a plant from a ``[plant]`` table."""
-    kind = choice(f"{section}.kind", t.get("kind", "wire-bonder-linear"), PLANT_KINDS)
-    if kind in ("wire-bonder-linear", "wire-bonder-nonlinear"):
-        valid = {"kind", "inertia_factor", "amplifier_lag", *PARAM_KEYS, *SCALE_KEYS}
-        if kind == "wire-bonder-nonlinear":
-            valid.discard("inertia_factor")
-        no_unknown_keys(section, t, valid)
-        overrides = {k: finite(f"{section}.{k}", t[k]) for k in PARAM_KEYS if k in t}
-        try:
-            params = THESIS_MACHINE.replace(**overrides) if overrides else THESIS_MACHINE
-        except ProblemError as exc:
-            raise ProblemError(f"{section}.{exc}") from None
-        scales = {k: positive(f"{section}.{k}", t[k]) for k in SCALE_KEYS if k in t}
-        lag = _bool(f"{section}.amplifier_lag", t.get("amplifier_lag", False))
-        if kind == "wire-bonder-linear":
-            f = positive(f"{section}.inertia_factor", t.get("inertia_factor", 1.6))
-            return LinearWireBonder(params, f, lag, **scales)
-        return NonlinearWireBonder(params, lag, **scales)
-    if kind == "two-mass":
-        no_unknown_keys(section, t, {"kind", *TwoMassPlant.PARAMETERS})
-        return TwoMassPlant(**{k: finite(f"{section}.{k}", t[k]) for k in TwoMassPlant.PARAMETERS if k in t})
-    no_unknown_keys(section, t, {"kind", "A", "B", "tip_acceleration", "tip_feedthrough", "position_index",
-                                 "flexible_output", "state_names", "name", "position_unit"})
-    for k in ("A", "B", "tip_acceleration"):
-        if k not in t:
-            raise ProblemError(f"{section}.{k}: required for kind = \"lti\"")
-    return LTIPlant(
-        t["A"], t["B"], t["tip_acceleration"], finite(f"{section}.tip_feedthrough", t.get("tip_feedthrough", 0.0)),
-        t.get("position_index", 0), flexible_output=t.get("flexible_output"),
-        state_names=tuple(t["state_names"]) if "state_names" in t else None, name=t.get("name", "lti"),
-        position_unit=choice(f"{section}.position_unit", t.get("position_unit", "m"), ("m", "rad")),
-    )
+    """Build a plant from a ``[plant]`` table (through the plant registry)."""
+    return from_table(t, section)
 
 
 def _to_rad(unit: str, v: float) -> float:
@@ -251,34 +212,19 @@ FRONT_END_COMMON = {"kind", "robust"}
 
 
 def parse_front_end(t: dict) -> tuple[str, dict[str, Any], int]:
-    from .front_ends import FRONT_ENDS
-
+    """``[front_end]``: ``kind`` (the registry's names), ``robust`` and the front end's declared options."""
     kind = choice("front_end.kind", t.get("kind", "bang-bang"), sorted(FRONT_ENDS))
     robust = integer("front_end.robust", t.get("robust", 0), 0, 4)
     options = {k: v for k, v in t.items() if k not in FRONT_END_COMMON}
-    valid = _init_keys(FRONT_ENDS[kind])
-    if valid is not None:
-        no_unknown_keys("front_end", t, FRONT_END_COMMON | valid)
-    # let the front end validate its options now, naming the key
-    from .front_ends import get_front_end
-
-    get_front_end(kind, **options)
+    cls = FRONT_ENDS[kind]
+    no_unknown_keys("front_end", t, FRONT_END_COMMON | {name for name, _, _ in cls.option_help()})
+    cls(**options)  # the options dataclass validates now, naming the key
     return kind, options, robust
 
 
 def parse_transcription(t: dict) -> MultipleShooting:
     no_unknown_keys("transcription", t, {"intervals", "nodes_per_segment", "substeps"})
     return MultipleShooting(**t)
-
-
-def _init_keys(cls: type) -> set[str] | None:
-    """Keyword names of ``cls.__init__`` (None if it takes ``**kwargs``)."""
-    import inspect
-
-    params = inspect.signature(cls.__init__).parameters.values()
-    if any(p.kind is p.VAR_KEYWORD for p in params):
-        return None
-    return {p.name for p in params if p.name != "self" and p.kind is not p.VAR_POSITIONAL}
 
 
 def parse_solver(t: dict) -> SolverOptions:
@@ -388,7 +334,7 @@ def solution_to_dict(sol: Solution) -> dict[str, Any]:
         "plant": sol.plant_spec,
         "scenarios": sol.scenario_specs,
         "front_end": {"kind": sol.front_end, "options": sol.front_end_options},
-        "decision": sol.decision,
+        "decision": sol.decision.to_dict(),
         "command": sol.command.to_dict(),
         "trajectory": {"node_times_s": np.asarray(sol.node_times_s).tolist(),
                        "node_states": np.asarray(sol.node_states).tolist()},
@@ -433,9 +379,6 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
     name, the decision values against the command (bang-bang arcs) and the trajectory shapes against
     the plant's state count.
     """
-    from .front_ends import FRONT_ENDS
-    from .plants import from_spec
-
     if not isinstance(d, dict):
         raise SolutionFileError(f"{source}: not a wb_ocp solution (expected a JSON object)")
     if d.get("schema") != SOLUTION_SCHEMA:
@@ -498,16 +441,10 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
                                 f"{node_states.shape[0]} node states")
     if np.any(np.diff(node_times) < 0):
         raise SolutionFileError(f"{source}: trajectory.node_times_s: must not decrease")
-    decision = dict(d.get("decision", {}))
-    if "signs" in decision or "durations_s" in decision:
-        signs = _float_array(source, "decision.signs", decision.get("signs", []), 1)
-        durs = _float_array(source, "decision.durations_s", decision.get("durations_s", []), 1)
-        if signs.size != durs.size or not np.all(np.isin(signs, (-1.0, 1.0))) or np.any(durs < 0):
-            raise SolutionFileError(f"{source}: decision: expected as many signs (+1/-1) as arc durations (>= 0), "
-                                    f"got {signs.size} signs and {durs.size} durations")
-        if abs(durs.sum() - cmd.duration_s) > 1e-9 * max(cmd.duration_s, 1e-300):
-            raise SolutionFileError(f"{source}: decision.durations_s: sum {durs.sum():.12g} s does not match the "
-                                    f"command's duration {cmd.duration_s:.12g} s")
+    try:
+        decision = FRONT_ENDS[fe["kind"]].Decision.from_dict(d.get("decision", {}), cmd)
+    except ProblemError as exc:
+        raise SolutionFileError(f"{source}: {exc}") from None
     return Solution(
         status=d["status"], command=cmd, move=move, plant_spec=d["plant"], front_end=str(fe["kind"]),
         front_end_options=dict(fe.get("options", {})), decision=decision,

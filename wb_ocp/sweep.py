@@ -3,7 +3,7 @@
 The values are cut into contiguous chunks, one per worker; inside a chunk each solve is
 warm-started from its neighbour's solution (``solve(..., warm_start=...)``), so a chunk
 walks along the parameter like a continuation. The chains run on a local process pool
-(``concurrent.futures.ProcessPoolExecutor`` with the spawn start method, safe with CasADi)
+(the process pool of :mod:`wb_ocp.parallel`)
 or, given a scheduler address, on a Dask distributed cluster (optional extra
 ``wb-ocp[dask]``). Workers receive the problem as TOML text and pass solutions on as
 solution-file dicts (:func:`wb_ocp.io.solution_to_dict`): nothing is pickled but plain data.
@@ -21,7 +21,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import numpy as np
 
 from .errors import ProblemError, WbOcpError
 from .ocp.problem import SCENARIO_KEYS, Problem
+from .parallel import process_pool
 
 SWEEP_PARAMS = (*SCENARIO_KEYS, "start", "end", "torque_limit")
 MAX_VALUES = 10000
@@ -114,20 +115,18 @@ def solve_value(text: str, source: str, name: str, value: float, unit: str,
     then continues cold.
     """
     from .analysis.report import solution_report
+    from .design import solve_problem
     from .io import loads_problem, solution_from_dict, solution_to_dict
-    from .ocp.solve import solve
 
     prob = apply_value(loads_problem(text, source), name, value, unit)
     ws = solution_from_dict(warm, "warm start") if warm else None
     entry: dict[str, Any] = {"param": name, "value": float(value)}
     t0 = time.perf_counter()
     try:
-        sol = solve(prob.plant, prob.move, prob.front_end, robust=prob.robust, scenarios=list(prob.scenarios) or None,
-                    transcription=prob.transcription, solver=prob.solver, warm_start=ws, **prob.front_end_options)
+        sol = solve_problem(prob, warm_start=ws)
     except WbOcpError as exc:
         entry.update({"status": "failed", "error": str(exc), "solve_time_s": time.perf_counter() - t0})
         return entry, None
-    sol.stats["solve_time_s"] = time.perf_counter() - t0
     entry.update(solution_report(sol, prob.evaluation_plant))
     entry["warm_started"] = ws is not None
     entry["worker_pid"] = os.getpid()
@@ -243,9 +242,8 @@ def _progress(progress: Any, n: int) -> tuple[Any, Callable[[], None]]:
 
 def _run_pool(n_workers: int, groups: list[list[int]], vals: np.ndarray, args: tuple, unit: str,
               results: list, report: Callable[[], None]) -> None:
-    import multiprocessing
 
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+    with process_pool(n_workers) as ex:
         pos = [0] * len(groups)
         running = {ex.submit(solve_value, *args, float(vals[g[0]]), unit, None): c for c, g in enumerate(groups)}
         while running:

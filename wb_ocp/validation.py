@@ -18,6 +18,13 @@ def finite(key: str, value: Any) -> float:
     return v
 
 
+def boolean(key: str, value: Any) -> bool:
+    """``value`` if it is ``true``/``false``; a string such as ``"false"`` is an error, not truthy."""
+    if not isinstance(value, bool):
+        raise ProblemError(f"{key}: expected true or false, got {value!r}")
+    return value
+
+
 def positive(key: str, value: Any) -> float:
     v = finite(key, value)
     if v <= 0.0:

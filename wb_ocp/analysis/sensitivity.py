@@ -305,7 +305,7 @@ def sensitivity_curve(
     lo, hi = positive("range low", lo), positive("range high", hi)
     if not lo < hi:
         raise ProblemError(f"range: low ({lo:g}) must be below high ({hi:g})")
-    lti = isinstance(plant, LTIPlant)
+    lti = plant.is_lti
     n = integer("points", DEFAULT_POINTS if lti else DEFAULT_POINTS_NONLINEAR, 2, 10**6) if points is None \
         else integer("points", points, 2, 10**6)
     ratio = np.linspace(lo, hi, n)

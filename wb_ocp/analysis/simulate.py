@@ -18,7 +18,6 @@ from scipy.integrate import solve_ivp
 from ..command import Command
 from ..errors import ProblemError
 from ..plants.base import Plant
-from ..plants.lti import LTIPlant
 
 RTOL = 1e-10
 ATOL = 1e-12
@@ -57,25 +56,10 @@ class Trajectory:
         return self.x[min(i, len(self.t) - 1)]
 
 
-def plant_flexible_modes(plant: Plant) -> list[tuple[float, float]]:
-    """``(omega_n, zeta)`` of the plant's lightly damped modes (linearised at rest if needed)."""
-    if isinstance(plant, LTIPlant):
-        return plant.flexible_modes()
-    rng = plant.position_range()
-    p0 = 0.0 if rng is None else min(max(0.0, rng[0]), rng[1])
-    x0 = plant.rest_state(p0)
-    A = np.array(plant.ode_jacobian(x0, plant.hold_input(p0))[0])
-    modes = set()
-    for lam in np.linalg.eigvals(A):
-        if lam.imag > 1e-9 and -lam.real / abs(lam) < 0.3:
-            modes.add((round(abs(lam), 6), round(-lam.real / abs(lam), 9)))
-    return sorted(modes)
-
-
 def default_window_s(plant: Plant, move_time_s: float) -> float:
     """Time after the move to simulate: long enough for a mode ringing at 800 m/s^2 to decay
     below 1 % (``ln(100)/(zeta omega)``), at least 10 periods and one move time."""
-    modes = plant_flexible_modes(plant)
+    modes = plant.flexible_modes()
     if not modes:
         return 2.0 * move_time_s
     w, z = min(modes, key=lambda m: m[0] * m[1])
@@ -119,11 +103,11 @@ def simulate(
         raise ProblemError(f"x0: expected {plant.nx} states, got {x0.shape}")
     T = cmd.duration_s
     after = default_window_s(plant, T) if after_s is None else float(after_s)
-    modes = plant_flexible_modes(plant)
+    modes = plant.flexible_modes()
     w_max = max((m[0] for m in modes), default=2 * math.pi / max(T, 1e-9) * 20)
     dt_out = 2 * math.pi / w_max / SAMPLES_PER_PERIOD
 
-    if isinstance(plant, LTIPlant):
+    if plant.is_lti:
         A, B = plant.A, plant.B
 
         def rhs(t: float, x: np.ndarray, u: float) -> np.ndarray:
@@ -173,7 +157,7 @@ def simulate(
 
 
 def _tip(plant: Plant, X: np.ndarray, u: np.ndarray) -> np.ndarray:
-    if isinstance(plant, LTIPlant):
+    if plant.is_lti:
         return X @ plant.tip_row + plant.tip_feedthrough * u
     f = plant.tip_acceleration.map(X.shape[0])
     return np.asarray(f(X.T, u[None, :])).ravel()

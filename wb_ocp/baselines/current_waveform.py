@@ -106,9 +106,8 @@ def current_command(plant: Any, start: float, end: float, move_time_s: float, sa
     T = positive("move_time_s", move_time_s)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 10:
         raise ProblemError(f"samples: expected an integer >= 10, got {samples!r}")
-    if hasattr(plant, "check_position"):
-        plant.check_position(start, "start")
-        plant.check_position(end, "end")
+    plant.check_position(start, "start")
+    plant.check_position(end, "end")
     rigid = plant.rigid_body()
     J, b = rigid.inertia, rigid.damping
     s = np.union1d(np.linspace(0.0, 1.0, samples + 1), _peak_instants(J, b, T))

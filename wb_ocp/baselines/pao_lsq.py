@@ -31,11 +31,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm, matrix_balance
 from scipy.optimize import lsq_linear
 
 from ..command import Command
 from ..errors import InfeasibleMoveError, ProblemError
+from ..plants.expm import zoh_discretize  # noqa: F401  (re-exported: the thesis's discretisation)
 from ..validation import finite, positive
 from .rigid_body import time_from_amplitude
 
@@ -75,23 +75,6 @@ class LsqResult:
     state_scale: np.ndarray
     end_error: np.ndarray
     residuals: dict[int, float] = field(default_factory=dict, compare=False)
-
-
-def zoh_discretize(A: np.ndarray, B: np.ndarray, sample_time_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold ``(Phi, Gamma)`` from ``expm([[A, B], [0, 0]] Ts)``.
-
-    The augmented matrix is balanced first: the flexible mode's ``omega^2`` entries make it badly
-    scaled, and balancing keeps the small entries of the exponential accurate.
-    """
-    A = np.asarray(A, float)
-    n = A.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = A
-    M[:n, n] = np.asarray(B, float).ravel()
-    Mb, T = matrix_balance(M * sample_time_s, permute=False, separate=False)
-    d = np.diag(T)
-    E = (d[:, None] * expm(Mb)) / d[None, :]
-    return E[:n, :n], E[:n, n]
 
 
 def _state_scale(Phi: np.ndarray, Gamma: np.ndarray, e0: np.ndarray, rigid_cmd: Command, Ts: float) -> np.ndarray:
@@ -147,8 +130,8 @@ def solve_lsq(
     InfeasibleMoveError
         No zero-residual ``k`` up to ``max_samples``.
     """
-    if not (hasattr(plant, "A") and hasattr(plant, "B") and hasattr(plant, "rest_state")):
-        raise ProblemError(f"plant: the least-squares baseline needs an LTI plant, got {type(plant).__name__}")
+    if not plant.is_lti:
+        raise ProblemError(f"plant: the least-squares baseline needs an LTI plant, got kind {plant.kind!r}")
     start, end = finite("start", start), finite("end", end)
     if start == end:
         raise ProblemError("end: must differ from start")
@@ -159,8 +142,7 @@ def solve_lsq(
     plant.check_position(end, "end")
     t_start = time.perf_counter()
 
-    A, B = np.asarray(plant.A, float), np.asarray(plant.B, float)
-    n = A.shape[0]
+    n = plant.nx
     x0, xf = plant.rest_state(start), plant.rest_state(end)
     u0, uf = plant.hold_input(start), plant.hold_input(end)
     # Error coordinates e = x - x_f, v = u - u_f: e' = A e + B v, and the bounds shift by u_f.
@@ -171,7 +153,7 @@ def solve_lsq(
 
     rigid = plant.rigid_body()
     bb = time_from_amplitude(end - start, Tm, rigid.inertia, rigid.damping)
-    Phi, Gamma = zoh_discretize(A, B, Ts)
+    Phi, Gamma = plant.exact_step(Ts)
 
     if state_scale is None:
         scale = _state_scale(Phi, Gamma, e0, bb.command(np.sign(end - start)), Ts)

@@ -104,8 +104,6 @@ def plant_shaper(
     plant: Any, shaper: str, vibration_tolerance: float = DEFAULT_VIBRATION_TOLERANCE
 ) -> tuple[np.ndarray, np.ndarray]:
     """Shaper for every flexible mode of ``plant`` (``plant.flexible_modes()``), convolved."""
-    if not hasattr(plant, "flexible_modes"):
-        raise ProblemError(f"plant: input shaping needs a plant with flexible_modes(), got {type(plant).__name__}")
     modes = plant.flexible_modes()
     if not modes:
         raise ProblemError("plant: has no lightly damped flexible mode to shape for")
@@ -168,9 +166,8 @@ def shaped_bang_bang(
     if start == end:
         raise ProblemError("end: must differ from start")
     Tm = positive("torque_limit", torque_limit)
-    if hasattr(plant, "check_position"):
-        plant.check_position(start, "start")
-        plant.check_position(end, "end")
+    plant.check_position(start, "start")
+    plant.check_position(end, "end")
     rigid = plant.rigid_body()
     bb = time_from_amplitude(end - start, Tm, rigid.inertia, rigid.damping)
     impulses = plant_shaper(plant, shaper, vibration_tolerance)

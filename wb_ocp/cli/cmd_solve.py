@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import time
 
 from ..analysis.report import solution_report
 from ..io import save_solution
@@ -30,15 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..ocp.solve import solve
+    from ..design import solve_problem
 
-    t0 = time.perf_counter()  # from the loaded problem (Python import excluded)
     check_output_paths(args)
     prob = problem_with_overrides(args)
-    ws = warm_start_of(args)
-    sol = solve(prob.plant, prob.move, prob.front_end, robust=prob.robust, scenarios=list(prob.scenarios) or None,
-                transcription=prob.transcription, solver=prob.solver, warm_start=ws, **prob.front_end_options)
-    sol.stats["solve_time_s"] = time.perf_counter() - t0
+    sol = solve_problem(prob, warm_start=warm_start_of(args))
     report = solution_report(sol, prob.evaluation_plant)
     if args.out:
         save_solution(sol, args.out)

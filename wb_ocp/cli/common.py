@@ -14,8 +14,23 @@ from ..io import load_problem, load_solution
 from ..ocp.problem import Problem
 
 
+def front_end_help() -> str:
+    """The registered front ends and their declared options, for an ``--help`` epilog."""
+    from ..front_ends import FRONT_ENDS
+
+    lines = ["front ends and their [front_end] options (name = default: meaning):"]
+    for name, cls in FRONT_ENDS.items():
+        lines.append(f"  {name}")
+        lines += [f"    {k} = {d!r}: {h}" for k, d, h in cls.option_help()]
+    return "\n".join(lines)
+
+
 def add_problem_overrides(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--front-end", help="bang-bang | ramped-sinusoid | s-curve (overrides [front_end] kind)")
+    from ..front_ends import FRONT_ENDS
+
+    p.add_argument("--front-end", help=f"{' | '.join(FRONT_ENDS)} (overrides [front_end] kind; options below)")
+    p.epilog = front_end_help()
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--robust", type=int, metavar="N", help="robust order: extra copies of the flexible mode (0-4)")
     p.add_argument("--plant", help="design plant: linear | nonlinear (overrides [plant] kind)")
     p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file")
@@ -33,11 +48,9 @@ def problem_with_overrides(args: argparse.Namespace) -> Problem:
     prob = load_problem(args.problem)
     changes: dict[str, Any] = {}
     if getattr(args, "front_end", None):
-        from ..front_ends import FRONT_ENDS
+        from ..front_ends import front_end_class
 
-        if args.front_end not in FRONT_ENDS:
-            valid = ", ".join(sorted(FRONT_ENDS))
-            raise ProblemError(f"--front-end: unknown front end {args.front_end!r}; valid: {valid}")
+        front_end_class(args.front_end, "--front-end")
         if args.front_end != prob.front_end:
             changes["front_end"] = args.front_end
             changes["front_end_options"] = {}

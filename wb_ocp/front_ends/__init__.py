@@ -1,4 +1,10 @@
-"""Control parameterisations of the minimum-time OCP, interchangeable by name."""
+"""Control parameterisations of the minimum-time OCP, interchangeable by name.
+
+The registry :data:`FRONT_ENDS` ``{name: class}``: a new front end is one module (a
+:class:`~wb_ocp.front_ends.base.FrontEnd` subclass with its ``Options`` and ``Decision``) plus one
+line here, or :func:`register`. Problem files, solution files, the CLI and the orchestrator all
+ask this registry; nothing else names a front end.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,7 @@ from typing import Any
 
 from ..errors import ProblemError
 from .bang_bang import BangBang
-from .base import FrontEnd
+from .base import FrontEnd, FrontEndResult
 from .ramped_sinusoid import RampedSinusoid
 from .s_curve import SCurve
 
@@ -27,12 +33,15 @@ def get_front_end(front_end: Any, **options: Any) -> FrontEnd:
         if options:
             raise ProblemError("front_end: options cannot be given with a front-end instance")
         return front_end
-    if not isinstance(front_end, str) or front_end not in FRONT_ENDS:
-        raise ProblemError(f"front_end: unknown front end {front_end!r}; valid: {', '.join(sorted(FRONT_ENDS))}")
-    try:
-        return FRONT_ENDS[front_end](**options)
-    except TypeError as exc:
-        raise ProblemError(f"front_end: bad option for {front_end!r}: {exc}") from None
+    return front_end_class(front_end)(**options)
 
 
-__all__ = ["FrontEnd", "BangBang", "RampedSinusoid", "SCurve", "FRONT_ENDS", "get_front_end", "register"]
+def front_end_class(name: Any, key: str = "front_end") -> type[FrontEnd]:
+    """The registered class of ``name``; an unknown name is a :class:`ProblemError` listing the valid ones."""
+    if not isinstance(name, str) or name not in FRONT_ENDS:
+        raise ProblemError(f"{key}: unknown front end {name!r}; valid: {', '.join(sorted(FRONT_ENDS))}")
+    return FRONT_ENDS[name]
+
+
+__all__ = ["FrontEnd", "FrontEndResult", "BangBang", "RampedSinusoid", "SCurve", "FRONT_ENDS", "get_front_end",
+           "front_end_class", "register"]

@@ -48,7 +48,9 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any
+from weakref import WeakKeyDictionary
 
 import casadi as ca
 import numpy as np
@@ -57,8 +59,9 @@ from ..command import Command
 from ..errors import ProblemError, SolveError
 from ..ocp.transcription import FrontEndNLP, NLPData, Schedule
 from ..plants.base import Plant
+from ..solution import Decision, decision_field
 from ..validation import in_range, integer
-from .base import FrontEnd
+from .base import FrontEnd, FrontEndResult, option
 
 log = logging.getLogger(__name__)
 
@@ -76,30 +79,9 @@ _RETRY_STRETCH = 1.1
 
 
 def design_mode(plant: Plant) -> tuple[float, float] | None:
-    """``(omega_n rad/s, zeta)`` of the lowest flexible mode of a design plant, or ``None``.
-
-    LTI plants list their modes (:meth:`~wb_ocp.plants.lti.LTIPlant.flexible_modes`); the nonlinear
-    wire bonder has its series mode ``(omega_eff, zeta_eff)``.
-    """
-    if hasattr(plant, "flexible_modes"):
-        modes = plant.flexible_modes()
-        return (float(modes[0][0]), max(float(modes[0][1]), _MIN_ZETA)) if modes else None
-    if hasattr(plant, "omega_eff") and hasattr(plant, "zeta_eff"):
-        return float(plant.omega_eff), max(float(plant.zeta_eff), _MIN_ZETA)
-    return None
-
-
-def inverse_dynamics(plant: Plant, theta: Any, theta_dot: Any, theta_ddot: Any) -> Any:
-    """Torque that makes the design plant's position follow a motion (SX or numpy).
-
-    Computed torque from the Lagrangian when the plant has one (nonlinear slider-crank: inertia,
-    velocity terms, damping and gravity); else the rigid body ``J_eff thdd + b thd``.
-    """
-    lag = getattr(plant, "lagrangian", None)
-    if lag is not None:
-        return lag.inverse_dynamics(theta, theta_dot, theta_ddot)
-    rb = plant.rigid_body()
-    return rb.inertia * theta_ddot + rb.damping * theta_dot
+    """``(omega_n rad/s, zeta)`` of the lowest flexible mode of a design plant, or ``None``."""
+    modes = plant.flexible_modes()
+    return (float(modes[0][0]), max(float(modes[0][1]), _MIN_ZETA)) if modes else None
 
 
 def basis(s: np.ndarray, harmonics: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -115,34 +97,38 @@ def basis_jerk(s: np.ndarray, harmonics: int) -> np.ndarray:
     return k**2 * np.cos(np.outer(np.asarray(s, float), k))
 
 
-def amplifier_lag(plant: Plant) -> float:
-    """Time constant ``tau`` (s) of the plant's amplifier lag, 0 without one."""
-    return float(plant.params.tau) if getattr(plant, "amplifier_lag", False) else 0.0
+_COMMAND_FUNCTIONS: WeakKeyDictionary = WeakKeyDictionary()
+
+
+def command_function(plant: Plant) -> ca.Function:
+    """``(q, qd, qdd, qddd) -> u``: the command whose *acting* input is the plant's inverse dynamics.
+
+    ``plant.inverse_dynamics`` is the computed torque on the nonlinear slider-crank (inertia, velocity
+    terms, damping, gravity) and the rigid body ``J_eff thdd + b thd`` on linear plants. With an input
+    lag ``1/(tau s + 1)`` (``plant.input_lag_s``) the command is ``u_act + tau du_act/dt``, which makes the
+    lagged torque equal ``u_act`` exactly (from rest, where both equal the hold torque); the command then
+    steps at both ends of the move while the acting torque does not. Built once per plant object.
+    """
+    fn = _COMMAND_FUNCTIONS.get(plant)
+    if fn is None:
+        q, qd, qdd, qddd = (ca.SX.sym(n) for n in ("q", "qd", "qdd", "qddd"))
+        expr = plant.inverse_dynamics(q, qd, qdd)
+        tau = plant.input_lag_s
+        if tau:
+            expr = expr + tau * ca.jtimes(expr, ca.vertcat(q, qd, qdd), ca.vertcat(qd, qdd, qddd))
+        fn = ca.Function("command_torque", [q, qd, qdd, qddd], [expr])
+        _COMMAND_FUNCTIONS[plant] = fn
+    return fn
 
 
 def command_torque(plant: Plant, th: Any, thd: Any, thdd: Any, thddd: Any) -> Any:
-    """Command whose *acting* torque is the inverse dynamics of the motion (numpy (M,) or SX scalars).
-
-    With the amplifier lag ``1/(tau s + 1)`` the command is ``u_act + tau du_act/dt``, which makes the
-    lagged torque equal ``u_act`` exactly (from rest, where both equal the hold torque); the command
-    then steps at both ends of the move while the acting torque does not.
-    """
-    tau = amplifier_lag(plant)
-    lag = getattr(plant, "lagrangian", None)
-    if lag is None:
-        rb = plant.rigid_body()
-        u = rb.inertia * thdd + rb.damping * thd
-        return u + tau * (rb.inertia * thddd + rb.damping * thdd) if tau else u
-    f = lag.inverse_dynamics
-    if not tau:
-        return f(th, thd, thdd)
-    q, qd, qdd, qddd = (ca.SX.sym(n) for n in ("q", "qd", "qdd", "qddd"))
-    expr = f(q, qd, qdd)
-    rate = ca.jtimes(expr, ca.vertcat(q, qd, qdd), ca.vertcat(qd, qdd, qddd))
-    g = ca.Function("lagged_inverse_dynamics", [q, qd, qdd, qddd], [expr + tau * rate])
+    """:func:`command_function` of the motion at M points: numpy ``(M,)`` arrays or SX ``(M, 1)`` columns."""
+    g = command_function(plant)
     if isinstance(th, np.ndarray):
         return np.asarray(g.map(th.size)(th[None], thd[None], thdd[None], thddd[None])).ravel()
-    return g(th, thd, thdd, thddd)
+    if th.numel() == 1:
+        return g(th, thd, thdd, thddd)
+    return g.map(th.numel())(th.T, thd.T, thdd.T, thddd.T).T
 
 
 def residual_phasors(omegas: np.ndarray, zeta: float, t_f: Any, harmonics: int) -> Any:
@@ -187,37 +173,63 @@ def _coefficients_sx(p: ca.SX) -> ca.SX:
     return p[5:] * (p[0] / p[4]) ** 2
 
 
-class RampedSinusoid(FrontEnd):
-    """Minimum-time sum of ramped sinusoids with low excitation over a band around the flexible mode.
+@dataclass(frozen=True)
+class RampedSinusoidOptions:
+    harmonics: int = option(8, "number of ramped sinusoids N (at least 4 + 2 * robust), 1..40")
+    band: float = option(0.15, "relative half-width of the band around omega: omega (1 +- band), 0..0.9")
+    band_points: int = option(13, "frequencies sampled across the band, 1..200")
+    band_slack: float = option(0.05, "stage 2 may raise the band measure by this fraction above stage 1's, 0..10")
+    band_floor: float = option(0.25, "... or up to this percentage residual vibration over the band, 0..100")
+    intervals: int | None = option(None, "first-order-hold grid intervals (default: the transcription's), 4..5000")
 
-    Parameters
-    ----------
-    harmonics : number of ramped sinusoids ``N`` (default 8; at least ``4 + 2 * robust``)
-    band : relative half-width of the frequency band around ``omega`` (default 0.15: ``omega (1 +- 0.15)``)
-    band_points : frequencies sampled across the band (default 13)
-    band_slack : stage 2 may raise the band measure by this fraction above stage 1's (default 0.05)
-    band_floor : ... or up to this percentage residual vibration over the band, whichever is larger
-        (default 0.25 %; well under the 1 % level of the insensitivity measure)
-    intervals : first-order-hold grid intervals (default: the transcription's ``intervals``)
-    """
+    def __post_init__(self) -> None:
+        integer("front_end.harmonics", self.harmonics, 1, 40)
+        in_range("front_end.band", self.band, 0.0, 0.9)
+        integer("front_end.band_points", self.band_points, 1, 200)
+        in_range("front_end.band_slack", self.band_slack, 0.0, 10.0)
+        in_range("front_end.band_floor", self.band_floor, 0.0, 100.0)
+        if self.intervals is not None:
+            integer("front_end.intervals", self.intervals, 4, 5000)
+
+
+@dataclass(frozen=True)
+class RampedSinusoidDecision(Decision):
+    """The coefficients ``c_n`` and move time, with the band measures of both stages."""
+
+    move_time_s: float = decision_field("float", help="move time, s")
+    coefficients: tuple[float, ...] = decision_field("floats", help="c_n (sum ~1)")
+    coefficient_sum: float = decision_field("float", help="sum c_n (1 up to the grid's sampling error)")
+    harmonics: int = decision_field("int", help="N")
+    intervals: int = decision_field("int", help="first-order-hold grid intervals")
+    band: float = decision_field("float", help="relative band half-width")
+    band_measure: float = decision_field("float", help="band measure of the design")
+    band_measure_stage1: float = decision_field("float", help="band measure of stage 1")
+    stage1: dict = decision_field("table", help="stage 1: move_time_s, coefficients")
+    design_mode: tuple[float, ...] | None = decision_field("floats", default=None, help="(omega, zeta) designed for")
+
+    def validate(self, command: Command) -> None:
+        if len(self.coefficients) != self.harmonics:
+            raise ProblemError(f"decision.coefficients: {len(self.coefficients)} values for {self.harmonics} harmonics")
+        if abs(self.move_time_s - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
+            raise ProblemError(f"decision.move_time_s: {self.move_time_s:.12g} s does not match the command's "
+                               f"duration {command.duration_s:.12g} s")
+
+
+class RampedSinusoid(FrontEnd):
+    """Minimum-time sum of ramped sinusoids with low excitation over a band around the flexible mode
+    (options: :class:`RampedSinusoidOptions`)."""
 
     name = "ramped-sinusoid"
+    Options = RampedSinusoidOptions
+    Decision = RampedSinusoidDecision
 
-    def __init__(self, harmonics: int = 8, band: float = 0.15, band_points: int = 13, band_slack: float = 0.05,
-                 band_floor: float = 0.25, intervals: int | None = None) -> None:
-        self.harmonics = integer("front_end.harmonics", harmonics, 1, 40)
-        self.band = in_range("front_end.band", band, 0.0, 0.9)
-        self.band_points = integer("front_end.band_points", band_points, 1, 200)
-        self.band_slack = in_range("front_end.band_slack", band_slack, 0.0, 10.0)
-        self.band_floor = in_range("front_end.band_floor", band_floor, 0.0, 100.0)
-        self.intervals = None if intervals is None else integer("front_end.intervals", intervals, 4, 5000)
-
-    def options(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"harmonics": self.harmonics, "band": self.band, "band_points": self.band_points,
-                             "band_slack": self.band_slack, "band_floor": self.band_floor}
-        if self.intervals is not None:
-            d["intervals"] = self.intervals
-        return d
+    def seed(self, ctx: Any, warm: Any) -> tuple[float, np.ndarray] | None:
+        """A previous design with as many harmonics: coefficients are relative to the amplitude, so any
+        move's design is a start."""
+        dec = warm.decision
+        if isinstance(dec, RampedSinusoidDecision) and dec.harmonics == self.harmonics:
+            return dec.move_time_s, np.asarray(dec.coefficients, float)
+        return None
 
     # ------------------------------------------------------------------------------
     def band_frequencies(self, omega: float) -> np.ndarray:
@@ -258,10 +270,7 @@ class RampedSinusoid(FrontEnd):
         r, dr, ddr = basis(s, self.harmonics)
         th, thd, thdd = theta0 + dtheta * r @ c, dtheta / t_f * dr @ c, dtheta / t_f**2 * ddr @ c
         thddd = dtheta / t_f**3 * basis_jerk(s, self.harmonics) @ c
-        if getattr(plant, "lagrangian", None) is not None and not amplifier_lag(plant):
-            f = plant.lagrangian.inverse_dynamics.map(s.size)
-            return np.asarray(f(th[None], thd[None], thdd[None])).ravel()
-        return np.asarray(command_torque(plant, th, thd, thdd, thddd), float)
+        return command_torque(plant, th, thd, thdd, thddd)
 
     def stage1(self, ctx: Any) -> tuple[float, np.ndarray]:
         """Shortest ``t_f`` (scan + bisection) whose band-optimal coefficients keep ``|u| <= Tm``."""
@@ -295,23 +304,20 @@ class RampedSinusoid(FrontEnd):
 
         On the nonlinear plant the OCP converges far more reliably from this start than from stage 1.
         """
-        from ..plants import convert
-        from ..plants.lti import LTIPlant
-
-        if isinstance(ctx.plant, LTIPlant) or not hasattr(ctx.plant, "effective_inertia"):
+        lin = None if ctx.plant.is_lti else ctx.plant.linear_model(ctx.move.start, ctx.move.end)
+        if lin is None:
             return None
-        from ..ocp.solve import make_context
+        from ..ocp.context import make_context
 
-        lin = convert(ctx.plant, "linear", ctx.move.start, ctx.move.end)
         lctx = make_context(lin, ctx.move, robust=ctx.robust, solver=ctx.solver)
         try:
-            sol = self.design(lctx)
+            res = self.design(lctx)
         except SolveError:
             return None
         finally:
             ctx.solve_log.extend(lctx.solve_log)
             ctx.build_time_s += lctx.build_time_s
-        return sol.move_time_s, np.asarray(sol.decision["coefficients"], float)
+        return res.command.duration_s, np.asarray(res.decision.coefficients, float)
 
     # ------------------------------------------------------------------------------
     def _nlp(self, ctx: Any, M: int) -> FrontEndNLP:
@@ -334,8 +340,6 @@ class RampedSinusoid(FrontEnd):
             thd = dth / t_f * ca.mtimes(dr, c)
             thdd = dth / t_f**2 * ca.mtimes(ddr, c)
             thddd = dth / t_f**3 * ca.mtimes(dddr, c)
-            if getattr(plant, "lagrangian", None) is not None:
-                return ca.vertcat(*[command_torque(plant, th[k], thd[k], thdd[k], thddd[k]) for k in range(M + 1)])
             return command_torque(plant, th, thd, thdd, thddd)
 
         def build(p: ca.SX, limit: ca.SX) -> Schedule:
@@ -356,9 +360,7 @@ class RampedSinusoid(FrontEnd):
         key = f"ramped-sinusoid-{N}-{M}-{self.band}-{self.band_points}-{mode}"
         return FrontEndNLP(n_p=5 + N, build=build, structure_key=key, extra_constraints=extra)
 
-    def design(self, ctx: Any):
-        from ..solution import Solution
-
+    def design(self, ctx: Any) -> FrontEndResult:
         if ctx.move.terminal_velocity:
             raise ProblemError("move.terminal_velocity: the ramped-sinusoid front end designs rest-to-rest moves only")
         rest = (ctx.plant.rest_state(ctx.move.start), ctx.plant.rest_state(ctx.move.end))
@@ -375,10 +377,8 @@ class RampedSinusoid(FrontEnd):
         linear = self._linear_design(ctx)
         if linear is not None:  # nonlinear plant: start from the design on its linearisation
             starts.insert(0, linear)
-        ws = ctx.warm_start
-        if ws is not None and ws.front_end == self.name and len(ws.decision.get("coefficients", [])) == self.harmonics:
-            # coefficients are relative to the amplitude: any move's design is a start
-            starts.insert(0, (float(ws.decision["move_time_s"]), np.asarray(ws.decision["coefficients"], float)))
+        if ctx.seed is not None:
+            starts.insert(0, ctx.seed)
         starts.append((t1 * _RETRY_STRETCH, self.coefficients(t1 * _RETRY_STRETCH, mode, ctx.robust)))
         res = None
         b1 = self.band_measure(t1, c1, mode)
@@ -415,14 +415,11 @@ class RampedSinusoid(FrontEnd):
         values = np.concatenate([ua, ub[-1:]])
         cmd = Command(np.linspace(0.0, t_f, M + 1), values, "foh", ctx.hold_after, ctx.hold_before,
                       label=f"ramped sinusoid N={self.harmonics} r={ctx.robust}")
-        decision = {
-            "move_time_s": t_f, "coefficients": [float(v) for v in c], "coefficient_sum": float(np.sum(c)),
-            "harmonics": self.harmonics, "intervals": M, "band": self.band,
-            "band_measure": self.band_measure(t_f, c, mode), "band_measure_stage1": b1,
-            "stage1": {"move_time_s": t1, "coefficients": [float(v) for v in c1]},
-            "design_mode": list(mode) if mode else None,
-        }
-        return Solution(
-            status="optimal", command=cmd, move=ctx.move, plant_spec=ctx.plant.spec(), front_end=self.name,
-            front_end_options=self.options(), decision=decision, node_times_s=res.node_times, node_states=res.x[0],
+        decision = RampedSinusoidDecision(
+            move_time_s=t_f, coefficients=tuple(float(v) for v in c), coefficient_sum=float(np.sum(c)),
+            harmonics=self.harmonics, intervals=M, band=self.band,
+            band_measure=self.band_measure(t_f, c, mode), band_measure_stage1=b1,
+            stage1={"move_time_s": t1, "coefficients": [float(v) for v in c1]},
+            design_mode=tuple(mode) if mode else None,
         )
+        return FrontEndResult("optimal", cmd, decision, res.node_times, res.x[0])

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -38,8 +39,9 @@ from ..baselines.rigid_body import time_from_amplitude
 from ..command import Command
 from ..errors import ProblemError, SolveError
 from ..ocp.transcription import FrontEndNLP, NLPData, Schedule
-from ..validation import choice
-from .base import FrontEnd
+from ..solution import Decision, decision_field
+from ..validation import boolean, choice, integer
+from .base import FrontEnd, FrontEndResult, option
 from .ramped_sinusoid import design_mode
 
 log = logging.getLogger(__name__)
@@ -57,31 +59,55 @@ _START_FRACTIONS = (1.0, 0.5, 0.25, 2.0)
 _RAMP_GROUPS = {"shared": [0, 0, 0, 0], "per-pulse": [0, 0, 1, 1], "independent": [0, 1, 2, 3]}
 
 
-class SCurve(FrontEnd):
-    """Minimum-time trapezoidal (S-curve) torque pulses.
+@dataclass(frozen=True)
+class SCurveOptions:
+    ramps: str = option("independent", "ramp times: shared | per-pulse | independent")
+    coast: bool = option(False, "allow a zero-torque coast between the pulses")
+    periods: int = option(1, "ramp length of the initial guess, in whole flexible periods, 1..50")
+    starts: int = option(3, "starts (ramps of 1, 1/2, 1/4, 2 times the guess; the shortest move is kept), 1..4")
 
-    Parameters
-    ----------
-    ramps : ``"shared"`` | ``"per-pulse"`` | ``"independent"`` ramp times (see module doc)
-    coast : allow a zero-torque coast between the pulses (default False)
-    periods : ramp length of the initial guess, in whole flexible periods (default 1)
-    starts : number of starts (ramps of 1, 1/2, 1/4, 2 times the guess); the shortest move is kept (default 3)
-    """
+    def __post_init__(self) -> None:
+        choice("front_end.ramps", self.ramps, RAMPS)
+        boolean("front_end.coast", self.coast)
+        integer("front_end.periods", self.periods, 1, 50)
+        integer("front_end.starts", self.starts, 1, len(_START_FRACTIONS))
+
+
+@dataclass(frozen=True)
+class SCurveDecision(Decision):
+    """Ramp times, holds and levels of the two trapezoidal pulses (and the coast)."""
+
+    ramps: str = decision_field("str", help="ramp mode")
+    ramp_times_s: tuple[float, ...] = decision_field("floats", help="ramp times, s")
+    hold_times_s: tuple[float, ...] = decision_field("floats", help="hold times of the two pulses, s")
+    levels_Nm: tuple[float, ...] = decision_field("floats", help="pulse levels")
+    end_level_Nm: float = decision_field("float", help="level the last ramp ends at")
+    segment_durations_s: tuple[float, ...] = decision_field("floats", help="all segment durations, s")
+    move_time_s: float = decision_field("float", help="move time, s")
+    coast_s: float = decision_field("float", default=0.0, help="coast between the pulses, s")
+    guess: dict = decision_field("table", default=None, help="the start that won")
+
+    def validate(self, command: Command) -> None:
+        choice("decision.ramps", self.ramps, RAMPS)
+        if abs(self.move_time_s - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
+            raise ProblemError(f"decision.move_time_s: {self.move_time_s:.12g} s does not match the command's "
+                               f"duration {command.duration_s:.12g} s")
+
+
+class SCurve(FrontEnd):
+    """Minimum-time trapezoidal (S-curve) torque pulses (options: :class:`SCurveOptions`)."""
 
     name = "s-curve"
+    Options = SCurveOptions
+    Decision = SCurveDecision
 
-    def __init__(self, ramps: str = "independent", coast: bool = False, periods: int = 1, starts: int = 3) -> None:
-        self.ramps = choice("front_end.ramps", ramps, RAMPS)
-        if not isinstance(coast, bool):
-            raise ProblemError(f"front_end.coast: expected true or false, got {coast!r}")
-        self.coast = coast
-        from ..validation import integer
-
-        self.periods = integer("front_end.periods", periods, 1, 50)
-        self.starts = integer("front_end.starts", starts, 1, len(_START_FRACTIONS))
-
-    def options(self) -> dict[str, Any]:
-        return {"ramps": self.ramps, "coast": self.coast, "periods": self.periods, "starts": self.starts}
+    def seed(self, ctx: Any, warm: Any) -> dict[str, Any] | None:
+        """A previous S-curve of the same ramp mode (and a coast only if this one may coast)."""
+        d = warm.decision
+        if not isinstance(d, SCurveDecision) or d.ramps != self.ramps or (d.coast_s and not self.coast):
+            return None
+        return {"ramps": np.asarray(d.ramp_times_s, float), "h1": d.hold_times_s[0], "h2": d.hold_times_s[1],
+                "a1": min(d.levels_Nm[0], ctx.limit), "a2": min(d.levels_Nm[1], ctx.limit), "t_c": d.coast_s}
 
     # ------------------------------------------------------------------------------
     def _nlp(self, direction: float, mode: str) -> tuple[FrontEndNLP, int, list[int]]:
@@ -131,9 +157,7 @@ class SCurve(FrontEnd):
         h1, h2 = max(t_s - t_r, 0.0), max(bb.move_time_s - t_s - t_r, 0.0)
         return {"ramps": np.full(R, t_r), "h1": h1, "h2": h2, "a1": level, "a2": level, "t_c": 0.0}
 
-    def design(self, ctx: Any):
-        from ..solution import Solution
-
+    def design(self, ctx: Any) -> FrontEndResult:
         if ctx.move.terminal_velocity:
             raise ProblemError("move.terminal_velocity: the s-curve front end designs rest-to-rest moves only")
         mode = self.ramps
@@ -142,13 +166,8 @@ class SCurve(FrontEnd):
         tr = ctx.transcription_for(fe, S)
         best = None
         guesses = [self.guess(ctx, R, frac) for frac in _START_FRACTIONS[: self.starts]]
-        ws = ctx.warm_start
-        if ws is not None and ws.front_end == self.name and ws.decision.get("ramps") == mode \
-                and bool(ws.decision.get("coast_s")) <= self.coast:
-            d = ws.decision
-            guesses = guesses[:1] + [{"ramps": np.asarray(d["ramp_times_s"], float), "h1": d["hold_times_s"][0],
-                        "h2": d["hold_times_s"][1], "a1": min(d["levels_Nm"][0], ctx.limit),
-                        "a2": min(d["levels_Nm"][1], ctx.limit), "t_c": d.get("coast_s", 0.0)}] + guesses[1:]
+        if ctx.seed is not None:
+            guesses = guesses[:1] + [ctx.seed] + guesses[1:]
         for g in guesses:
             try:
                 res, scale, tf0 = self._solve(ctx, tr, g, R, seg_groups)
@@ -168,18 +187,14 @@ class SCurve(FrontEnd):
         values = np.concatenate([u0[keep], u1[keep][-1:]])
         cmd = Command(knots, values, "foh", ctx.hold_after, ctx.hold_before, label=f"s-curve r={ctx.robust}")
         p = res.p
-        decision = {
-            "ramps": mode, "ramp_times_s": [float(v) for v in p[3:3 + R]], "hold_times_s": [float(p[3 + R]),
-                                                                                              float(p[4 + R])],
-            "levels_Nm": [float(p[5 + R]), float(p[6 + R])], "end_level_Nm": float(p[2]),
-            "coast_s": float(p[7 + R]) if self.coast else 0.0,
-            "segment_durations_s": [float(v) for v in seg_d], "move_time_s": float(seg_d.sum()),
-            "guess": {"ramp_times_s": [float(v) for v in g["ramps"]], "periods": self.periods, "move_time_s": tf0},
-        }
-        return Solution(
-            status="optimal", command=cmd, move=ctx.move, plant_spec=ctx.plant.spec(), front_end=self.name,
-            front_end_options=self.options(), decision=decision, node_times_s=res.node_times, node_states=res.x[0],
+        decision = SCurveDecision(
+            ramps=mode, ramp_times_s=tuple(float(v) for v in p[3:3 + R]),
+            hold_times_s=(float(p[3 + R]), float(p[4 + R])), levels_Nm=(float(p[5 + R]), float(p[6 + R])),
+            end_level_Nm=float(p[2]), coast_s=float(p[7 + R]) if self.coast else 0.0,
+            segment_durations_s=tuple(float(v) for v in seg_d), move_time_s=float(seg_d.sum()),
+            guess={"ramp_times_s": [float(v) for v in g["ramps"]], "periods": self.periods, "move_time_s": tf0},
         )
+        return FrontEndResult("optimal", cmd, decision, res.node_times, res.x[0])
 
     def _solve(self, ctx: Any, tr: Any, g: dict[str, Any], R: int, seg_groups: list[int]):
         """One OCP solve from the guess ``g``; returns ``(result, p_scale, guess move time)``."""
@@ -192,7 +207,7 @@ class SCurve(FrontEnd):
                              [0.0] if self.coast else []])
         ub = np.concatenate([fixed, np.full(R, t_max), [t_max, t_max, ctx.limit, ctx.limit],
                              [t_max] if self.coast else []])
-        if getattr(ctx.plant, "amplifier_lag", False):
+        if ctx.plant.input_lag_s > 0.0:
             # a lagged torque that ramps up to the hold value from below never reaches it at t_f:
             # the last ramp's end level is then free (the command steps to the hold torque after t_f)
             lb[2], ub[2] = -ctx.limit, ctx.limit

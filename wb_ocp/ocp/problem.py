@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import ProblemError
 from ..params import THESIS_MACHINE
 from ..validation import finite, nonnegative, positive
+from .solvers import SOLVERS
 
 SCENARIO_KEYS = ("omega_scale", "zeta_scale", "inertia_scale", "damping_scale")
 
@@ -113,13 +114,8 @@ def validate_scenarios(scenarios: Any) -> tuple[dict[str, float], ...]:
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """NLP solver settings. ``tol`` is IPOPT's; ``max_iter`` caps iterations.
-
-    Only IPOPT is offered. FATROP (in the CasADi wheel) needs a stage-wise NLP in which
-    every shared decision (t_f, arc durations, front-end coefficients) is carried along the
-    horizon as an extra state; wb_ocp's transcription keeps them global, and FATROP's
-    structure detection rejects that (measured with CasADi 3.8.2).
-    """
+    """NLP solver settings: ``name`` from the solver registry (:mod:`wb_ocp.ocp.solvers`; IPOPT),
+    ``tol`` its tolerance, ``max_iter`` its iteration cap, ``options`` extra solver options."""
 
     name: str = "ipopt"
     tol: float = 1e-10
@@ -128,8 +124,8 @@ class SolverOptions:
     options: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.name != "ipopt":
-            raise ProblemError(f"solver.name: unknown solver {self.name!r}; valid: ipopt")
+        if not isinstance(self.name, str) or self.name not in SOLVERS:
+            raise ProblemError(f"solver.name: unknown solver {self.name!r}; valid: {', '.join(SOLVERS)}")
         positive("solver.tol", self.tol)
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ProblemError(f"solver.max_iter: must be an integer >= 1, got {self.max_iter!r}")
@@ -186,16 +182,6 @@ class Problem:
     evaluation_plant: Any = None
     cycle: Any = None
     source: str = ""
-
-    def solve(self, **overrides: Any):
-        """Solve the move; keyword overrides replace fields (e.g. ``front_end="s-curve"``)."""
-        from .solve import solve
-
-        p = dataclasses.replace(self, **overrides) if overrides else self
-        return solve(
-            p.plant, p.move, p.front_end, robust=p.robust, scenarios=list(p.scenarios) or None,
-            transcription=p.transcription, solver=p.solver, **p.front_end_options,
-        )
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,8 @@ so one built solver serves every move of the same structure; solvers are cached.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import math
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,9 +31,10 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..plants.base import Plant
-from ..plants.lti import LTIPlant
 from ..validation import choice, integer
+from .constraints import Constraint
 from .problem import SolverOptions
+from .solvers import SOLVERS
 
 log = logging.getLogger(__name__)
 
@@ -165,7 +163,11 @@ class NLPResult:
 
 
 class ShootingTranscription:
-    """The NLP of one (front end structure, plant scenarios, end condition): built once, solved many times."""
+    """The NLP of one (front end structure, plant scenarios, constraints): built once, solved many times.
+
+    ``constraints`` (:mod:`wb_ocp.ocp.constraints`) add node-state bounds at each solve and
+    symbolic rows at build time; the objective is ``t_f``.
+    """
 
     def __init__(
         self,
@@ -173,17 +175,15 @@ class ShootingTranscription:
         front_end: FrontEndNLP,
         transcription: MultipleShooting,
         n_segments: int,
-        end_mode: str,
+        constraints: list[Constraint],
         solver: SolverOptions,
         h_max: float,
-        position_bounds: bool = True,
-        budget_targets: list[np.ndarray] | None = None,
     ) -> None:
         self.plants = plants
         self.front_end = front_end
         self.tr = transcription
         self.S = n_segments
-        self.end_mode = end_mode  # "rest" (all states fixed) or "budget"
+        self.constraints = list(constraints)
         self.h_max = h_max
         nx = plants[0].nx
         self.nx = nx
@@ -212,22 +212,22 @@ class ShootingTranscription:
         # node times and per-interval inputs
         node_seg = np.repeat(np.arange(n_segments), m)
         self._node_segment = node_seg
-        self.graph = "sx" if all(isinstance(pl, LTIPlant) for pl in plants) else transcription.graph
+        self.graph = "sx" if all(pl.is_lti for pl in plants) else transcription.graph
         self._dyn_rows: list[np.ndarray] = []
         if self.graph == "sx" or self.graph == "inline":
             w, f, g_all, lbg, ubg = self._build_inline(plants, sched, p_tilde, p, par, limit, x_scale, x_end_par,
-                                                       budget, t_scale, budget_targets, h_max)
+                                                       budget, t_scale, h_max)
         else:
-            w, f, g_all, lbg, ubg = self._build_mapped(plants, sched, p_tilde, p, par, limit, budget_targets, h_max)
+            w, f, g_all, lbg, ubg = self._build_mapped(plants, sched, p_tilde, p, par, limit, h_max)
         self.n_w = w.numel()
         nlp = {"x": w, "p": par if self.graph in ("sx", "inline") else self._par_mx, "f": f, "g": g_all}
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
         self.ng = self.lbg.size
-        opts = _solver_options(solver)
+        plugin, opts = SOLVERS[solver.name](solver.tol, solver.max_iter, solver.print_level, solver.options)
         if self.graph == "map-expand":
             opts["expand"] = True
-        self.solver = ca.nlpsol("minimum_time", solver.name, nlp, opts)
+        self.solver = ca.nlpsol("minimum_time", plugin, nlp, opts)
         self.node_time_fn = ca.Function(
             "node_times", [p_tilde, p_scale, limit],
             [ca.vertcat(0, *[ca.cumsum(ca.vertcat(*[sched.durations[sched.segment_group[int(node_seg[k])]] / m
@@ -237,7 +237,6 @@ class ShootingTranscription:
             "schedule", [p_tilde, p_scale, limit],
             [sched.durations, sched.u_start, sched.u_end],
         )
-        self.position_bounds = position_bounds
 
     # -- the two graph builders ----------------------------------------------------------
     def _interval_inputs(self, sched: Schedule) -> tuple[list, list, list]:
@@ -253,8 +252,21 @@ class ShootingTranscription:
             ubs.append(sched.u_start[j] + du * ((i_in + 1) / m))
         return hs, uas, ubs
 
-    def _build_inline(self, plants, sched, p_tilde, p, par, limit, x_scale, x_end_par, budget, t_scale,
-                      budget_targets, h_max):
+    def _constraint_rows(self, plants, Xs, x_end_par, budget) -> tuple[list, list[float], list[float]]:
+        """The constraints' symbolic rows over every scenario."""
+        g: list = []
+        lbg: list[float] = []
+        ubg: list[float] = []
+        for c in self.constraints:
+            for s, pl in enumerate(plants):
+                rows = c.expressions(pl, s, Xs[s], x_end_par[:, s], budget)
+                if rows is not None:
+                    g.append(rows[0])
+                    lbg += list(rows[1])
+                    ubg += list(rows[2])
+        return g, lbg, ubg
+
+    def _build_inline(self, plants, sched, p_tilde, p, par, limit, x_scale, x_end_par, budget, t_scale, h_max):
         """One SX expression graph: every interval's integrator inlined (exact LTI steps are cheap)."""
         nx, n_nodes = self.nx, self.n_nodes
         X_tilde = [ca.SX.sym(f"X{s}", nx, n_nodes + 1) for s in range(len(plants))]
@@ -278,13 +290,10 @@ class ShootingTranscription:
             lbg += [0.0] * nx * n_nodes
             ubg += [0.0] * nx * n_nodes
             self._dyn_rows.append(np.array(rows))
-        if self.end_mode == "budget":
-            for s, pl in enumerate(plants):
-                X = ca.diag(x_scale) @ X_tilde[s]
-                gb, lb, ub = budget_constraints(pl, X[:, -1], x_end_par[:, s], budget, budget_targets[s])
-                g.append(gb)
-                lbg += lb
-                ubg += ub
+        gc, lbc, ubc = self._constraint_rows(plants, [ca.diag(x_scale) @ X for X in X_tilde], x_end_par, budget)
+        g += gc
+        lbg += lbc
+        ubg += ubc
         if self.front_end.extra_constraints is not None:
             ge, lbe, ube = self.front_end.extra_constraints(p, limit)
             g.append(ge)
@@ -293,7 +302,7 @@ class ShootingTranscription:
         t_f = sum(sched.durations[gi] for gi in sched.segment_group)
         return w, t_f / t_scale, ca.vertcat(*g), lbg, ubg
 
-    def _build_mapped(self, plants, sched, p_tilde, p, par, limit, budget_targets, h_max):
+    def _build_mapped(self, plants, sched, p_tilde, p, par, limit, h_max):
         """MX graph: one RK4 interval is a CasADi Function (SX inside), called once per node via ``map``.
 
         The schedule (an SX expression of the front end's decisions) becomes one small Function
@@ -337,12 +346,10 @@ class ShootingTranscription:
             n_g += n_nodes * nx
             lbg += [0.0] * nx * n_nodes
             ubg += [0.0] * nx * n_nodes
-        if self.end_mode == "budget":
-            for s, pl in enumerate(plants):
-                gb, lb, ub = budget_constraints(pl, Xs[s][:, -1], x_end_par[:, s], budget, budget_targets[s])
-                g.append(gb)
-                lbg += lb
-                ubg += ub
+        gc, lbc, ubc = self._constraint_rows(plants, Xs, x_end_par, budget)
+        g += gc
+        lbg += lbc
+        ubg += ubc
         if extra is not None:
             g.append(outs[4])
             lbg += list(extra[1])
@@ -351,8 +358,8 @@ class ShootingTranscription:
 
     # -- integration of one interval -------------------------------------------------
     def _stepper(self, plant: Plant, hold: str, h_max: float) -> Callable:
-        if isinstance(plant, LTIPlant):
-            mats = _lti_matrices(plant, h_max)
+        if plant.is_lti:
+            mats = plant.exact_step_function(h_max)
 
             def step(x, ua, ub, h, gi, cache):
                 if gi not in cache:
@@ -392,14 +399,8 @@ class ShootingTranscription:
             blk = slice(off, off + nx * (n_nodes + 1))
             lo = np.full((n_nodes + 1, nx), -np.inf)
             hi = np.full((n_nodes + 1, nx), np.inf)
-            lo[0] = hi[0] = data.x_start[s]
-            if self.end_mode == "rest":
-                lo[-1] = hi[-1] = data.x_end[s]
-            rng = pl.position_range() if self.position_bounds else None
-            if rng is not None:
-                pi = pl.position_index
-                lo[1:-1, pi] = np.maximum(lo[1:-1, pi], rng[0])
-                hi[1:-1, pi] = np.minimum(hi[1:-1, pi], rng[1])
+            for c in self.constraints:
+                c.node_bounds(lo, hi, pl, data.x_start[s], data.x_end[s])
             lbx[blk] = (lo / xs).ravel()
             ubx[blk] = (hi / xs).ravel()
             if data.x_guess is not None:
@@ -446,128 +447,6 @@ class ShootingTranscription:
                         limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d, ua, ub = self.schedule_fn(p / p_scale, p_scale, limit)
         return np.array(d).ravel(), np.array(ua).ravel(), np.array(ub).ravel()
-
-
-def _solver_options(solver: SolverOptions) -> dict[str, Any]:
-    """nlpsol options for IPOPT (the only solver offered; see :class:`SolverOptions`)."""
-    opts: dict[str, Any] = {
-        "ipopt.print_level": int(solver.print_level),
-        "ipopt.sb": "yes",
-        "print_time": 0,
-        "ipopt.tol": solver.tol,
-        # IPOPT ends a square problem (as many free decisions as end conditions, e.g. an
-        # S-curve at robust order 2) on constr_viol_tol alone, 1e-4 by default: far too loose
-        # for the tip deflection (1 um of y is ~17 m/s^2 of residual vibration)
-        "ipopt.constr_viol_tol": solver.tol,
-        "ipopt.max_iter": solver.max_iter,
-        "ipopt.mu_strategy": "adaptive",
-    }
-    opts.update({k if "." in k else f"ipopt.{k}": v for k, v in solver.options.items()})
-    return opts
-
-
-def _lti_matrices(plant: LTIPlant, h_max: float) -> Callable:
-    """Exact first-order-hold matrices ``h -> (Phi, G0, G1)`` of an LTI plant, symbolic in h."""
-    from ..plants.expm import expm_function
-
-    n = plant.nx
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n] = plant.A
-    M[:n, n] = plant.B
-    M[n, n + 1] = 1.0
-    E = expm_function(M, h_max)
-
-    def mats(h):
-        Eh = E(h)
-        return Eh[:n, :n], Eh[:n, n], Eh[:n, n + 1]
-
-    return mats
-
-
-def budget_constraints(
-    plant: Plant, x_end: ca.SX, x_target: ca.SX, budget: ca.SX, target_value: np.ndarray
-) -> tuple[ca.SX, list[float], list[float]]:
-    """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
-
-    Linearise the plant at the target (``target_value``, numeric) and decompose the end-state
-    error ``d = x_end - x_target`` on its eigenvectors: non-oscillatory modes (the rigid body)
-    must vanish; each lightly damped mode's tip-acceleration amplitude ``2 |c v_k w_k d|``
-    (the initial amplitude of the free response, which then decays) is bounded, summed over
-    modes (conservative for several). Fictitious robust copies are left free: a budget
-    replaces exact rest.
-    """
-    A, c, n = linearised_output(plant, target_value)
-    lam, V = np.linalg.eig(A[:n, :n])
-    W = np.linalg.inv(V)
-    d = (x_end - x_target)[:n]
-    cr = c[:n]
-    g = []
-    lb: list[float] = []
-    ub: list[float] = []
-    amp = 0
-    for k, lk in enumerate(lam):
-        row = W[k]
-        if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
-            r = np.real(row) / max(np.abs(row).max(), 1e-300)
-            g.append(ca.mtimes(ca.DM(r).T, d))
-            lb.append(0.0)
-            ub.append(0.0)
-        elif lk.imag > 0:
-            coeff = 2.0 * (cr @ V[:, k]) * row
-            re = ca.mtimes(ca.DM(np.real(coeff)).T, d)
-            im = ca.mtimes(ca.DM(np.imag(coeff)).T, d)
-            amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
-    g.append(amp - budget)
-    lb.append(-np.inf)
-    ub.append(0.0)
-    return ca.vertcat(*g), lb, ub
-
-
-def linearised_output(plant: Plant, x_target: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """``(A, tip row, n_physical)`` of ``plant`` linearised at ``x_target`` with its hold input.
-
-    ``n_physical`` counts the states before the fictitious robust copies.
-    """
-    if isinstance(plant, LTIPlant):
-        return plant.A, plant.tip_row, plant.base.nx
-    x = np.asarray(x_target, float)
-    u = plant.hold_input(float(x[plant.position_index]))
-    A = np.array(plant.ode_jacobian(x, u)[0])
-    xs = ca.SX.sym("x", plant.nx)
-    c = np.array(ca.Function("c", [xs], [ca.jacobian(plant.tip_expr(xs, u), xs)])(x)).ravel()
-    return A, c, plant.nx - 2 * plant.robust_order
-
-
-class SolverCache:
-    """LRU cache of built transcriptions keyed by structure (plant, front end, grid, end mode)."""
-
-    def __init__(self, size: int = 32) -> None:
-        self.size = size
-        self._d: OrderedDict[str, ShootingTranscription] = OrderedDict()
-        self.hits = 0
-        self.misses = 0
-
-    def get(self, key: str, build: Callable[[], ShootingTranscription]) -> ShootingTranscription:
-        if key in self._d:
-            self._d.move_to_end(key)
-            self.hits += 1
-            return self._d[key]
-        self.misses += 1
-        tr = build()
-        self._d[key] = tr
-        if len(self._d) > self.size:
-            self._d.popitem(last=False)
-        return tr
-
-    def clear(self) -> None:
-        self._d.clear()
-
-
-SOLVER_CACHE = SolverCache()
-
-
-def structure_key(*parts: Any) -> str:
-    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def h_max_bucket(t: float) -> float:

@@ -8,47 +8,52 @@ from __future__ import annotations
 from typing import Any
 
 from ..errors import ProblemError
-from ..params import MachineParams
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
-from .linear import SCALE_KEYS, LinearWireBonder
+from .linear import LinearWireBonder
 from .lti import LTIPlant, TwoMassPlant
 from .slider_crank import NonlinearWireBonder
 
-PLANT_KINDS = ("wire-bonder-linear", "wire-bonder-nonlinear", "lti", "two-mass")
+#: The plant registry ``{kind: class}``: problem files (``[plant] kind``) and solution files (plant
+#: specs) both build plants through it. A new plant kind is one module plus one line here (or
+#: :func:`register_plant`): a :class:`Plant` subclass with ``from_spec`` and ``from_table``.
+PLANTS: dict[str, type[Plant]] = {
+    cls.kind: cls for cls in (LinearWireBonder, NonlinearWireBonder, LTIPlant, TwoMassPlant)
+}
+PLANT_KINDS = tuple(PLANTS)
+
+
+def register_plant(cls: type[Plant]) -> type[Plant]:
+    """Register a plant class under its ``kind`` (usable as a decorator)."""
+    PLANTS[cls.kind] = cls
+    return cls
+
+
+def plant_class(kind: Any, key: str = "plant.kind", what: str = "value") -> type[Plant]:
+    """The registered class of ``kind``; an unknown kind is a :class:`ProblemError` naming the valid ones."""
+    if not isinstance(kind, str) or kind not in PLANTS:
+        raise ProblemError(f"{key}: unknown {what} {kind!r}; valid: {', '.join(PLANTS)}")
+    return PLANTS[kind]
 
 
 def from_spec(spec: dict[str, Any]) -> Plant:
     """Rebuild a plant from ``plant.spec()``; a malformed spec is a :class:`ProblemError`."""
     if not isinstance(spec, dict) or "kind" not in spec:
         raise ProblemError("plant spec: expected a table with a 'kind' key")
-    kind = spec["kind"]
-    robust = int(spec.get("robust_order", 0))
+    cls = plant_class(spec["kind"], what="kind")
     try:
-        if kind in ("wire-bonder-linear", "wire-bonder-nonlinear"):
-            params = MachineParams(**spec.get("params", {}))
-            scales = {k: float(spec.get(k, 1.0)) for k in SCALE_KEYS}
-            if kind == "wire-bonder-linear":
-                plant: Plant = LinearWireBonder(params, float(spec.get("inertia_factor", 1.6)),
-                                                bool(spec.get("amplifier_lag", False)), **scales)
-            else:
-                plant = NonlinearWireBonder(params, bool(spec.get("amplifier_lag", False)), **scales)
-        elif kind == "two-mass":
-            plant = TwoMassPlant(**{k: spec[k] for k in TwoMassPlant.PARAMETERS if k in spec})
-        elif kind == "lti":
-            plant = LTIPlant(
-                spec["A"], spec["B"], spec["tip_acceleration"], spec.get("tip_feedthrough", 0.0),
-                spec.get("position_index", 0), flexible_output=spec.get("flexible_output"),
-                state_names=tuple(spec["state_names"]) if spec.get("state_names") else None,
-                name=spec.get("name", "lti"),
-            )
-        else:
-            raise ProblemError(f"plant.kind: unknown kind {kind!r}; valid: {', '.join(PLANT_KINDS)}")
+        plant = cls.from_spec(spec)
+        robust = int(spec.get("robust_order", 0))
     except KeyError as exc:
-        raise ProblemError(f"plant spec ({kind}): missing key {exc.args[0]!r}") from None
-    except TypeError as exc:
-        raise ProblemError(f"plant spec ({kind}): {exc}") from None
+        raise ProblemError(f"plant spec ({cls.kind}): missing key {exc.args[0]!r}") from None
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"plant spec ({cls.kind}): {exc}") from None
     return plant.robustified(robust)
+
+
+def from_table(table: dict[str, Any], section: str = "plant") -> Plant:
+    """Build a plant from a TOML ``[plant]`` table (default kind: the linear wire bonder)."""
+    return plant_class(table.get("kind", LinearWireBonder.kind), f"{section}.kind").from_table(table, section)
 
 
 def convert(plant: Plant, kind: str, start: float | None = None, end: float | None = None) -> Plant:
@@ -80,5 +85,6 @@ def convert(plant: Plant, kind: str, start: float | None = None, end: float | No
 
 __all__ = [
     "Plant", "RigidBody", "LTIPlant", "TwoMassPlant", "LinearWireBonder", "NonlinearWireBonder",
-    "LagrangianSystem", "from_spec", "convert", "PLANT_KINDS",
+    "LagrangianSystem", "from_spec", "from_table", "convert", "PLANTS", "PLANT_KINDS", "register_plant",
+    "plant_class",
 ]

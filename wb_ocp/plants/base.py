@@ -19,6 +19,8 @@ import numpy as np
 from ..errors import ProblemError
 
 HOLDS = ("zoh", "foh")
+#: Modes with a damping ratio below this count as flexible (lightly damped).
+FLEXIBLE_DAMPING_MAX = 0.3
 
 
 @dataclass(frozen=True)
@@ -34,7 +36,11 @@ class Plant(ABC):
 
     Subclasses set ``kind``, ``name``, ``state_names``, ``position_index``, ``position_unit``
     (``"rad"`` or ``"m"``), ``input_unit`` (``"N*m"`` or ``"N"``) and implement :meth:`ode_expr`,
-    :meth:`tip_expr`, :meth:`rest_state`, :meth:`spec`.
+    :meth:`tip_expr`, :meth:`rest_state`, :meth:`spec`, :meth:`rigid_body`, and the registry's
+    constructors :meth:`from_spec` and :meth:`from_table`. What a plant can do beyond that it
+    declares by overriding the capabilities below (``is_lti`` / :meth:`exact_step`,
+    :meth:`flexible_modes`, :meth:`inverse_dynamics`, :attr:`input_lag_s`, ...): callers ask
+    the plant, they never test its class.
     """
 
     kind: str = "plant"
@@ -45,6 +51,8 @@ class Plant(ABC):
     input_unit: str = "N*m"
     #: number of fictitious robust copies of the flexible modes appended to the state
     robust_order: int = 0
+    #: ``True`` when the ODE is ``A x + B u`` with constant ``A``, ``B`` (:meth:`exact_step` exists)
+    is_lti: bool = False
 
     @property
     def nx(self) -> int:
@@ -71,7 +79,65 @@ class Plant(ABC):
     def rigid_body(self) -> RigidBody:
         """Rigid-body approximation, used for lower bounds, guesses and scaling."""
 
-    # --- optional -----------------------------------------------------------------
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> "Plant":
+        """Rebuild the nominal plant (no robust copies) from :meth:`spec` (registry: :mod:`wb_ocp.plants`)."""
+        raise ProblemError(f"plant kind {cls.kind!r}: cannot be rebuilt from a spec")
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any], section: str = "plant") -> "Plant":
+        """Build the plant from a TOML ``[plant]`` table (keys checked, errors name ``section.key``)."""
+        raise ProblemError(f"{section}.kind: plant kind {cls.kind!r} cannot be read from a problem file")
+
+    # --- optional (capabilities with a generic default) ---------------------------
+    @property
+    def input_lag_s(self) -> float:
+        """Time constant (s) of a first-order lag between the command and the acting input (0: none)."""
+        return 0.0
+
+    def with_amplifier_lag(self) -> "Plant":
+        """The same plant with its amplifier lag in the loop (an evaluation plant)."""
+        raise ProblemError(f"plant kind {self.kind!r} has no amplifier-lag model")
+
+    def flexible_modes(self) -> list[tuple[float, float]]:
+        """``(omega_n rad/s, zeta)`` of the lightly damped modes, sorted (generic: linearised at rest
+        in the middle of the operating range; robust copies repeat a mode and are not listed twice)."""
+        rng = self.position_range()
+        p0 = 0.0 if rng is None else min(max(0.0, rng[0]), rng[1])
+        A = self.linearization(self.rest_state(p0))[0]
+        modes = set()
+        for lam in np.linalg.eigvals(A):
+            if lam.imag > 1e-9 and -lam.real / abs(lam) < FLEXIBLE_DAMPING_MAX:
+                modes.add((round(abs(lam), 6), round(-lam.real / abs(lam), 9)))
+        return sorted(modes)
+
+    def inverse_dynamics(self, position: Any, velocity: Any, acceleration: Any) -> Any:
+        """Input that makes the position follow a motion (numpy or CasADi): the rigid body
+        ``inertia * qdd + damping * qd`` unless the plant knows better (computed torque)."""
+        rb = self.rigid_body()
+        return rb.inertia * acceleration + rb.damping * velocity
+
+    def linear_model(self, start: float, end: float) -> "Plant | None":
+        """An LTI model of this plant for a move from ``start`` to ``end`` (a seed for its designs), or
+        ``None`` if it has none. LTI plants are their own."""
+        return self if self.is_lti else None
+
+    def exact_step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact zero-order-hold ``(Phi, Gamma)`` over a step ``dt`` (LTI plants only)."""
+        raise ProblemError(f"plant kind {self.kind!r} is not LTI: it has no exact discretisation")
+
+    def linearization(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(A, tip row, n_physical)`` linearised at state ``x`` under its hold input.
+
+        ``n_physical`` counts the states before the fictitious robust copies.
+        """
+        x = np.asarray(x, float)
+        u = self.hold_input(float(x[self.position_index]))
+        A = np.array(self.ode_jacobian(x, u)[0])
+        xs = ca.SX.sym("x", self.nx)
+        c = np.array(ca.Function("c", [xs], [ca.jacobian(self.tip_expr(xs, u), xs)])(x)).ravel()
+        return A, c, self.nx - 2 * self.robust_order
+
     def hold_input(self, position: float) -> float:
         """Input that holds the plant at rest at ``position`` (gravity torque; 0 if none)."""
         return 0.0

@@ -1,8 +1,16 @@
-"""Symbolic matrix exponential for exact discretisation of LTI plants with a free step.
+"""The one home of exact discretisation: matrix exponentials of LTI plants.
 
-``exp(M h)`` by scaling and squaring of a Taylor series, built once as a CasADi Function
-of the step ``h``. The matrix is balanced first (``scipy.linalg.matrix_balance``), so the
-flexible mode's omega^2 entries do not blow up the norm that sets the number of squarings.
+Every exact step in wb_ocp comes from here: the transcription's continuity constraints, the
+Newton re-solve of switch times, the thesis's discrete least squares, the sampled-data design.
+
+* :func:`hold_matrix` builds the augmented matrix whose exponential holds the zero- or
+  first-order-hold step: ``exp([[A, B, 0], [0, 0, 1], [0, 0, 0]] h) = [[Phi, G0, G1], ...]``
+  and ``x(h) = Phi x0 + G0 u0 + G1 (u1 - u0) / h``.
+* :func:`expm_function` is ``h -> exp(M h)`` as a CasADi Function (free step ``h``), by scaling
+  and squaring of a Taylor series; :func:`expm_sx` the same on a symbolic matrix (``A`` and ``B``
+  as parameters). The matrix is balanced first (``scipy.linalg.matrix_balance``), so the
+  flexible mode's omega^2 entries do not blow up the norm that sets the number of squarings.
+* :func:`zoh_discretize` is the numeric zero-order-hold ``(Phi, Gamma)`` at a fixed step.
 """
 
 from __future__ import annotations
@@ -11,24 +19,47 @@ import math
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import matrix_balance
+from scipy.linalg import expm, matrix_balance
 
 TAYLOR_ORDER = 12
 #: Taylor series is applied to ``M h / 2^s`` with norm below this.
 SCALED_NORM = 0.5
 
 
+def hold_matrix(A: np.ndarray, B: np.ndarray, foh: bool = False) -> np.ndarray:
+    """``[[A, B], [0, 0]]`` (zero-order hold) or ``[[A, B, 0], [0, 0, 1], [0, 0, 0]]`` (first-order hold)."""
+    A = np.asarray(A, float)
+    n = A.shape[0]
+    m = n + (2 if foh else 1)
+    M = np.zeros((m, m))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, float).ravel()
+    if foh:
+        M[n, n + 1] = 1.0
+    return M
+
+
+def balancing(M: np.ndarray, h_max: float) -> tuple[np.ndarray, int]:
+    """Diagonal balancing ``T`` (powers of two) of ``M`` and the squarings for steps up to ``h_max``."""
+    Mb, T = matrix_balance(np.asarray(M, float), permute=False, separate=False)
+    norm = max(float(np.linalg.norm(Mb, 1)) * h_max, 1e-300)
+    return np.diag(T).copy(), max(0, math.ceil(math.log2(norm / SCALED_NORM)))
+
+
+def expm_sx(M: ca.SX, h: ca.SX, t_diag: np.ndarray, squarings: int) -> ca.SX:
+    """``exp(M h)`` of a (possibly symbolic) matrix, balanced by ``diag(t_diag)`` (see :func:`balancing`)."""
+    T = ca.DM(np.diag(t_diag))
+    Tinv = ca.DM(np.diag(1.0 / np.asarray(t_diag, float)))
+    Mb = ca.mtimes(ca.mtimes(Tinv, M), T)
+    E = taylor_squaring(Mb * (h / 2.0**squarings), squarings)
+    return ca.mtimes(ca.mtimes(T, E), Tinv)
+
+
 def expm_function(M: np.ndarray, h_max: float, name: str = "expm") -> ca.Function:
     """CasADi Function ``h -> exp(M h)`` exact to ~1e-14 for ``0 <= h <= h_max``."""
-    M = np.asarray(M, dtype=float)
-    Mb, T = matrix_balance(M, permute=False, separate=False)
-    Tinv = np.diag(1.0 / np.diag(T))
-    norm = max(float(np.linalg.norm(Mb, 1)) * h_max, 1e-300)
-    squarings = max(0, math.ceil(math.log2(norm / SCALED_NORM)))
+    t_diag, squarings = balancing(M, h_max)
     h = ca.SX.sym("h")
-    E = taylor_squaring(ca.DM(Mb) * (h / 2.0**squarings), squarings)
-    E = ca.mtimes(ca.mtimes(ca.DM(T), E), ca.DM(Tinv))
-    return ca.Function(name, [h], [E], ["h"], ["expm"])
+    return ca.Function(name, [h], [expm_sx(ca.DM(np.asarray(M, float)), h, t_diag, squarings)], ["h"], ["expm"])
 
 
 def taylor_squaring(X: ca.SX, squarings: int) -> ca.SX:
@@ -43,3 +74,16 @@ def taylor_squaring(X: ca.SX, squarings: int) -> ca.SX:
     for _ in range(squarings):
         E = ca.mtimes(E, E)
     return E
+
+
+def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold ``(Phi, Gamma)`` of ``xdot = A x + B u`` over a step ``dt``.
+
+    The augmented matrix is balanced first: the flexible mode's ``omega^2`` entries make it badly
+    scaled, and balancing keeps the small entries of the exponential accurate.
+    """
+    n = np.asarray(A).shape[0]
+    Mb, T = matrix_balance(hold_matrix(A, B) * dt, permute=False, separate=False)
+    d = np.diag(T)
+    E = (d[:, None] * expm(Mb)) / d[None, :]
+    return E[:n, :n], E[:n, n]

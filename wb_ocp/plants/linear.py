@@ -17,17 +17,49 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..params import DEFAULT_INERTIA_FACTOR, THESIS_MACHINE, MachineParams
-from ..validation import positive
+from ..validation import boolean, finite, no_unknown_keys, positive
 from .base import RigidBody
 from .lti import LTIPlant
 
 SCALE_KEYS = ("omega_scale", "zeta_scale", "inertia_scale", "damping_scale")
+PARAM_KEYS = tuple(MachineParams.__dataclass_fields__)
+
+
+def wire_bonder_spec_args(spec: dict[str, Any]) -> tuple[MachineParams, bool, dict[str, float]]:
+    """``(params, amplifier_lag, scales)`` of a wire-bonder plant spec (both models share them)."""
+    scales = {k: float(spec.get(k, 1.0)) for k in SCALE_KEYS}
+    return MachineParams(**spec.get("params", {})), bool(spec.get("amplifier_lag", False)), scales
+
+
+def wire_bonder_table_args(t: dict[str, Any], section: str,
+                           extra: tuple[str, ...] = ()) -> tuple[MachineParams, bool, dict[str, float]]:
+    """``(params, amplifier_lag, scales)`` of a wire-bonder ``[plant]`` table: any machine parameter
+    overrides the thesis default, scales and the lag are optional; ``extra`` keys are allowed too."""
+    no_unknown_keys(section, t, {"kind", "amplifier_lag", *PARAM_KEYS, *SCALE_KEYS, *extra})
+    overrides = {k: finite(f"{section}.{k}", t[k]) for k in PARAM_KEYS if k in t}
+    try:
+        params = THESIS_MACHINE.replace(**overrides) if overrides else THESIS_MACHINE
+    except ProblemError as exc:
+        raise ProblemError(f"{section}.{exc}") from None
+    scales = {k: positive(f"{section}.{k}", t[k]) for k in SCALE_KEYS if k in t}
+    return params, boolean(f"{section}.amplifier_lag", t.get("amplifier_lag", False)), scales
 
 
 class LinearWireBonder(LTIPlant):
     """Linear 4th-order wire-bonder model (5th order with the amplifier lag)."""
 
     kind = "wire-bonder-linear"
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> "LinearWireBonder":
+        params, lag, scales = wire_bonder_spec_args(spec)
+        return cls(params, float(spec.get("inertia_factor", DEFAULT_INERTIA_FACTOR)), lag, **scales)
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], section: str = "plant") -> "LinearWireBonder":
+        params, lag, scales = wire_bonder_table_args(t, section, ("inertia_factor",))
+        factor = positive(f"{section}.inertia_factor", t.get("inertia_factor", DEFAULT_INERTIA_FACTOR))
+        return cls(params, factor, lag, **scales)
 
     def __init__(
         self,
@@ -74,6 +106,10 @@ class LinearWireBonder(LTIPlant):
 
     def position_range(self) -> tuple[float, float]:
         return self.params.theta_range_rad
+
+    @property
+    def input_lag_s(self) -> float:
+        return self.params.tau if self.amplifier_lag else 0.0
 
     def spec(self) -> dict[str, Any]:
         return {

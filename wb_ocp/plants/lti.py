@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-from functools import cached_property
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from ..errors import ProblemError
-from ..validation import finite, integer
-from .base import HOLDS, Plant, RigidBody
-from .expm import expm_function
+from ..validation import choice, finite, integer, no_unknown_keys, nonnegative, positive
+from .base import FLEXIBLE_DAMPING_MAX, HOLDS, Plant, RigidBody
+from .expm import expm_function, hold_matrix, zoh_discretize
 
-#: Complex modes with a damping ratio below this are "flexible" and get robust copies.
-FLEXIBLE_DAMPING_MAX = 0.3
 MAX_ROBUST_ORDER = 4
 
 
@@ -47,6 +44,30 @@ class LTIPlant(Plant):
     """
 
     kind = "lti"
+    is_lti = True
+    #: keys of a ``[plant]`` table of this kind besides ``kind``
+    TABLE_KEYS = ("A", "B", "tip_acceleration", "tip_feedthrough", "position_index", "flexible_output",
+                  "state_names", "name", "position_unit")
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> "LTIPlant":
+        return cls(spec["A"], spec["B"], spec["tip_acceleration"], spec.get("tip_feedthrough", 0.0),
+                   spec.get("position_index", 0), flexible_output=spec.get("flexible_output"),
+                   state_names=tuple(spec["state_names"]) if spec.get("state_names") else None,
+                   name=spec.get("name", "lti"), position_unit=spec.get("position_unit", "m"))
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], section: str = "plant") -> "LTIPlant":
+        no_unknown_keys(section, t, {"kind", *cls.TABLE_KEYS})
+        for k in ("A", "B", "tip_acceleration"):
+            if k not in t:
+                raise ProblemError(f"{section}.{k}: required for kind = \"lti\"")
+        return cls(
+            t["A"], t["B"], t["tip_acceleration"], finite(f"{section}.tip_feedthrough", t.get("tip_feedthrough", 0.0)),
+            t.get("position_index", 0), flexible_output=t.get("flexible_output"),
+            state_names=tuple(t["state_names"]) if "state_names" in t else None, name=t.get("name", "lti"),
+            position_unit=choice(f"{section}.position_unit", t.get("position_unit", "m"), ("m", "rad")),
+        )
 
     def __init__(
         self,
@@ -80,6 +101,7 @@ class LTIPlant(Plant):
         self.position_unit = position_unit
         self.input_unit = input_unit
         self._rigid = rigid
+        self._functions: dict[Any, ca.Function] = {}
         self.base: LTIPlant = self
         # PBH test, row-scaled (omega^2 entries make the Kalman matrix useless numerically)
         for lam in np.linalg.eigvals(self.A):
@@ -169,6 +191,7 @@ class LTIPlant(Plant):
             "flexible_output": b.flexible_output.tolist(),
             "state_names": list(b.state_names),
             "name": b.name,
+            "position_unit": b.position_unit,
             "robust_order": self.robust_order,
         }
 
@@ -218,6 +241,7 @@ class LTIPlant(Plant):
         plant.__dict__.update(base.__dict__)
         for key in ("ode", "tip_acceleration", "ode_jacobian"):
             plant.__dict__.pop(key, None)
+        plant._functions = {}
         plant.A, plant.B, plant.tip_row, plant.flexible_output = A, B, tip, fo
         plant.state_names = tuple(names)
         plant.robust_order = order
@@ -225,6 +249,23 @@ class LTIPlant(Plant):
         return plant
 
     # --- exact discretisation -----------------------------------------------------
+    def exact_step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact zero-order-hold ``(Phi, Gamma)`` over ``dt`` (numeric, :func:`~wb_ocp.plants.expm.zoh_discretize`)."""
+        return zoh_discretize(self.A, self.B, dt)
+
+    def exact_step_function(self, h_max: float) -> ca.Function:
+        """``h -> (Phi, G0, G1)`` symbolic in the step, exact to ~1e-14 for ``h <= h_max``:
+        ``x(h) = Phi x0 + G0 u0 + G1 (u1 - u0) / h`` (zero- or first-order hold)."""
+        key = ("exact_step", float(h_max))
+        if key not in self._functions:
+            n = self.nx
+            E = expm_function(hold_matrix(self.A, self.B, foh=True), h_max)
+            h = ca.SX.sym("h")
+            Eh = E(h)
+            self._functions[key] = ca.Function("exact_step", [h], [Eh[:n, :n], Eh[:n, n], Eh[:n, n + 1]],
+                                               ["h"], ["Phi", "G0", "G1"])
+        return self._functions[key]
+
     def discretize(self, hold: str = "zoh", substeps: int = 1, h_max: float = 1.0) -> ca.Function:
         """Exact step ``F(x0, u0, u1, h) -> x1`` for piecewise-constant or -linear input.
 
@@ -234,33 +275,18 @@ class LTIPlant(Plant):
         if hold not in HOLDS:
             raise ProblemError(f"hold: unknown value {hold!r}; valid: {', '.join(HOLDS)}")
         n = self.nx
-        # exp([[A, B, 0], [0, 0, 1], [0, 0, 0]] h) = [[Phi, G0, G1], ...]:
-        # x(h) = Phi x0 + G0 u0 + G1 * (u1 - u0) / h
-        M = np.zeros((n + 2, n + 2))
-        M[:n, :n] = self.A
-        M[:n, n] = self.B
-        M[n, n + 1] = 1.0
-        E = expm_function(M, h_max)
         x0 = ca.SX.sym("x0", n)
         u0 = ca.SX.sym("u0")
         u1 = ca.SX.sym("u1")
         h = ca.SX.sym("h")
-        Eh = E(h)
-        x1 = ca.mtimes(Eh[:n, :n], x0) + Eh[:n, n] * u0
+        Phi, G0, G1 = self.exact_step_function(h_max)(h)
+        x1 = ca.mtimes(Phi, x0) + G0 * u0
         if hold == "foh":
-            x1 = x1 + Eh[:n, n + 1] * (u1 - u0) / h
+            x1 = x1 + G1 * (u1 - u0) / h
         return ca.Function("F", [x0, u0, u1, h], [x1], ["x0", "u0", "u1", "h"], ["x1"])
 
-    @cached_property
-    def zoh_matrices(self) -> ca.Function:
-        """``h -> (Phi, Gamma)`` of the exact zero-order-hold discretisation."""
-        n = self.nx
-        M = np.zeros((n + 1, n + 1))
-        M[:n, :n] = self.A
-        M[:n, n] = self.B
-        h = ca.SX.sym("h")
-        E = expm_function(M, 1.0)(h)
-        return ca.Function("zoh", [h], [E[:n, :n], E[:n, n]], ["h"], ["Phi", "Gamma"])
+    def linearization(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        return self.A, self.tip_row, self.base.nx
 
 
 class TwoMassPlant(LTIPlant):
@@ -275,10 +301,17 @@ class TwoMassPlant(LTIPlant):
     kind = "two-mass"
     PARAMETERS = ("m1", "m2", "b", "omega_n", "zeta")
 
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> "TwoMassPlant":
+        return cls(**{k: spec[k] for k in cls.PARAMETERS if k in spec})
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], section: str = "plant") -> "TwoMassPlant":
+        no_unknown_keys(section, t, {"kind", *cls.PARAMETERS})
+        return cls(**{k: finite(f"{section}.{k}", t[k]) for k in cls.PARAMETERS if k in t})
+
     def __init__(self, m1: float = 2.0, m2: float = 2.0, b: float = 0.5,
                  omega_n: float = 100.0, zeta: float = 0.05) -> None:
-        from ..validation import nonnegative, positive
-
         m1, m2 = positive("m1", m1), positive("m2", m2)
         b, omega_n, zeta = nonnegative("b", b), positive("omega_n", omega_n), positive("zeta", zeta)
         self.parameters = {"m1": m1, "m2": m2, "b": b, "omega_n": omega_n, "zeta": zeta}

@@ -32,7 +32,7 @@ from ..params import THESIS_MACHINE, MachineParams
 from ..validation import finite, integer, positive
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
-from .linear import SCALE_KEYS, LinearWireBonder
+from .linear import SCALE_KEYS, LinearWireBonder, wire_bonder_spec_args, wire_bonder_table_args
 from .lti import MAX_ROBUST_ORDER
 
 BASE_STATES = ("theta", "theta_dot", "y", "y_dot")
@@ -57,6 +57,16 @@ class NonlinearWireBonder(Plant):
     position_index = 0
     position_unit = "rad"
     input_unit = "N*m"
+
+    @classmethod
+    def from_spec(cls, spec: dict[str, Any]) -> NonlinearWireBonder:
+        params, lag, scales = wire_bonder_spec_args(spec)
+        return cls(params, lag, **scales)
+
+    @classmethod
+    def from_table(cls, t: dict[str, Any], section: str = "plant") -> NonlinearWireBonder:
+        params, lag, scales = wire_bonder_table_args(t, section)
+        return cls(params, lag, **scales)
 
     def __init__(
         self,
@@ -177,6 +187,24 @@ class NonlinearWireBonder(Plant):
 
     def position_range(self) -> tuple[float, float]:
         return self.params.theta_range_rad
+
+    @property
+    def input_lag_s(self) -> float:
+        return self.params.tau if self.amplifier_lag else 0.0
+
+    def flexible_modes(self) -> list[tuple[float, float]]:
+        """The series mode ``(omega, zeta)`` (scaled): it is driven by the slider and does not act
+        back, so it is the linearisation's mode at every angle."""
+        return [(float(self.omega_eff), float(self.zeta_eff))]
+
+    def linear_model(self, start: float, end: float) -> LinearWireBonder:
+        """The thesis's linear model with this move's averaged inertia (:meth:`effective_inertia`)."""
+        factor = self.effective_inertia(start, end) / self.params.J
+        return LinearWireBonder(self.params, factor, self.amplifier_lag, **self.scales).robustified(self.robust_order)
+
+    def inverse_dynamics(self, position: Any, velocity: Any, acceleration: Any) -> Any:
+        """Computed torque of eq. 4.25 (inertia, velocity terms, damping, gravity) from the Lagrangian."""
+        return self.lagrangian.inverse_dynamics(position, velocity, acceleration)
 
     def rigid_body(self) -> RigidBody:
         """``RigidBody(J, b)`` (scaled): ``J1(theta) >= J`` everywhere, so bounds built on it stay lower bounds.

@@ -28,47 +28,29 @@ from __future__ import annotations
 
 import math
 import time
-from collections import OrderedDict
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import matrix_balance
 
-from .command import Command
-from .errors import ProblemError, SolveError
-from .ocp.problem import Move, boundary_states
-from .plants.base import Plant
-from .plants.expm import SCALED_NORM, taylor_squaring
-from .plants.lti import LTIPlant
+from ...command import Command
+from ...errors import ProblemError, SolveError
+from ...ocp.cache import CACHE
+from ...ocp.problem import Move, boundary_states
+from ...plants.base import Plant
+from ...plants.expm import balancing, expm_sx, hold_matrix
+from ..base import FrontEndResult
 
 #: Newton's tolerance on the scaled end-state residual (the NLP's own tolerance is 1e-10).
 NEWTON_TOL = 1e-12
 NEWTON_MAX_ITER = 30
 #: Tolerance on the KKT residual (stationarity and scaled end residual) when arcs outnumber end conditions.
 KKT_TOL = 1e-10
-_CACHE: OrderedDict[Any, Any] = OrderedDict()
-_CACHE_SIZE = 32
-
-
-def _lti_key(plant: LTIPlant, signs: tuple[int, ...], h_max: float) -> tuple[Any, ...]:
-    M = _augmented(plant)
-    _, T = matrix_balance(M, permute=False, separate=False)
-    return ("lti", plant.nx, signs, _squarings(M, T, h_max), tuple(np.log2(np.diag(T)).round().astype(int)))
-
-
-def _augmented(plant: LTIPlant) -> np.ndarray:
-    n = plant.nx
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n] = plant.A
-    M[:n, n] = plant.B
-    return M
-
-
-def _squarings(M: np.ndarray, T: np.ndarray, h_max: float) -> int:
-    Tinv = np.diag(1.0 / np.diag(T))
-    norm = max(float(np.linalg.norm(Tinv @ M @ T, 1)) * h_max, 1e-300)
-    return max(0, math.ceil(math.log2(norm / SCALED_NORM))) + 1
+def _lti_key(plant: Plant, signs: tuple[int, ...], h_max: float) -> tuple[Any, ...]:
+    # A and B are parameters of the built Function: only the balancing and the squarings (one more
+    # than the plant needs, a margin for other parameters nearby) are part of the structure
+    t_diag, squarings = balancing(hold_matrix(plant.A, plant.B), h_max)
+    return ("newton", "lti", plant.nx, signs, squarings + 1, tuple(np.log2(t_diag).round().astype(int)))
 
 
 def _build_lti(nx: int, signs: tuple[int, ...], squarings: int, log2_T: tuple[int, ...]) -> ca.Function:
@@ -81,18 +63,15 @@ def _build_lti(nx: int, signs: tuple[int, ...], squarings: int, log2_T: tuple[in
     x0, xf, xs = ca.SX.sym("x0", nx), ca.SX.sym("xf", nx), ca.SX.sym("x_scale", nx)
     limit, t_ref = ca.SX.sym("limit"), ca.SX.sym("T_ref")
     z = ca.SX.sym("z", K)
-    T = np.diag(2.0 ** np.array(log2_T, float))
-    Tinv = np.diag(1.0 / np.diag(T))
+    t_diag = 2.0 ** np.array(log2_T, float)
     M = ca.SX.zeros(n1, n1)
     M[:nx, :nx] = A
     M[:nx, nx] = B
-    Mb = ca.mtimes(ca.mtimes(ca.DM(Tinv), M), ca.DM(T))
     x = x0
     Phi: list[ca.SX] = []
     xdot_end: list[ca.SX] = []
     for j in range(K):
-        E = taylor_squaring(Mb * (z[j] * t_ref / 2.0**squarings), squarings)
-        E = ca.mtimes(ca.mtimes(ca.DM(T), E), ca.DM(Tinv))
+        E = expm_sx(M, z[j] * t_ref, t_diag, squarings)
         Phi.append(E[:nx, :nx])
         x = ca.mtimes(E[:nx, :nx], x) + E[:nx, nx] * (signs[j] * limit)
         xdot_end.append(ca.mtimes(A, x) + B * (signs[j] * limit))
@@ -167,31 +146,24 @@ def newton(fn: ca.Function, z0: np.ndarray, par: np.ndarray, tol: float = NEWTON
 
 
 def _cached(key: Any, build: Any) -> tuple[ca.Function, bool]:
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key], True
-    fn = build()
-    _CACHE[key] = fn
-    if len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return fn, False
+    hit = key in CACHE
+    return CACHE.get(key, build), hit
 
 
-def newton_resolve(solution: Any, plant: Plant | None = None, move: Move | None = None) -> Any:
+def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     """Re-solve a bang-bang ``solution`` for a nearby ``plant`` and/or ``move`` by Newton steps
     on the arc durations (same arc signs).
 
     Parameters
     ----------
     solution : a bang-bang :class:`~wb_ocp.solution.Solution` with arcs (``decision["signs"]``)
-        or a path to a solution file
-    plant : the new nominal plant (robust copies are added with the solution's robust order);
-        default: the solution's design plant
-    move : the new move (same direction); default: the solution's move
+    design : the new design plant, robust copies included (the solution's robust order)
+    move : the new move (same direction)
 
     Returns
     -------
-    Solution with ``status = "newton"``; ``stats["solve_time_s"]`` is the wall time of this call,
+    FrontEndResult with ``status = "newton"`` (:func:`wb_ocp.design.resolve` makes it a Solution);
+    ``stats["solve_time_s"]`` is the wall time of this call,
     ``stats["newton_time_s"]`` the compiled rootfinder's, ``stats["built"]`` whether its Function
     had to be built.
 
@@ -204,25 +176,17 @@ def newton_resolve(solution: Any, plant: Plant | None = None, move: Move | None 
         if the solution has no arcs, uses several scenarios or a vibration budget, or the number
         of arcs differs from the number of end conditions.
     """
-    from .solution import Solution
+    from . import BangBangDecision
 
     wall = time.perf_counter()
-    if isinstance(solution, str) or hasattr(solution, "__fspath__"):
-        from .io import load_solution
-
-        solution = load_solution(solution)
     dec = solution.decision
-    if solution.front_end != "bang-bang" or not dec.get("signs"):
+    if not isinstance(dec, BangBangDecision) or not dec.has_arcs:
         raise ProblemError("newton_resolve: needs a bang-bang solution with arcs (decision.signs); "
                            f"got front end {solution.front_end!r} with decision keys {sorted(dec)}")
     if len(solution.scenario_specs) > 1:
         raise ProblemError("newton_resolve: robust scenarios share one command (more end conditions than arcs); "
                            "use solve(..., warm_start=solution)")
-    robust = int(solution.plant_spec.get("robust_order", 0))
-    design = solution.design_plant() if plant is None else plant.robustified(robust)
-    move = solution.move if move is None else move
-    if not isinstance(move, Move):
-        raise ProblemError(f"move: expected a wb_ocp Move, got {type(move).__name__}")
+    robust = design.robust_order
     if move.vibration_budget is not None:
         raise ProblemError("newton_resolve: a vibration budget is an inequality; use solve(..., warm_start=solution)")
     design.check_position(move.start, "move.start")
@@ -239,16 +203,16 @@ def newton_resolve(solution: Any, plant: Plant | None = None, move: Move | None 
     h_max = 2.0 ** math.ceil(math.log2(2.0 * t_ref))
     xs = np.abs(np.vstack([x0, xf] + ([solution.node_states] if solution.node_states.size else []))).max(axis=0)
     xs = np.maximum(xs, 1e-6 * max(xs.max(), 1e-12))
-    if isinstance(design, LTIPlant):
+    if design.is_lti:
         key = _lti_key(design, signs, h_max)
-        fn, hit = _cached(key, lambda: _build_lti(design.nx, signs, key[3], key[4]))
-        par = np.concatenate([design.A.ravel(order="F"), design.B, x0, xf, [move.torque_limit, t_ref], xs])
+        fn, hit = _cached(key, lambda: _build_lti(design.nx, signs, key[4], key[5]))
+        par = np.concatenate([design.A.ravel(order="F"), design.B, x0, xf, [move.design_torque_limit, t_ref], xs])
     else:
         tr = solution.problem.get("transcription", {})
         m, sub = int(tr.get("nodes_per_segment", 1)), int(tr.get("substeps", 4))
-        key = ("nl", repr(sorted(design.spec().items())), signs, m, sub, h_max)
+        key = ("newton", "nl", repr(sorted(design.spec().items())), signs, m, sub, h_max)
         fn, hit = _cached(key, lambda: _build_nonlinear(design, signs, m, sub, h_max))
-        par = np.concatenate([x0, xf, [move.torque_limit, t_ref], xs])
+        par = np.concatenate([x0, xf, [move.design_torque_limit, t_ref], xs])
     t0 = time.perf_counter()
     if K == nx:
         z, iters, res_norm = newton(fn, d0 / t_ref, par)
@@ -270,18 +234,11 @@ def newton_resolve(solution: Any, plant: Plant | None = None, move: Move | None 
     hold_after = design.moving_input(move.end, move.terminal_velocity) if move.terminal_velocity else \
         design.hold_input(move.end)
     knots = np.concatenate([[0.0], np.cumsum(d)])
-    cmd = Command(knots, np.asarray(signs, float) * move.torque_limit, "zoh", hold_after,
+    cmd = Command(knots, np.asarray(signs, float) * move.design_torque_limit, "zoh", hold_after,
                   design.hold_input(move.start), label=f"bang-bang r={robust} (newton)")
     stats = {"iterations": iters, "solve_time_s": time.perf_counter() - wall, "newton_time_s": newton_s,
              "built": not hit, "return_status": "success", "solver": "newton", "end_residual": res_norm,
              "stages": [{"stage": "newton switch times", "iterations": iters, "solve_time_s": newton_s}]}
-    return Solution(
-        status="newton", command=cmd, move=move, plant_spec=design.spec(), front_end="bang-bang",
-        front_end_options=dict(solution.front_end_options),
-        decision={"signs": list(signs), "durations_s": [float(v) for v in d], "warm_from_move_time_s": t_ref},
-        scenario_specs=[design.spec()], stats=stats, problem=dict(solution.problem),
-        checks={"newton": {"switching_function_checked": False}},
-    )
-
-
-__all__ = ["newton_resolve", "NEWTON_TOL"]
+    decision = BangBangDecision(signs=signs, durations_s=tuple(float(v) for v in d), warm_from_move_time_s=t_ref)
+    checks = {"newton": {"switching_function_checked": False}}
+    return FrontEndResult("newton", cmd, decision, stats=stats, checks=checks)

@@ -1,8 +1,9 @@
-"""``solve``: from a plant and a move to a :class:`~wb_ocp.solution.Solution`.
+"""The design context: what every front end needs to design one move, resolved once.
 
-:class:`DesignContext` resolves what every front end needs once: the design plant
-(robust copies added), the plant scenarios sharing one command, boundary states, the
-rigid-body lower bound, scaling, and access to the cached multiple-shooting solvers.
+:class:`DesignContext` holds the design plant (robust copies added), the plant scenarios sharing
+one command, boundary states, the constraints, the rigid-body lower bound, scaling, and access to
+the cached multiple-shooting solvers (:mod:`wb_ocp.ocp.cache`). :func:`make_context` validates a
+request and builds it; the orchestrator (:mod:`wb_ocp.design`) hands it to a front end.
 """
 
 from __future__ import annotations
@@ -18,16 +19,16 @@ import numpy as np
 from ..baselines.rigid_body import RigidBangBang, time_from_amplitude
 from ..errors import InfeasibleMoveError, ProblemError
 from ..plants.base import Plant
+from .cache import CACHE, structure_key
+from .constraints import Constraint, end_constraints
 from .problem import Move, SolverOptions, boundary_states, validate_scenarios
 from .transcription import (
-    SOLVER_CACHE,
     FrontEndNLP,
     MultipleShooting,
     NLPData,
     NLPResult,
     ShootingTranscription,
     h_max_bucket,
-    structure_key,
 )
 
 log = logging.getLogger(__name__)
@@ -51,15 +52,11 @@ def default_transcription(plant: Plant, transcription: MultipleShooting | None =
     was asked for (one node per arc is far too coarse there: it re-simulates off by hundreds of
     m/s^2). The one home of this rule: problem files, the CLI and cycles call it.
     """
-    import dataclasses as _dc
-
-    from ..plants.lti import LTIPlant
-
     tr = transcription or MultipleShooting()
-    if isinstance(plant, LTIPlant):
-        return _dc.replace(tr, nodes_per_segment=1) if tr.nodes_per_segment != 1 else tr
+    if plant.is_lti:
+        return dataclasses.replace(tr, nodes_per_segment=1) if tr.nodes_per_segment != 1 else tr
     if tr.nodes_per_segment == 1:
-        return _dc.replace(tr, nodes_per_segment=NONLINEAR_NODES_PER_SEGMENT)
+        return dataclasses.replace(tr, nodes_per_segment=NONLINEAR_NODES_PER_SEGMENT)
     return tr
 
 
@@ -75,7 +72,7 @@ class DesignContext:
     x_start, x_end : per-scenario boundary states
     rigid : rigid-body bang-bang of the move on the nominal plant (lower bound, guess)
     transcription, solver : settings
-    warm_start : a previous :class:`~wb_ocp.solution.Solution` to seed from, or None
+    seed : what the front end's ``seed`` took from a warm start (the orchestrator sets it), or None
     """
 
     plant: Plant
@@ -86,7 +83,7 @@ class DesignContext:
     rigid: RigidBangBang
     transcription: MultipleShooting
     solver: SolverOptions
-    warm_start: Any = None
+    seed: Any = None
     robust: int = 0
     scenario_scales: tuple[dict[str, float], ...] = ()
     build_time_s: float = 0.0
@@ -103,6 +100,10 @@ class DesignContext:
     @property
     def t_bounds(self) -> tuple[float, float]:
         return T_MIN_FACTOR * self.rigid.move_time_s, T_MAX_FACTOR * self.rigid.move_time_s
+
+    def constraints(self) -> list[Constraint]:
+        """Path and terminal constraints of this design (:func:`~wb_ocp.ocp.constraints.end_constraints`)."""
+        return end_constraints(self.x_end if self.end_mode == "budget" else None)
 
     @property
     def hold_after(self) -> float:
@@ -121,26 +122,24 @@ class DesignContext:
         if nodes_per_segment is not None and nodes_per_segment != tr.nodes_per_segment:
             tr = dataclasses.replace(tr, nodes_per_segment=nodes_per_segment)
         h_max = h_max_bucket(self.t_bounds[1])
-        budget_targets = self.x_end if self.end_mode == "budget" else None
+        constraints = self.constraints()
         key = structure_key(
             [p.spec() for p in self.scenarios], fe.structure_key, n_segments, tr.nodes_per_segment,
-            tr.substeps, tr.graph, tr.map_parallelization, self.end_mode, self.solver.name, self.solver.tol,
-            self.solver.max_iter, self.solver.print_level, sorted(self.solver.options.items()), h_max,
+            tr.substeps, tr.graph, tr.map_parallelization, [c.key for c in constraints], self.solver.name,
+            self.solver.tol, self.solver.max_iter, self.solver.print_level, sorted(self.solver.options.items()),
+            h_max,
             # non-LTI budget constraints are linearised at the target: part of the structure
-            [np.round(x, 12).tolist() for x in budget_targets]
-            if budget_targets and not _all_lti(self.scenarios) else None,
+            [np.round(x, 12).tolist() for x in self.x_end]
+            if self.end_mode == "budget" and not all(p.is_lti for p in self.scenarios) else None,
         )
 
         def build() -> ShootingTranscription:
             t0 = time.perf_counter()
-            st = ShootingTranscription(
-                self.scenarios, fe, tr, n_segments, self.end_mode, self.solver, h_max,
-                budget_targets=budget_targets,
-            )
+            st = ShootingTranscription(self.scenarios, fe, tr, n_segments, constraints, self.solver, h_max)
             self.build_time_s += time.perf_counter() - t0
             return st
 
-        return SOLVER_CACHE.get(key, build)
+        return CACHE.get(("nlp", key), build)
 
     def state_scale(self, guesses: list[np.ndarray]) -> np.ndarray:
         """Per-state scale for the NLP: the largest magnitude over guesses and boundaries."""
@@ -173,12 +172,6 @@ class DesignContext:
         }
 
 
-def _all_lti(plants: list[Plant]) -> bool:
-    from ..plants.lti import LTIPlant
-
-    return all(isinstance(p, LTIPlant) for p in plants)
-
-
 def propagate_nodes(plant: Plant, tr: ShootingTranscription, durations: np.ndarray, u_start: np.ndarray,
                     u_end: np.ndarray, x0: np.ndarray) -> np.ndarray:
     """Node states ``(n_nodes+1, nx)`` of ``plant`` under a schedule (numeric evaluation)."""
@@ -195,19 +188,11 @@ def propagate_nodes(plant: Plant, tr: ShootingTranscription, durations: np.ndarr
     return np.array(X)
 
 
-_STEPPERS: dict[tuple[str, str, int, float], Any] = {}
-_STEPPERS_MAX = 256
-
-
 def _numeric_stepper(plant: Plant, tr: ShootingTranscription) -> Any:
     # keyed by the plant's spec, not id(plant): ids of collected plants are reused, which handed a
     # new plant (even one with another state count) the stepper of an old one
-    key = (structure_key(plant.spec()), tr.hold, tr.tr.substeps, tr.h_max)
-    if key not in _STEPPERS:
-        if len(_STEPPERS) >= _STEPPERS_MAX:
-            _STEPPERS.clear()
-        _STEPPERS[key] = plant.discretize(tr.hold, tr.tr.substeps, tr.h_max)
-    return _STEPPERS[key]
+    key = ("stepper", structure_key(plant.spec()), tr.hold, tr.tr.substeps, tr.h_max)
+    return CACHE.get(key, lambda: plant.discretize(tr.hold, tr.tr.substeps, tr.h_max))
 
 
 def make_context(
@@ -218,7 +203,6 @@ def make_context(
     scenarios: Any = None,
     transcription: MultipleShooting | None = None,
     solver: SolverOptions | None = None,
-    warm_start: Any = None,
 ) -> DesignContext:
     """Resolve a design problem (validation included) into a :class:`DesignContext`."""
     if not isinstance(plant, Plant):
@@ -248,55 +232,5 @@ def make_context(
     return DesignContext(
         plant=design, scenarios=plants, move=move, x_start=x_start, x_end=x_end, rigid=rigid,
         transcription=transcription or MultipleShooting(), solver=solver or SolverOptions(),
-        warm_start=warm_start, robust=robust, scenario_scales=scales,
+        robust=robust, scenario_scales=scales,
     )
-
-
-def solve(
-    plant: Plant,
-    move: Move,
-    front_end: Any = "bang-bang",
-    *,
-    robust: int = 0,
-    scenarios: Any = None,
-    transcription: MultipleShooting | None = None,
-    solver: SolverOptions | None = None,
-    warm_start: Any = None,
-    **front_end_options: Any,
-):
-    """Design the minimum-time command of ``move`` on ``plant``.
-
-    Parameters
-    ----------
-    plant : design plant (e.g. ``LinearWireBonder(inertia_factor=1.08)``)
-    move : :class:`Move`
-    front_end : a front-end name (``"bang-bang"``, ``"ramped-sinusoid"``, ``"s-curve"``) or instance
-    robust : extra copies of the flexible mode in series (SPEC 3.2; the thesis uses 1)
-    scenarios : list of scale dicts (``{"omega_scale": 1.05}``) of extra plants sharing the command;
-        with several plants every one must end within the vibration budget (``move.vibration_budget``,
-        default ``SCENARIO_BUDGET_FRACTION * move.vibration_limit``), not exactly at rest
-    transcription, solver : :class:`MultipleShooting` (default :func:`default_transcription`), :class:`SolverOptions`
-    warm_start : a :class:`~wb_ocp.solution.Solution` (or path to a solution file) to seed from
-    **front_end_options : passed to the front end when ``front_end`` is a name
-
-    Returns
-    -------
-    Solution
-    """
-    from ..front_ends import get_front_end
-
-    wall = time.perf_counter()
-    fe = get_front_end(front_end, **front_end_options)
-    if isinstance(warm_start, str) or hasattr(warm_start, "__fspath__"):
-        from ..io import load_solution
-
-        warm_start = load_solution(warm_start)
-    ctx = make_context(plant, move, robust=robust, scenarios=scenarios, transcription=transcription,
-                       solver=solver, warm_start=warm_start)
-    sol = fe.design(ctx)
-    sol.stats = ctx.stats(wall)
-    sol.scenario_specs = [p.spec() for p in ctx.scenarios]
-    sol.problem = {"robust": robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
-                   "transcription": vars(ctx.transcription).copy(),
-                   "solver": {"name": ctx.solver.name, "tol": ctx.solver.tol}}
-    return sol

@@ -1,0 +1,143 @@
+"""The orchestrator: the one path from a request to an immutable :class:`~wb_ocp.solution.Solution`.
+
+``solve`` (a plant and a move), ``solve_problem`` (a :class:`~wb_ocp.ocp.problem.Problem`, e.g. a
+TOML file: the one place a problem is unpacked) and ``resolve`` (a fast re-solve of a nearby move by
+the front end's own method) all come through here, and only here:
+
+1. the front end is looked up in the registry (:mod:`wb_ocp.front_ends`) and built from its options;
+2. a warm start (a :class:`Solution` or a solution file) is loaded and handed to the front end's
+   ``seed`` -- only when it was designed by the same front end, for a move in the same direction;
+3. :func:`~wb_ocp.ocp.context.make_context` validates the request and resolves plants, scenarios,
+   boundary states and constraints; built solvers come from the one cache (:mod:`wb_ocp.ocp.cache`);
+4. the front end designs; the :class:`Solution` is built once, with the timing and how it was asked for.
+
+The bond cycle (:func:`wb_ocp.cycle.solve_cycle`) and parameter sweeps (:func:`wb_ocp.sweep.sweep`)
+are entry points of this layer too: they call :func:`solve_problem` for every move.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from typing import Any
+
+from .errors import ProblemError
+from .front_ends import FrontEndResult, front_end_class, get_front_end
+from .io import load_solution
+from .ocp.context import DesignContext, make_context
+from .ocp.problem import Move, Problem, SolverOptions
+from .ocp.transcription import MultipleShooting
+from .plants.base import Plant
+from .solution import Solution
+
+__all__ = ["solve", "solve_problem", "resolve", "load_warm_start"]
+
+
+def load_warm_start(warm_start: Any) -> Solution | None:
+    """``None``, a :class:`Solution`, or a path to a solution file (loaded and validated)."""
+    if warm_start is None or isinstance(warm_start, Solution):
+        return warm_start
+    if isinstance(warm_start, (str, os.PathLike)):
+        return load_solution(warm_start)
+    raise ProblemError(f"warm_start: expected a Solution or a solution file path, got {type(warm_start).__name__}")
+
+
+def _solution(fe: Any, res: FrontEndResult, ctx: DesignContext, stats: dict[str, Any]) -> Solution:
+    return Solution(
+        status=res.status, command=res.command, move=ctx.move, plant_spec=ctx.plant.spec(), front_end=fe.name,
+        front_end_options=fe.options(), decision=res.decision, node_times_s=res.node_times_s,
+        node_states=res.node_states, scenario_specs=[p.spec() for p in ctx.scenarios], stats=stats,
+        checks=dict(res.checks),
+        problem={"robust": ctx.robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
+                 "transcription": dataclasses.asdict(ctx.transcription),
+                 "solver": {"name": ctx.solver.name, "tol": ctx.solver.tol}},
+    )
+
+
+def solve(
+    plant: Plant,
+    move: Move,
+    front_end: Any = "bang-bang",
+    *,
+    robust: int = 0,
+    scenarios: Any = None,
+    transcription: MultipleShooting | None = None,
+    solver: SolverOptions | None = None,
+    warm_start: Any = None,
+    **front_end_options: Any,
+) -> Solution:
+    """Design the minimum-time command of ``move`` on ``plant``.
+
+    Parameters
+    ----------
+    plant : design plant (e.g. ``LinearWireBonder(inertia_factor=1.08)``)
+    move : :class:`Move`
+    front_end : a front-end name (``"bang-bang"``, ``"ramped-sinusoid"``, ``"s-curve"``) or instance
+    robust : extra copies of the flexible mode in series (thesis eq. 6.26; the thesis uses 1)
+    scenarios : list of scale dicts (``{"omega_scale": 1.05}``) of extra plants sharing the command;
+        with several plants every one must end within the vibration budget (``move.vibration_budget``,
+        default ``SCENARIO_BUDGET_FRACTION * move.vibration_limit``), not exactly at rest
+    transcription, solver : :class:`MultipleShooting` (default
+        :func:`~wb_ocp.ocp.context.default_transcription`), :class:`SolverOptions`
+    warm_start : a :class:`Solution` (or path to a solution file) to seed from
+    **front_end_options : passed to the front end when ``front_end`` is a name
+
+    Returns
+    -------
+    Solution
+    """
+    wall = time.perf_counter()
+    fe = get_front_end(front_end, **front_end_options)
+    warm = load_warm_start(warm_start)
+    if transcription is not None and not isinstance(transcription, MultipleShooting):
+        raise ProblemError(f"transcription: expected a MultipleShooting, got {type(transcription).__name__}")
+    if solver is not None and not isinstance(solver, SolverOptions):
+        raise ProblemError(f"solver: expected a SolverOptions, got {type(solver).__name__}")
+    ctx = make_context(plant, move, robust=robust, scenarios=scenarios, transcription=transcription, solver=solver)
+    if warm is not None and warm.front_end == fe.name:
+        ctx.seed = fe.seed(ctx, warm)
+    res = fe.design(ctx)
+    return _solution(fe, res, ctx, ctx.stats(wall))
+
+
+def solve_problem(problem: Problem, *, warm_start: Any = None, **overrides: Any) -> Solution:
+    """Solve a :class:`Problem` (e.g. a loaded TOML file); keyword ``overrides`` replace its fields
+    (``front_end="s-curve"``, ``robust=2``, ``move=...``)."""
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"problem: expected a wb_ocp Problem, got {type(problem).__name__}")
+    try:
+        p = dataclasses.replace(problem, **overrides) if overrides else problem
+    except TypeError as exc:
+        raise ProblemError(f"problem: {exc}") from None
+    return solve(p.plant, p.move, p.front_end, robust=p.robust, scenarios=list(p.scenarios) or None,
+                 transcription=p.transcription, solver=p.solver, warm_start=warm_start, **p.front_end_options)
+
+
+def resolve(solution: Any, plant: Plant | None = None, move: Move | None = None) -> Solution:
+    """Re-solve ``solution`` for a nearby ``plant`` and/or ``move`` by its front end's fast method
+    (bang-bang: Newton steps on the switch times, :mod:`wb_ocp.front_ends.bang_bang.newton`).
+
+    ``plant`` is the new nominal plant (the solution's robust order is added; default: the solution's
+    design plant); ``move`` the new move (default: the solution's). ``solution`` may be a file path.
+    """
+    wall = time.perf_counter()
+    sol = load_warm_start(solution)
+    if sol is None:
+        raise ProblemError("resolve: expected a Solution or a solution file path, got None")
+    if plant is not None and not isinstance(plant, Plant):
+        raise ProblemError(f"plant: expected a wb_ocp Plant, got {type(plant).__name__}")
+    if move is not None and not isinstance(move, Move):
+        raise ProblemError(f"move: expected a wb_ocp Move, got {type(move).__name__}")
+    robust = int(sol.plant_spec.get("robust_order", 0))
+    design = sol.design_plant() if plant is None else plant.robustified(robust)
+    move = sol.move if move is None else move
+    fe = front_end_class(sol.front_end, "solution.front_end")(**sol.front_end_options)
+    res = fe.resolve(sol, design, move)
+    stats = {**res.stats, "solve_time_s": time.perf_counter() - wall}
+    return Solution(
+        status=res.status, command=res.command, move=move, plant_spec=design.spec(), front_end=fe.name,
+        front_end_options=fe.options(), decision=res.decision, node_times_s=res.node_times_s,
+        node_states=res.node_states, scenario_specs=[design.spec()], stats=stats, checks=dict(res.checks),
+        problem=dict(sol.problem),
+    )

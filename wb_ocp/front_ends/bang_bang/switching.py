@@ -1,0 +1,145 @@
+"""Arc structures and Pontryagin's switching function of bang-bang commands (LTI scenarios).
+
+``sigma(t) = sum_s B_s^T lambda_s(t)``, with the costates propagated from the NLP's continuity
+multipliers: the minimum-time input is ``u = Tm sign(sigma)`` and ``sigma`` vanishes at each switch.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from ...command import Command
+from ...ocp.transcription import NLPResult
+from ...plants.base import Plant
+
+#: Grid values within this fraction of the limit count as saturated.
+SATURATED = 1e-3
+
+
+def arcs_from_grid(u: np.ndarray, h: float, limit: float) -> tuple[list[int], np.ndarray]:
+    """Arcs ``(signs, durations)`` of a grid input.
+
+    Saturated intervals join the arc of their sign. An interval with an intermediate value
+    holds a switch (or a short arc the grid cannot resolve): it is split into a part of the
+    preceding sign and a part of the opposite sign with the same impulse, so a short arc
+    hidden in one interval survives into the refinement.
+    """
+    u = np.clip(np.asarray(u, float) / limit, -1.0, 1.0)
+    signs: list[int] = []
+    durs: list[float] = []
+    prev = 1 if u[0] >= 0 else -1
+    for v in u:
+        if abs(v) >= 1.0 - SATURATED:
+            signs.append(1 if v > 0 else -1)
+            durs.append(h)
+        else:
+            # fraction f of sign prev and (1 - f) of -prev with prev*f - prev*(1-f) = v
+            f = (1.0 + prev * v) / 2.0
+            signs += [prev, -prev]
+            durs += [f * h, (1.0 - f) * h]
+        prev = signs[-1]
+    return merge_arcs(signs, np.array(durs))
+
+
+def merge_arcs(signs: list[int], durations: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """Merge neighbouring arcs of equal sign."""
+    out_s: list[int] = []
+    out_d: list[float] = []
+    for s, d in zip(signs, durations):
+        if out_s and out_s[-1] == s:
+            out_d[-1] += float(d)
+        else:
+            out_s.append(int(s))
+            out_d.append(float(d))
+    return out_s, np.array(out_d)
+
+
+def insert_missing_arcs(plants: list[Plant], res: NLPResult, signs: list[int], durations: np.ndarray,
+                        samples_per_arc: int = 200) -> tuple[list[int], np.ndarray] | None:
+    """Arcs with an opposite-sign arc inserted where the switching function disagrees with u.
+
+    Returns ``None`` when ``sign(sigma) == sign(u)`` everywhere inside the arcs (an extremal).
+    """
+    knots = np.concatenate([[0.0], np.cumsum(durations)])
+    t_all, sig_all = switching_function_on_intervals(plants, res, samples_per_arc)
+    out_s: list[int] = []
+    out_d: list[float] = []
+    changed = False
+    for j, (a, b) in enumerate(zip(knots[:-1], knots[1:])):
+        inside = (t_all > a) & (t_all < b)
+        t, sig = t_all[inside], sig_all[inside]
+        scale = max(np.abs(sig).max(), 1e-300)
+        bad = (np.sign(sig) != signs[j]) & (np.abs(sig) > 1e-6 * scale)
+        # disagreement right at the arc ends is the switch itself; look inside
+        bad[:2] = bad[-2:] = False
+        if not bad.any():
+            out_s.append(signs[j])
+            out_d.append(b - a)
+            continue
+        idx = np.flatnonzero(bad)
+        t0, t1 = t[idx[0]], t[idx[-1]]
+        out_s += [signs[j], -signs[j], signs[j]]
+        out_d += [t0 - a, max(t1 - t0, (b - a) / samples_per_arc), b - t1]
+        changed = True
+    if not changed:
+        return None
+    return merge_arcs(out_s, np.array(out_d))
+
+
+def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
+                                    samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pontryagin switching function ``sigma(t) = sum_s B_s^T lambda_s(t)`` on every shooting interval.
+
+    On interval k, ``lambda_s(t) = exp(A^T (t_{k+1} - t)) mu_k`` with ``mu_k`` the multiplier of
+    the k-th continuity constraint (IPOPT convention ``L = f + mu^T g``, ``g = x_{k+1} - F(x_k)``),
+    for which the minimum-time input is ``u = Tm sign(sigma)``; summing over scenarios gives
+    the switching function of the shared command. Each interval is sampled at ``samples + 2``
+    evenly spaced times, both ends included, by powers of one matrix exponential (one ``expm``
+    per interval, not per sample). Returns ``(t, sigma)``, sorted by time; an interior knot
+    appears twice (the limits from either side).
+    """
+    tk = res.node_times
+    ts, sigs = [], []
+    for k in range(len(tk) - 1):
+        n = samples + 2
+        dt = (tk[k + 1] - tk[k]) / (n - 1)
+        sig = np.zeros(n)
+        for s, pl in enumerate(plants):
+            step = expm(pl.A.T * dt)
+            lam = res.lam_dyn[s][k].copy()
+            for j in range(n):  # j steps back from t_{k+1}
+                sig[n - 1 - j] += pl.B @ lam
+                lam = step @ lam
+        ts.append(tk[k] + dt * np.arange(n))
+        sigs.append(sig)
+    return np.concatenate(ts), np.concatenate(sigs)
+
+
+def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, m: int,
+                             samples_per_arc: int = 40) -> dict[str, Any]:
+    """Check the arcs against the switching function.
+
+    Returns the largest ``|sigma|`` at the switches relative to ``max |sigma|``
+    (``sigma_at_switches``; 0 for an exact switch) and the fraction of arc-interior samples
+    where ``sign(sigma) == sign(u)`` (``sign_agreement``; 1 for an extremal).
+    """
+    knots = cmd.knots_s
+    t, sig = switching_function_on_intervals(plants, res, max(samples_per_arc // m, 4))
+    scale = max(np.abs(sig).max(), 1e-300)
+    sw = knots[1:-1]
+    # sigma at a switch: both one-sided limits (the samples that coincide with the knot)
+    at_sw = np.array([np.abs(sig[np.abs(t - ts) <= 1e-12 * max(cmd.duration_s, 1e-300)]).max() for ts in sw]) / scale \
+        if sw.size else np.zeros(0)
+    # exclude samples next to the switches, where sigma is ~0 by construction
+    margin = 0.02 * cmd.duration_s
+    near = np.min(np.abs(t[:, None] - knots[None, :]), axis=1) < margin
+    u = cmd.torque(t)
+    agree = np.sign(sig[~near]) == np.sign(u[~near])
+    return {
+        "sigma_at_switches": float(at_sw.max()) if at_sw.size else 0.0,
+        "sign_agreement": float(agree.mean()) if agree.size else 1.0,
+        "switches": int(sw.size),
+    }

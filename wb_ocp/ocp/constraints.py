@@ -1,0 +1,124 @@
+"""Path and terminal constraints of the minimum-time OCP, as objects the transcription takes.
+
+Each constraint touches the NLP in one or both of two ways: **bounds** on the shooting-node states
+(numeric, set at every solve from the move's data: cheap, and they keep one built solver for every
+move) and **expressions** (symbolic rows ``lb <= g <= ub``, built once with the transcription).
+:func:`end_constraints` chooses the list a design needs:
+
+* :class:`FixedStart` -- the first node is the start state (always);
+* :class:`FixedEnd` -- the last node is the end state: at rest (robust copies included; the hold
+  torque on the nonlinear plant) or in steady motion for a terminal-velocity move;
+* :class:`EndWithinBudget` -- instead of :class:`FixedEnd`: the residual vibration left at the end
+  is at most the budget (``move.vibration_budget``; several scenarios sharing one command);
+* :class:`PositionRange` -- interior nodes inside the plant's operating range (the crank's).
+
+The input limit ``|u| <= Tm (1 - torque_reserve)`` is the front end's (its decisions are the inputs,
+bounded by the ``limit`` parameter, which is ``move.design_torque_limit``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..plants.base import Plant
+
+
+class Constraint:
+    """Base class: no bounds, no expressions. ``key`` enters the solver's structure key."""
+
+    key: str = ""
+
+    def node_bounds(self, lo: np.ndarray, hi: np.ndarray, plant: Plant, x_start: np.ndarray,
+                    x_end: np.ndarray) -> None:
+        """Tighten the node-state bounds ``lo``, ``hi`` ``(n_nodes + 1, nx)`` of one scenario in place."""
+
+    def expressions(self, plant: Plant, s: int, X: Any, x_end: Any, budget: Any) -> tuple[Any, list, list] | None:
+        """Rows ``(g, lb, ub)`` for scenario ``s`` with node states ``X`` (nx, n_nodes + 1), the end-state
+        parameter ``x_end`` and the ``budget`` parameter (SX or MX), or ``None``."""
+        return None
+
+
+class FixedStart(Constraint):
+    key = "start"
+
+    def node_bounds(self, lo, hi, plant, x_start, x_end):
+        lo[0] = hi[0] = x_start
+
+
+class FixedEnd(Constraint):
+    key = "end"
+
+    def node_bounds(self, lo, hi, plant, x_start, x_end):
+        lo[-1] = hi[-1] = x_end
+
+
+class PositionRange(Constraint):
+    key = "range"
+
+    def node_bounds(self, lo, hi, plant, x_start, x_end):
+        rng = plant.position_range()
+        if rng is not None:
+            pi = plant.position_index
+            lo[1:-1, pi] = np.maximum(lo[1:-1, pi], rng[0])
+            hi[1:-1, pi] = np.minimum(hi[1:-1, pi], rng[1])
+
+
+@dataclass
+class EndWithinBudget(Constraint):
+    """Residual vibration at most the budget; ``targets`` are the numeric end states per scenario
+    (the non-LTI plants are linearised there, so they are part of the structure)."""
+
+    targets: list[np.ndarray]
+    key: str = "budget"
+
+    def expressions(self, plant, s, X, x_end, budget):
+        return budget_constraints(plant, X[:, -1], x_end, budget, self.targets[s])
+
+
+def end_constraints(budget_targets: list[np.ndarray] | None) -> list[Constraint]:
+    """The constraint list of a design: rest/steady end, or the budget when ``budget_targets`` are given."""
+    end: Constraint = EndWithinBudget(budget_targets) if budget_targets is not None else FixedEnd()
+    return [FixedStart(), end, PositionRange()]
+
+
+def budget_constraints(
+    plant: Plant, x_end: ca.SX, x_target: ca.SX, budget: ca.SX, target_value: np.ndarray
+) -> tuple[ca.SX, list[float], list[float]]:
+    """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
+
+    Linearise the plant at the target (``target_value``, numeric) and decompose the end-state
+    error ``d = x_end - x_target`` on its eigenvectors: non-oscillatory modes (the rigid body)
+    must vanish; each lightly damped mode's tip-acceleration amplitude ``2 |c v_k w_k d|``
+    (the initial amplitude of the free response, which then decays) is bounded, summed over
+    modes (conservative for several). Fictitious robust copies are left free: a budget
+    replaces exact rest.
+    """
+    A, c, n = plant.linearization(target_value)
+    lam, V = np.linalg.eig(A[:n, :n])
+    W = np.linalg.inv(V)
+    d = (x_end - x_target)[:n]
+    cr = c[:n]
+    g = []
+    lb: list[float] = []
+    ub: list[float] = []
+    amp = 0
+    for k, lk in enumerate(lam):
+        row = W[k]
+        if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
+            r = np.real(row) / max(np.abs(row).max(), 1e-300)
+            g.append(ca.mtimes(ca.DM(r).T, d))
+            lb.append(0.0)
+            ub.append(0.0)
+        elif lk.imag > 0:
+            coeff = 2.0 * (cr @ V[:, k]) * row
+            re = ca.mtimes(ca.DM(np.real(coeff)).T, d)
+            im = ca.mtimes(ca.DM(np.imag(coeff)).T, d)
+            amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
+    g.append(amp - budget)
+    lb.append(-np.inf)
+    ub.append(0.0)
+    return ca.vertcat(*g), lb, ub
