@@ -537,27 +537,34 @@ def load_solution(path: str | os.PathLike) -> Solution:
 # drive export
 
 
-def export_csv(sol: Solution, path: str | os.PathLike, rate_hz: float, reference: bool = False) -> Path:
-    """Torque table at the servo rate: header ``t_s,torque_Nm`` then zero-order-hold samples
-    from t = 0 to the end of the move (the last row is the end of the move, where the drive
-    switches to the hold torque -- the gravity torque on the nonlinear plant, 0 on the linear).
+def export_csv(sol: Solution, path: str | os.PathLike, rate_hz: float | None = None, reference: bool = False,
+               *, resample: bool = False, table: Any = None) -> Path:
+    """Write a drive's torque table as CSV (atomic) and return the path.
 
-    ``reference=True`` adds ``theta_ref`` and ``theta_dot_ref`` columns: the design plant's
-    response to the command (position units of the plant).
+    Header ``t_s,torque_Nm`` (``t_s,force_N`` for a force-driven plant), then one row per
+    sample: row ``k`` is ``t_k = k / rate`` and the input the drive holds on ``[t_k, t_k + 1/rate)``.
+    There is no row for the end of the move: after the last row (from ``rows / rate`` on) the drive
+    holds ``sol.command.hold_after`` (the gravity torque on the nonlinear plant, 0 on the linear).
+
+    The rows are ``table`` if given, else :func:`wb_ocp.analysis.drive.drive_table` of ``sol``
+    at ``rate_hz`` (default the design rate): exactly the designed samples at the design rate,
+    else the impulse-preserving resample (``resample=True`` is needed for a sampled design at
+    another rate). ``reference=True`` adds ``position_ref_<unit>`` and ``velocity_ref_<unit>_s``:
+    the nominal design plant's response to the designed command at ``t_k``.
     """
-    rate = positive("rate", rate_hz)
-    t, u = sol.command.sampled(rate)
-    cols = ["t_s", "torque_Nm" if sol.command.label != "force" else "force_N"]
-    rows = [t, u]
-    if reference:
-        from .analysis import simulate
-        from .plants import from_spec
+    from .analysis.drive import drive_table, nominal_design_plant, reference_at
 
-        plant = from_spec({**sol.plant_spec, "robust_order": 0})
-        traj = simulate(sol, plant, after_s=0.0)
+    if table is None:
+        table = drive_table(sol, rate_hz, resample=resample)
+    plant = nominal_design_plant(sol)
+    t = table.times_s
+    cols = ["t_s", "force_N" if plant.input_unit == "N" else "torque_Nm"]
+    rows = [t, table.values]
+    if reference:
+        x = reference_at(sol, t, plant)
         pi = plant.position_index
         unit = plant.position_unit
-        rows += [np.interp(t, traj.t, traj.x[:, pi]), np.interp(t, traj.t, traj.x[:, pi + 1])]
+        rows += [x[:, pi], x[:, pi + 1]]
         cols += [f"position_ref_{unit}", f"velocity_ref_{unit}_s"]
-    lines = [",".join(cols)] + [",".join(f"{v:.12g}" for v in r) for r in zip(*rows)]
+    lines = [",".join(cols)] + [",".join(repr(float(v)) for v in r) for r in zip(*rows)]
     return write_atomic(path, "\n".join(lines) + "\n")
