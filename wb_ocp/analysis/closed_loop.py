@@ -65,6 +65,8 @@ GAIN_SETS = ("bandwidth", "thesis", "thesis-7.4")
 DEFAULT_BANDWIDTH_HZ = 100.0
 #: Thesis PD gains (Table 4.3; Table 7.4 swaps them), read as KP in N*m/rad, KD in N*m*ms/rad.
 THESIS_GAINS = {"thesis": (36.0, 59.5e-3), "thesis-7.4": (59.5, 36.0e-3)}
+#: A demand ``|u_ff + u_fb|`` beyond ``torque_limit (1 + SATURATION_RTOL)`` counts as saturated.
+SATURATION_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -228,7 +230,8 @@ class ClosedLoopReport:
 
     @property
     def within_limit(self) -> bool:
-        return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2
+        """Residual within the limit and the actuator never saturated during the move."""
+        return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2 and self.saturated_fraction == 0.0
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -295,7 +298,9 @@ def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear",
         peak_pd_torque_Nm=float(np.max(np.abs(u_fb[during]))),
         rms_pd_torque_Nm=float(np.sqrt(np.mean(u_fb[during] ** 2))),
         peak_torque_Nm=float(np.max(np.abs(u_act[during]))),
-        saturated_fraction=float(np.mean(np.abs(u_act[during]) >= cl.torque_limit * (1 - 1e-9))),
+        # saturated = the actuator cannot deliver the demand (not: the command sits at the limit)
+        saturated_fraction=float(np.mean(np.abs(u_ff[during] + u_fb[during])
+                                         > cl.torque_limit * (1 + SATURATION_RTOL))),
         kp_Nm_rad=cl.gains.kp, kd_Nm_s_rad=cl.gains.kd, gains=cl.gains.source, vibration_limit_m_s2=limit,
     )
     return report, traj, {"u_ff": u_ff, "u_fb": u_fb, "u_act": u_act, "error": err}

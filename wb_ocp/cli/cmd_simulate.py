@@ -18,10 +18,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     for k in ("omega", "zeta", "inertia", "damping"):
         p.add_argument(f"--{k}-scale", type=float, default=1.0, metavar="S", help=f"scale the plant's {k}")
     p.add_argument("--closed-loop", action="store_true", help="2-DOF closed loop: feedforward + PD on motor angle")
-    p.add_argument("--feedforward", default="nonlinear", help="closed loop: linear | nonlinear (default) | none")
+    p.add_argument("--feedforward", default=None, help="closed loop: linear | nonlinear (default) | none; with "
+                   "--servo-rate: command (default, the drive table's samples) | none")
     p.add_argument("--gains", default="bandwidth", help="closed-loop PD gains: bandwidth (default) | thesis | "
                    "thesis-7.4 (the thesis's unitless gains, read as N*m/rad and N*m*ms/rad)")
     p.add_argument("--bandwidth", type=float, default=100.0, metavar="HZ", help="PD design bandwidth (default 100 Hz)")
+    from .cmd_servo import add_servo_arguments
+
+    add_servo_arguments(p)
     add_output(p)
     p.set_defaults(func=run)
 
@@ -48,6 +52,10 @@ def evaluation_plant(sol, args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     sol = load_solution(args.solution)
     plant = evaluation_plant(sol, args)
+    if not args.closed_loop:
+        from .cmd_servo import reject_servo_without_closed_loop
+
+        reject_servo_without_closed_loop(args)
     if args.closed_loop:
         return _run_closed_loop(sol, plant, args)
     report = solution_report(sol, plant)
@@ -67,7 +75,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
     from ..analysis.closed_loop import FEEDFORWARDS, GAIN_SETS, simulate_closed_loop
+    from .cmd_servo import check_servo_arguments, run_servo, warn_closed_loop
 
+    if check_servo_arguments(args):
+        return run_servo(sol, plant, args)
+    args.feedforward = args.feedforward or "nonlinear"
     if args.feedforward not in FEEDFORWARDS:
         raise ProblemError(f"--feedforward: unknown {args.feedforward!r}; valid: {', '.join(FEEDFORWARDS)}")
     if args.gains not in GAIN_SETS:
@@ -75,6 +87,7 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
     report, _, _ = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
     cl = report.to_dict()
     out = {**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"], "closed_loop": True}
+    warn_closed_loop(cl)
     if args.json:
         print_json(out)
     elif not args.quiet:
@@ -87,5 +100,6 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
                                f"end {report.end_tracking_error_rad:.3g} rad"),
             ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
             ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move"),
+            ("within limit", "yes" if report.within_limit else "NO"),
         ])
     return 0

@@ -1,0 +1,102 @@
+"""``wb-ocp simulate SOL --closed-loop --servo-rate HZ``: the discrete servo loop (options of
+``simulate``; the numerics are :mod:`wb_ocp.analysis.servo`). No numerics here."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any
+
+from ..errors import ProblemError
+from .common import fmt_ms, print_json, print_table
+
+SERVO_OPTIONS = ("servo_rate", "ki", "encoder_bits", "delay_samples")
+
+
+def add_servo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--servo-rate", type=float, metavar="HZ",
+                   help="closed loop in discrete time at this rate: PD (PID with --ki) on the sampled motor angle, "
+                        "the drive table as feedforward, saturation at the full torque_limit")
+    p.add_argument("--ki", type=float, metavar="KI", help="servo loop: integral gain, N*m/(rad*s) (default 0: PD)")
+    p.add_argument("--encoder-bits", type=int, metavar="N", help="servo loop: encoder with 2^N counts per revolution")
+    p.add_argument("--delay-samples", type=int, metavar="D", help="servo loop: 0 (default) or 1 sample of "
+                   "computation delay on the feedback")
+
+
+def reject_servo_without_closed_loop(args: argparse.Namespace) -> None:
+    for k in SERVO_OPTIONS:
+        if getattr(args, k, None) is not None:
+            raise ProblemError(f"--{k.replace('_', '-')}: needs --closed-loop")
+
+
+def check_servo_arguments(args: argparse.Namespace) -> bool:
+    """True if the discrete servo loop was asked for; servo-only options without ``--servo-rate``
+    are refused."""
+    if args.servo_rate is None:
+        for k in SERVO_OPTIONS[1:]:
+            if getattr(args, k) is not None:
+                raise ProblemError(f"--{k.replace('_', '-')}: needs --servo-rate")
+        return False
+    if not (args.servo_rate > 0 and math.isfinite(args.servo_rate)):
+        raise ProblemError(f"--servo-rate: must be a positive number of Hz, got {args.servo_rate}")
+    if args.ki is not None and not (args.ki >= 0 and math.isfinite(args.ki)):
+        raise ProblemError(f"--ki: must be a finite number >= 0, got {args.ki}")
+    if args.encoder_bits is not None and not 1 <= args.encoder_bits <= 48:
+        raise ProblemError(f"--encoder-bits: must be an integer in [1, 48], got {args.encoder_bits}")
+    if args.delay_samples is not None and args.delay_samples not in (0, 1):
+        raise ProblemError(f"--delay-samples: must be 0 or 1, got {args.delay_samples}")
+    if args.feedforward not in (None, "command", "none"):
+        raise ProblemError(f"--feedforward: {args.feedforward!r} is not a servo-loop feedforward; valid with "
+                           "--servo-rate: command (the drive table's samples), none")
+    return True
+
+
+def warn_closed_loop(report: dict[str, Any]) -> None:
+    """One warning line on stderr if a closed-loop run rings above the limit or saturates."""
+    if report["within_limit"]:
+        return
+    why = []
+    if report["residual_vibration_m_s2"] > report["vibration_limit_m_s2"]:
+        why.append(f"residual {report['residual_vibration_m_s2']:.4g} m/s^2 > limit {report['vibration_limit_m_s2']:g}")
+    if report["saturated_fraction"] > 0 or report.get("saturated_samples", 0) > 0:
+        why.append(f"the actuator saturates ({100 * report['saturated_fraction']:.3g} % of the move)")
+    print(f"wb-ocp: warning: closed loop outside the limits: {'; '.join(why)}", file=sys.stderr)
+
+
+def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
+    from ..analysis.servo import simulate_servo
+
+    try:
+        report, _, _ = simulate_servo(sol, plant, args.servo_rate, gains=args.gains, bandwidth_hz=args.bandwidth,
+                                      ki=args.ki or 0.0, encoder_bits=args.encoder_bits,
+                                      delay_samples=args.delay_samples or 0, feedforward=args.feedforward or "command")
+    except ProblemError as exc:
+        msg = str(exc)
+        if msg.startswith("servo_rate:"):
+            raise ProblemError("--servo-rate:" + msg[len("servo_rate:"):]) from None
+        raise
+    cl = report.to_dict()
+    out = {**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"],
+           "closed_loop": True}
+    warn_closed_loop(cl)
+    if args.json:
+        print_json(out)
+    elif not args.quiet:
+        enc = f"{report.encoder_bits}-bit encoder" if report.encoder_bits else "exact angle"
+        print_table([
+            ("plant", f"{plant.name}, servo loop at {report.servo_rate_hz:g} Hz, {report.feedforward} feedforward"),
+            ("controller", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad, "
+                           f"KI {report.ki_Nm_rad_s:.4g} N*m/(rad*s) ({report.gains}); {enc}, "
+                           f"{report.delay_samples} sample(s) delay"),
+            ("torque", f"limit {report.torque_limit_Nm:.5g} N*m, design {report.design_torque_limit_Nm:.5g} N*m, "
+                       f"peak {report.peak_torque_Nm:.5g} N*m"),
+            ("residual vibration", f"{report.residual_vibration_m_s2:.4g} m/s^2 ({report.percentage_residual:.3g} %)"),
+            ("settling time", fmt_ms(report.settling_time_s)),
+            ("tracking error", f"max {report.max_tracking_error_rad:.3g} rad, "
+                               f"end {report.end_tracking_error_rad:.3g} rad"),
+            ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
+            ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move ({report.saturated_samples} samples)"),
+            ("within limit", "yes" if report.within_limit else "NO"),
+        ])
+    return 0
