@@ -55,3 +55,19 @@ def play_zoh(plant, rows: np.ndarray, rate_hz: float, x0: np.ndarray, hold_after
         x = Ph @ x + Gh * hold_after
         peak = max(peak, abs(c @ x + d * hold_after))
     return x_end, peak
+
+
+def zoh_tip_peak(plant, rows: np.ndarray, rate_hz: float, x0: np.ndarray, from_index: int, sub: int = 40) -> float:
+    """Largest |tip acceleration| on ``[from_index / rate, len(rows) / rate]`` when ``rows`` are
+    played (each held 1/rate) on an LTI plant, exactly, with ``sub`` points per sample."""
+    A, B = np.asarray(plant.A, float), np.asarray(plant.B, float)
+    c, d = np.asarray(plant.tip_row, float), float(plant.tip_feedthrough)
+    Phi, Gam = zoh_step(A, B, 1.0 / rate_hz / sub)
+    x = np.asarray(x0, float).copy()
+    peak = 0.0
+    for k, u in enumerate(rows):
+        for _ in range(sub):
+            if k >= from_index:
+                peak = max(peak, abs(c @ x + d * u))
+            x = Phi @ x + Gam * u
+    return max(peak, abs(c @ x + d * rows[-1]))

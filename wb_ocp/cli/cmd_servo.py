@@ -60,7 +60,9 @@ def warn_closed_loop(report: dict[str, Any]) -> None:
     if report["residual_vibration_m_s2"] > report["vibration_limit_m_s2"]:
         why.append(f"residual {report['residual_vibration_m_s2']:.4g} m/s^2 > limit {report['vibration_limit_m_s2']:g}")
     if report["saturated_fraction"] > 0 or report.get("saturated_samples", 0) > 0:
-        why.append(f"the actuator saturates ({100 * report['saturated_fraction']:.3g} % of the move)")
+        n = report.get("saturated_samples")
+        why.append(f"the actuator saturates ({100 * report['saturated_fraction']:.3g} % of the move"
+                   + (f", {n} servo samples in all)" if n is not None else ")"))
     print(f"wb-ocp: warning: closed loop outside the limits: {'; '.join(why)}", file=sys.stderr)
 
 
