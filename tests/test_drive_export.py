@@ -202,3 +202,46 @@ def test_force_plant_header(tmp_path):
                           plant_spec=prob.plant.spec())
     head, rows = _rows(export_csv(sol, tmp_path / "f.csv", 5000.0))
     assert head == ["t_s", "force_N"] and rows.shape == (10, 2)
+
+
+def test_nonlinear_design_holds_gravity_after_the_table(tmp_path, capsys):
+    # the nonlinear plant holds the gravity torque after the move: the table's last row averages
+    # the command's tail with it, and the verdict is played on the nonlinear plant itself
+    import dataclasses
+
+    from scipy.integrate import solve_ivp
+
+    from tests.conftest import PROBLEMS
+
+    prob = load_problem(PROBLEMS / "nonlinear" / "ascent_clamp.toml")
+    sol = prob.solve(robust=0)
+    path = save_solution(sol, tmp_path / "nl.json")
+    rate = 20000.0
+    capsys.readouterr()
+    assert main(["export", str(path), "--csv", str(tmp_path / "nl.csv"), "--rate", str(rate), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    hold = prob.plant.hold_input(prob.move.end)
+    assert hold != 0 and info["hold_after"] == pytest.approx(hold, rel=1e-12)
+    n = math.ceil(sol.move_time_s * rate)
+    rows = _rows(tmp_path / "nl.csv")[1][:, 1]
+    assert rows.size == n == info["rows"]
+    c = sol.command
+    integral = float(np.sum(c.values * np.diff(c.knots_s)))  # zoh bang-bang
+    assert np.sum(rows) / rate == pytest.approx(integral + hold * (n / rate - sol.move_time_s), rel=1e-12)
+    # independent playback of the rows (scipy Radau, not DOP853) gives the same end state
+    plant = from_spec({**sol.plant_spec, "robust_order": 0})
+    x = plant.rest_state(prob.move.start)
+    for k, u in enumerate(rows):
+        r = solve_ivp(lambda t, y, u=u: np.asarray(plant.ode(y, u)).ravel(), (k / rate, (k + 1) / rate), x,
+                      method="Radau", rtol=1e-11, atol=1e-13)
+        x = r.y[:, -1]
+    pi = plant.position_index
+    assert info["end_position_error"] == pytest.approx(x[pi] - prob.move.end, abs=1e-8)
+    assert info["end_velocity"] == pytest.approx(x[pi + 1], abs=1e-6)
+    # the same table as a design at 20 kHz exports bit for bit, and its verdict is the same
+    table = drive_table(sol, rate)
+    as_designed = dataclasses.replace(sol, command=table.command(), move=sol.move.replace(drive_rate_hz=rate))
+    again = play_table(drive_table(as_designed), as_designed)
+    assert again.resampled is False
+    assert np.array_equal(drive_table(as_designed).values, table.values)
+    assert again.end_position_error == pytest.approx(info["end_position_error"], abs=1e-12)

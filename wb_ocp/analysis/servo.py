@@ -60,7 +60,8 @@ class ServoReport:
     """Discrete servo-loop evaluation (SI units; angles rad, torques N*m).
 
     ``saturated_fraction`` is over the move's samples, ``saturated_samples`` over the whole run
-    (move and window after it); ``rows``/``table_move_time_s`` are the drive table's;
+    (move and window after it); ``rows``/``table_move_time_s`` are the drive table's
+    (``feedforward_resampled``: not the designed samples but their impulse-preserving resample);
     ``peak_pd_torque_Nm``/``rms_pd_torque_Nm`` are of the feedback torque ``u_fb`` (PD plus
     integral) over the move. ``within_limit``: residual <= limit and no sample saturated.
     """
@@ -89,6 +90,7 @@ class ServoReport:
     delay_samples: int
     rows: int
     table_move_time_s: float
+    feedforward_resampled: bool
     vibration_limit_m_s2: float
 
     @property
@@ -264,7 +266,7 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
         saturated_samples=int(np.count_nonzero(sat)), torque_limit_Nm=Tm,
         design_torque_limit_Nm=float(move.design_torque_limit), kp_Nm_rad=kp, kd_Nm_s_rad=kd,
         ki_Nm_rad_s=float(ki), gains=gains_.source, encoder_bits=encoder_bits, delay_samples=int(delay_samples),
-        rows=N, table_move_time_s=table.move_time_s, vibration_limit_m_s2=limit,
+        rows=N, table_move_time_s=table.move_time_s, feedforward_resampled=table.resampled, vibration_limit_m_s2=limit,
     )
     signals = {"t": t_k[:K], "theta_ref": th_ref[:K], "theta_meas": th_meas, "u_ff": ff, "u_fb": u_fb,
                "u_act": u_act, "saturated": sat}

@@ -87,7 +87,8 @@ def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
     elif not args.quiet:
         enc = f"{report.encoder_bits}-bit encoder" if report.encoder_bits else "exact angle"
         print_table([
-            ("plant", f"{plant.name}, servo loop at {report.servo_rate_hz:g} Hz, {report.feedforward} feedforward"),
+            ("plant", f"{plant.name}, servo loop at {report.servo_rate_hz:g} Hz, {report.feedforward} feedforward"
+                      + (" (resampled table)" if report.feedforward_resampled else "")),
             ("controller", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad, "
                            f"KI {report.ki_Nm_rad_s:.4g} N*m/(rad*s) ({report.gains}); {enc}, "
                            f"{report.delay_samples} sample(s) delay"),
