@@ -96,10 +96,10 @@ def same_rate(a: float, b: float) -> bool:
 
 
 def row_count(duration_s: float, rate_hz: float, key: str = "rate") -> int:
-    """``ceil(T r)`` (a product within 1e-9 of an integer counts as that integer), bounded to
+    """``ceil(T r)`` (a product within 1e-12 (relative) of an integer counts as that integer), bounded to
     ``[MIN_ROWS, MAX_ROWS]`` with a :class:`ProblemError` naming ``key``."""
     x = duration_s * rate_hz
-    n = int(round(x)) if abs(x - round(x)) <= 1e-9 * max(1.0, x) else int(math.ceil(x))
+    n = int(round(x)) if abs(x - round(x)) <= 1e-12 * max(1.0, x) else int(math.ceil(x))
     if n < MIN_ROWS:
         raise ProblemError(f"{key}: {rate_hz:g} Hz gives {n} sample(s) for a {duration_s * 1e3:.4g} ms move; "
                            f"need at least {MIN_ROWS} (a rate >= {MIN_ROWS / duration_s:.4g} Hz)")
