@@ -267,11 +267,21 @@ def reference_at(sol: Any, times_s: np.ndarray, plant: Plant | None = None) -> n
 
     plant = plant if plant is not None else nominal_design_plant(sol)
     times = np.asarray(times_s, float)
+    if times.ndim != 1 or times.size == 0 or times[0] < 0 or np.any(np.diff(times) <= 0):
+        raise ProblemError("times_s: expected increasing times >= 0")
     cmd = sol.command
     end = max(float(times[-1]), cmd.duration_s)
     T = cmd.duration_s
     if cmd.hold == "zoh":
-        knots = np.unique(np.concatenate([cmd.knots_s, times, [end]]))
+        # a command knot within rounding of a sample time is that sample time (no sliver pieces)
+        tol = 1e-12 * max(end, 1e-300)
+        j = np.clip(np.searchsorted(times, cmd.knots_s), 1, times.size - 1) if times.size > 1 else None
+        if j is not None:
+            near = np.minimum(np.abs(cmd.knots_s - times[j - 1]), np.abs(cmd.knots_s - times[j])) <= tol
+        else:
+            near = np.abs(cmd.knots_s - times[0]) <= tol
+        keep = cmd.knots_s[~near]
+        knots = np.unique(np.concatenate([[0.0], keep, times] + ([[end]] if end - times[-1] > tol else [])))
         values = cmd.torque(0.5 * (knots[:-1] + knots[1:])) if knots.size > 1 else np.array([])
         hold = "zoh"
     else:

@@ -188,7 +188,7 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
     gains_ = closed_loop_plant(sol, plant, "none", gains, bandwidth_hz, reference=ref_plant).gains
     kp, kd = gains_.kp, gains_.kd
 
-    t_k = np.arange(K + 1) * Ts
+    t_k = np.arange(K + 1) / rate
     xr = reference_at(sol, t_k, ref_plant)
     th_ref = xr[:, ref_plant.position_index]
     ff = np.full(K, table.hold_after)
