@@ -173,6 +173,7 @@ def test_cli_servo(reserved, no_reserve, tmp_path, capsys):
     (["--servo-rate", "20000", "--encoder-bits", "0"], "--encoder-bits"),
     (["--servo-rate", "20000", "--ki", "-1"], "--ki"),
     (["--servo-rate", "20000", "--feedforward", "nonlinear"], "--feedforward"),
+    (["--servo-rate", "20000", "--gains", "fast"], "--gains"),
 ])
 def test_cli_servo_bad_input(reserved, tmp_path, capsys, extra, key):
     path = save_solution(reserved, tmp_path / "s.json")

@@ -67,8 +67,11 @@ def warn_closed_loop(report: dict[str, Any]) -> None:
 
 
 def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
+    from ..analysis.closed_loop import GAIN_SETS
     from ..analysis.servo import simulate_servo
 
+    if args.gains not in GAIN_SETS:
+        raise ProblemError(f"--gains: unknown {args.gains!r}; valid: {', '.join(GAIN_SETS)}")
     try:
         report, _, _ = simulate_servo(sol, plant, args.servo_rate, gains=args.gains, bandwidth_hz=args.bandwidth,
                                       ki=args.ki or 0.0, encoder_bits=args.encoder_bits,
