@@ -20,7 +20,7 @@ import numpy as np
 from . import __version__
 from .command import Command
 from .errors import ProblemError, SolutionFileError
-from .front_ends import FRONT_ENDS
+from .front_ends import FRONT_ENDS, front_end_class
 from .ocp.problem import SCENARIO_KEYS, Cycle, Move, Problem, SolverOptions
 from .ocp.transcription import MultipleShooting
 from .plants import Plant, from_spec, from_table
@@ -78,17 +78,22 @@ def _table(doc: dict, key: str, required: bool = False) -> dict:
     return v
 
 
-def parse_plant(t: dict, section: str = "plant") -> Plant:
-    """Build a plant from a ``[plant]`` table (through the plant registry)."""
-    return from_table(t, section)
-
-
 def _to_rad(unit: str, v: float) -> float:
     return math.radians(v) if unit == "deg" else v
 
 
-MOVE_KEYS = {"name", "start", "end", "unit", "start_state", "end_state", "torque_limit", "vibration_limit",
-             "vibration_budget", "terminal_velocity", "drive_rate_hz", "torque_reserve"}
+#: Limits of a ``[move]`` table (and of a cycle's template): positive numbers, plus ``torque_reserve``.
+LIMIT_KEYS = ("torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz")
+MOVE_KEYS = {"name", "start", "end", "unit", "start_state", "end_state", "terminal_velocity", "torque_reserve",
+             *LIMIT_KEYS}
+
+
+def _limits(t: dict) -> dict[str, Any]:
+    """The limits given in a ``[move]`` table, checked."""
+    kw: dict[str, Any] = {k: positive(f"move.{k}", t[k]) for k in LIMIT_KEYS if k in t}
+    if "torque_reserve" in t:
+        kw["torque_reserve"] = finite("move.torque_reserve", t["torque_reserve"])
+    return kw
 
 
 def parse_move(t: dict, plant: Plant) -> Move:
@@ -107,34 +112,24 @@ def parse_move(t: dict, plant: Plant) -> Move:
             if len(v) != plant.nx:
                 raise ProblemError(f"move.{k}: expected {plant.nx} values, got {len(v)}")
             states[k] = tuple(finite(f"move.{k}[{i}]", x) for i, x in enumerate(v))
-    pi = plant.position_index
-    if "start" in t:
-        start = _to_rad(unit, finite("move.start", t["start"]))
-    elif "start_state" in states:
-        start = states["start_state"][pi]
-    else:
-        raise ProblemError("move.start: required (or move.start_state)")
-    if "end" in t:
-        end = _to_rad(unit, finite("move.end", t["end"]))
-    elif "end_state" in states:
-        end = states["end_state"][pi]
-    else:
-        raise ProblemError("move.end: required (or move.end_state)")
-    tv = t.get("terminal_velocity")
-    kw: dict[str, Any] = {}
-    for k in ("torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz"):
+    ends = {}
+    for k in ("start", "end"):
         if k in t:
-            kw[k] = positive(f"move.{k}", t[k])
-    if "torque_reserve" in t:
-        kw["torque_reserve"] = finite("move.torque_reserve", t["torque_reserve"])
+            ends[k] = _to_rad(unit, finite(f"move.{k}", t[k]))
+        elif f"{k}_state" in states:
+            ends[k] = states[f"{k}_state"][plant.position_index]
+        else:
+            raise ProblemError(f"move.{k}: required (or move.{k}_state)")
+    tv = t.get("terminal_velocity")
+    kw = _limits(t)
     if tv is not None:
         kw["terminal_velocity"] = _to_rad(unit, finite("move.terminal_velocity", tv))
     name = t.get("name", "")
     if not isinstance(name, str):
         raise ProblemError(f"move.name: expected a string, got {type(name).__name__} {name!r}")
-    check_position_in(plant, start, "move.start", unit)
-    check_position_in(plant, end, "move.end", unit)
-    return Move(start=start, end=end, name=name, **kw, **states)
+    for k, v in ends.items():
+        check_position_in(plant, v, f"move.{k}", unit)
+    return Move(name=name, **ends, **kw, **states)
 
 
 def check_position_in(plant: Plant, position: float, key: str, unit: str) -> None:
@@ -187,8 +182,7 @@ def parse_scenarios(t: dict) -> tuple[dict[str, float], ...]:
 def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
     """``[cycle]``: waypoints (in ``unit``), names, ``dwell_total`` (ms); limits from ``[move]``."""
     no_unknown_keys("cycle", t, {"waypoints", "unit", "names", "dwell_total"})
-    no_unknown_keys("move", move_t, {"torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz",
-                                     "torque_reserve"})
+    no_unknown_keys("move", move_t, {*LIMIT_KEYS, "torque_reserve"})
     unit = choice("cycle.unit", t.get("unit", "deg"), UNITS)
     wp = t.get("waypoints")
     if not isinstance(wp, list):
@@ -200,12 +194,7 @@ def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
     if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
         raise ProblemError("cycle.names: expected a list of strings")
     dwell_ms = positive("cycle.dwell_total", t.get("dwell_total", 160.8)) if "dwell_total" in t else 160.8
-    limits = ("torque_limit", "vibration_limit", "vibration_budget", "drive_rate_hz")
-    kw: dict[str, Any] = {k: positive(f"move.{k}", move_t[k]) for k in limits if k in move_t}
-    if "torque_reserve" in move_t:
-        kw["torque_reserve"] = finite("move.torque_reserve", move_t["torque_reserve"])
-    template = Move(0.0, 1.0, **kw)
-    return Cycle.build(wp, names, dwell_ms * 1e-3, template)
+    return Cycle.build(wp, names, dwell_ms * 1e-3, Move(0.0, 1.0, **_limits(move_t)))
 
 
 FRONT_END_COMMON = {"kind", "robust"}
@@ -264,7 +253,7 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
     if not isinstance(doc, dict):
         raise ProblemError("problem: expected a TOML table")
     no_unknown_keys("", doc, TOP_KEYS)
-    plant = parse_plant(_table(doc, "plant"))
+    plant = from_table(_table(doc, "plant"))
     cycle_t = _table(doc, "cycle")
     cycle = None
     if cycle_t:
@@ -280,7 +269,7 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
     evaluation_plant = None
     if ev:
         no_unknown_keys("evaluation", ev, {"plant"})
-        evaluation_plant = parse_plant(_table(ev, "plant"), "evaluation.plant")
+        evaluation_plant = from_table(_table(ev, "plant"), "evaluation.plant")
     return Problem(plant=plant, move=move, front_end=kind, front_end_options=options, robust=robust,
                    scenarios=scenarios, transcription=transcription, solver=solver,
                    evaluation_plant=evaluation_plant, cycle=cycle, source=source)
@@ -357,6 +346,12 @@ def _expect(source: str, key: str, value: Any, kind: type | tuple[type, ...], wh
     return value
 
 
+def _no_unknown(source: str, where: str, table: dict, valid: tuple[str, ...]) -> None:
+    bad = sorted(set(table) - set(valid))
+    if bad:
+        raise SolutionFileError(f"{source}: {where}unknown key {bad[0]!r}; valid keys: {', '.join(valid)}")
+
+
 def _float_array(source: str, key: str, value: Any, ndim: int) -> np.ndarray:
     try:
         a = np.asarray(value, dtype=float)
@@ -390,33 +385,24 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
     for k in SOLUTION_REQUIRED:
         if k not in d:
             raise SolutionFileError(f"{source}: missing key {k!r}")
-    unknown = sorted(set(d) - set(SOLUTION_KEYS))
-    if unknown:
-        raise SolutionFileError(f"{source}: unknown key {unknown[0]!r}; valid keys: {', '.join(SOLUTION_KEYS)}")
+    _no_unknown(source, "", d, SOLUTION_KEYS)
     _expect(source, "status", d["status"], str, "a string")
-    for k in ("move", "plant", "front_end", "command"):
-        _expect(source, k, d[k], dict, "a table")
-    for k in ("decision", "trajectory", "stats", "checks", "problem", "summary"):
+    for k in ("move", "plant", "front_end", "command", "decision", "trajectory", "stats", "checks", "problem",
+              "summary"):
         if k in d:
             _expect(source, k, d[k], dict, "a table")
     if "scenarios" in d:
         _expect(source, "scenarios", d["scenarios"], list, "a list of plant specs")
     fe = d["front_end"]
-    no_keys = sorted(set(fe) - {"kind", "options"})
-    if no_keys:
-        raise SolutionFileError(f"{source}: front_end: unknown key {no_keys[0]!r}; valid keys: kind, options")
-    if not isinstance(fe.get("kind"), str) or fe["kind"] not in FRONT_ENDS:
-        raise SolutionFileError(f"{source}: front_end.kind: unknown front end {fe.get('kind')!r}; "
-                                f"valid: {', '.join(sorted(FRONT_ENDS))}")
+    _no_unknown(source, "front_end: ", fe, ("kind", "options"))
+    try:
+        fe_class = front_end_class(fe.get("kind"), "front_end.kind")
+    except ProblemError as exc:
+        raise SolutionFileError(f"{source}: {exc}") from None
     _expect(source, "front_end.options", fe.get("options", {}), dict, "a table")
-    move_fields = set(Move.__dataclass_fields__)
-    bad = sorted(set(d["move"]) - move_fields)
-    if bad:
-        raise SolutionFileError(f"{source}: move: unknown key {bad[0]!r}; valid keys: {', '.join(sorted(move_fields))}")
+    _no_unknown(source, "move: ", d["move"], tuple(sorted(Move.__dataclass_fields__)))
     traj = d.get("trajectory", {})
-    bad = sorted(set(traj) - {"node_times_s", "node_states"})
-    if bad:
-        raise SolutionFileError(f"{source}: trajectory: unknown key {bad[0]!r}; valid keys: node_states, node_times_s")
+    _no_unknown(source, "trajectory: ", traj, ("node_states", "node_times_s"))
     try:
         plant = from_spec(d["plant"])
         scenarios = [from_spec(sc) for sc in d.get("scenarios", [])]
@@ -442,15 +428,14 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
     if np.any(np.diff(node_times) < 0):
         raise SolutionFileError(f"{source}: trajectory.node_times_s: must not decrease")
     try:
-        decision = FRONT_ENDS[fe["kind"]].Decision.from_dict(d.get("decision", {}), cmd)
+        decision = fe_class.Decision.from_dict(d.get("decision", {}), cmd)
     except ProblemError as exc:
         raise SolutionFileError(f"{source}: {exc}") from None
     return Solution(
         status=d["status"], command=cmd, move=move, plant_spec=d["plant"], front_end=str(fe["kind"]),
-        front_end_options=dict(fe.get("options", {})), decision=decision,
-        node_times_s=node_times, node_states=node_states.reshape(-1, plant.nx) if node_states.size else
-        np.zeros((0, plant.nx)), scenario_specs=list(d.get("scenarios", [])), stats=dict(d.get("stats", {})),
-        checks=dict(d.get("checks", {})), problem=dict(d.get("problem", {})),
+        front_end_options=dict(fe.get("options", {})), decision=decision, node_times_s=node_times,
+        node_states=node_states.reshape(-1, plant.nx), scenario_specs=list(d.get("scenarios", [])),
+        stats=dict(d.get("stats", {})), checks=dict(d.get("checks", {})), problem=dict(d.get("problem", {})),
     )
 
 

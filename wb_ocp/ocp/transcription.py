@@ -142,8 +142,6 @@ class NLPData:
     x_scale: np.ndarray | None = None
     t_scale: float = 1.0
     budget: float = 0.0
-    lam_g0: np.ndarray | None = None
-    lam_x0: np.ndarray | None = None
 
 
 @dataclass
@@ -151,11 +149,7 @@ class NLPResult:
     p: np.ndarray
     x: list[np.ndarray]  # per scenario (n_nodes+1, nx)
     node_times: np.ndarray  # (n_nodes+1,)
-    node_segment: np.ndarray  # (n_nodes,) segment index of each interval
-    stats: dict[str, Any]
     lam_dyn: list[np.ndarray]  # per scenario (n_nodes, nx): multipliers of continuity, physical units
-    lam_g: np.ndarray
-    lam_x: np.ndarray
     success: bool
     return_status: str
     iterations: int
@@ -193,14 +187,9 @@ class ShootingTranscription:
         self.n_nodes = n_nodes
         n_sc = len(plants)
 
-        # NLP parameters: limit, x scale, p scale, per-scenario x_end (for budget constraints)
-        limit = ca.SX.sym("limit")
-        x_scale = ca.SX.sym("x_scale", nx)
-        p_scale = ca.SX.sym("p_scale", front_end.n_p)
-        x_end_par = ca.SX.sym("x_end", nx, n_sc)
-        budget = ca.SX.sym("budget")
-        t_scale = ca.SX.sym("t_scale")
-        par = ca.vertcat(limit, x_scale, p_scale, ca.vec(x_end_par), budget, t_scale)
+        # NLP parameters: limit, x scale, p scale, per-scenario x_end (for budget constraints), budget, t scale
+        par = ca.SX.sym("par", 1 + nx + front_end.n_p + nx * n_sc + 2)
+        limit, x_scale, p_scale, x_end_par, budget, t_scale = self._split_par(par)
 
         p_tilde = ca.SX.sym("p", front_end.n_p)
         p = p_scale * p_tilde
@@ -213,17 +202,27 @@ class ShootingTranscription:
         node_seg = np.repeat(np.arange(n_segments), m)
         self._node_segment = node_seg
         self.graph = "sx" if all(pl.is_lti for pl in plants) else transcription.graph
-        self._dyn_rows: list[np.ndarray] = []
+        # continuity rows of scenario s, interval k, state i: s * n_nodes * nx + k * nx + i
+        self._dyn_rows = [s * n_nodes * nx + np.arange(n_nodes * nx).reshape(n_nodes, nx) for s in range(n_sc)]
+        t_f = sum(sched.durations[gi] for gi in sched.segment_group)
+        extra = front_end.extra_constraints(p, limit) if front_end.extra_constraints is not None else None
         if self.graph == "sx" or self.graph == "inline":
-            w, f, g_all, lbg, ubg = self._build_inline(plants, sched, p_tilde, p, par, limit, x_scale, x_end_par,
-                                                       budget, t_scale, h_max)
-        else:
-            w, f, g_all, lbg, ubg = self._build_mapped(plants, sched, p_tilde, p, par, limit, h_max)
+            w, g, Xs = self._build_inline(plants, sched, p_tilde, x_scale, h_max)
+            nlp_par, extra_g = par, None if extra is None else extra[0]
+        else:  # the parameters, t_f and the extra rows are those of the MX graph
+            w, g, Xs, nlp_par, t_f, extra_g = self._build_mapped(plants, sched, p_tilde, par, t_f, extra, h_max)
+            x_end_par, budget, t_scale = self._split_par(nlp_par)[3:]
+        lbg = ubg = [0.0] * (n_sc * nx * n_nodes)
+        rows = [c.expressions(pl, s, Xs[s], x_end_par[:, s], budget) for c in self.constraints
+                for s, pl in enumerate(plants)]
+        for r in rows + [None if extra is None else (extra_g, extra[1], extra[2])]:
+            if r is not None:
+                g.append(r[0])
+                lbg, ubg = lbg + list(r[1]), ubg + list(r[2])
         self.n_w = w.numel()
-        nlp = {"x": w, "p": par if self.graph in ("sx", "inline") else self._par_mx, "f": f, "g": g_all}
+        nlp = {"x": w, "p": nlp_par, "f": t_f / t_scale, "g": ca.vertcat(*g)}
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
-        self.ng = self.lbg.size
         plugin, opts = SOLVERS[solver.name](solver.tol, solver.max_iter, solver.print_level, solver.options)
         if self.graph == "map-expand":
             opts["expand"] = True
@@ -252,109 +251,60 @@ class ShootingTranscription:
             ubs.append(sched.u_start[j] + du * ((i_in + 1) / m))
         return hs, uas, ubs
 
-    def _constraint_rows(self, plants, Xs, x_end_par, budget) -> tuple[list, list[float], list[float]]:
-        """The constraints' symbolic rows over every scenario."""
-        g: list = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        for c in self.constraints:
-            for s, pl in enumerate(plants):
-                rows = c.expressions(pl, s, Xs[s], x_end_par[:, s], budget)
-                if rows is not None:
-                    g.append(rows[0])
-                    lbg += list(rows[1])
-                    ubg += list(rows[2])
-        return g, lbg, ubg
+    def _split_par(self, par: Any) -> tuple[Any, ...]:
+        """``(limit, x_scale, p_scale, x_end (nx, n_sc), budget, t_scale)`` of the parameter vector (SX or MX)."""
+        nx, n_p, n_sc = self.nx, self.front_end.n_p, len(self.plants)
+        off = 1 + nx + n_p
+        return (par[0], par[1:1 + nx], par[1 + nx:off], ca.reshape(par[off:off + nx * n_sc], nx, n_sc),
+                par[off + nx * n_sc], par[off + nx * n_sc + 1])
 
-    def _build_inline(self, plants, sched, p_tilde, p, par, limit, x_scale, x_end_par, budget, t_scale, h_max):
-        """One SX expression graph: every interval's integrator inlined (exact LTI steps are cheap)."""
+    def _build_inline(self, plants, sched, p_tilde, x_scale, h_max):
+        """One SX expression graph: every interval's integrator inlined (exact LTI steps are cheap).
+        Returns the NLP variables, the continuity rows and the node states."""
         nx, n_nodes = self.nx, self.n_nodes
         X_tilde = [ca.SX.sym(f"X{s}", nx, n_nodes + 1) for s in range(len(plants))]
-        w = ca.vertcat(p_tilde, *[ca.vec(X) for X in X_tilde])
         hs, uas, ubs = self._interval_inputs(sched)
         g: list[ca.SX] = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        n_g = 0
         for s, pl in enumerate(plants):
             X = ca.diag(x_scale) @ X_tilde[s]
             step = self._stepper(pl, sched.hold, h_max)
             cache: dict[int, Any] = {}
-            rows = []
             for k in range(n_nodes):
                 gi = sched.segment_group[int(self._node_segment[k])]
-                x_next = step(X[:, k], uas[k], ubs[k], hs[k], gi, cache)
-                g.append((X[:, k + 1] - x_next) / x_scale)
-                rows.append(np.arange(n_g, n_g + nx))
-                n_g += nx
-            lbg += [0.0] * nx * n_nodes
-            ubg += [0.0] * nx * n_nodes
-            self._dyn_rows.append(np.array(rows))
-        gc, lbc, ubc = self._constraint_rows(plants, [ca.diag(x_scale) @ X for X in X_tilde], x_end_par, budget)
-        g += gc
-        lbg += lbc
-        ubg += ubc
-        if self.front_end.extra_constraints is not None:
-            ge, lbe, ube = self.front_end.extra_constraints(p, limit)
-            g.append(ge)
-            lbg += list(lbe)
-            ubg += list(ube)
-        t_f = sum(sched.durations[gi] for gi in sched.segment_group)
-        return w, t_f / t_scale, ca.vertcat(*g), lbg, ubg
+                g.append((X[:, k + 1] - step(X[:, k], uas[k], ubs[k], hs[k], gi, cache)) / x_scale)
+        w = ca.vertcat(p_tilde, *[ca.vec(X) for X in X_tilde])
+        return w, g, [ca.diag(x_scale) @ X for X in X_tilde]
 
-    def _build_mapped(self, plants, sched, p_tilde, p, par, limit, h_max):
+    def _build_mapped(self, plants, sched, p_tilde, par, t_f, extra, h_max):
         """MX graph: one RK4 interval is a CasADi Function (SX inside), called once per node via ``map``.
 
         The schedule (an SX expression of the front end's decisions) becomes one small Function
         too, so the NLP graph has a handful of nodes whatever the grid, and CasADi
         differentiates the small Functions instead of one expression per interval.
+        Returns the NLP variables, the continuity rows, the node states, the MX parameters, t_f and
+        the extra rows' expression.
         """
         nx, n_nodes, n_sc = self.nx, self.n_nodes, len(plants)
         n_p = self.front_end.n_p
         hs, uas, ubs = self._interval_inputs(sched)
-        t_f = sum(sched.durations[gi] for gi in sched.segment_group)
-        extra = None
-        if self.front_end.extra_constraints is not None:
-            extra = self.front_end.extra_constraints(p, limit)
         sched_fn = ca.Function(
             "interval_inputs", [p_tilde, par],
             [ca.horzcat(*hs), ca.horzcat(*uas), ca.horzcat(*ubs), t_f] + ([extra[0]] if extra else []),
         )
         w = ca.MX.sym("w", n_p + n_sc * nx * (n_nodes + 1))
         par_mx = ca.MX.sym("par", par.numel())
-        self._par_mx = par_mx
         outs = sched_fn(w[:n_p], par_mx)
-        H, UA, UB, tf = outs[:4]
-        x_scale = par_mx[1: 1 + nx]
-        off_end = 1 + nx + n_p
-        x_end_par = ca.reshape(par_mx[off_end: off_end + nx * n_sc], nx, n_sc)
-        budget, t_scale = par_mx[off_end + nx * n_sc], par_mx[off_end + nx * n_sc + 1]
-        xs_rep = ca.repmat(x_scale, 1, n_nodes + 1)
+        H, UA, UB = outs[:3]
+        xs_rep = ca.repmat(self._split_par(par_mx)[1], 1, n_nodes + 1)
         g: list[ca.MX] = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        off, n_g = n_p, 0
         Xs = []
-        for pl in plants:
+        for s, pl in enumerate(plants):
+            off = n_p + s * nx * (n_nodes + 1)
             X = ca.reshape(w[off: off + nx * (n_nodes + 1)], nx, n_nodes + 1) * xs_rep
             Xs.append(X)
-            off += nx * (n_nodes + 1)
             F = pl.discretize(sched.hold, self.tr.substeps, h_max).map(n_nodes, self.tr.map_parallelization)
-            x_next = F(X[:, :-1], UA, UB, H)
-            g.append(ca.vec((X[:, 1:] - x_next) / xs_rep[:, 1:]))
-            self._dyn_rows.append(n_g + np.arange(n_nodes * nx).reshape(n_nodes, nx))
-            n_g += n_nodes * nx
-            lbg += [0.0] * nx * n_nodes
-            ubg += [0.0] * nx * n_nodes
-        gc, lbc, ubc = self._constraint_rows(plants, Xs, x_end_par, budget)
-        g += gc
-        lbg += lbc
-        ubg += ubc
-        if extra is not None:
-            g.append(outs[4])
-            lbg += list(extra[1])
-            ubg += list(extra[2])
-        return w, tf / t_scale, ca.vertcat(*g), lbg, ubg
+            g.append(ca.vec((X[:, 1:] - F(X[:, :-1], UA, UB, H)) / xs_rep[:, 1:]))
+        return w, g, Xs, par_mx, outs[3], outs[4] if extra else None
 
     # -- integration of one interval -------------------------------------------------
     def _stepper(self, plant: Plant, hold: str, h_max: float) -> Callable:
@@ -372,11 +322,7 @@ class ShootingTranscription:
 
             return step
         F = plant.discretize(hold, self.tr.substeps, h_max)
-
-        def step_nl(x, ua, ub, h, gi, cache):
-            return F(x, ua, ub, h)
-
-        return step_nl
+        return lambda x, ua, ub, h, gi, cache: F(x, ua, ub, h)
 
     # -- solve -------------------------------------------------------------------------
     def solve(self, data: NLPData) -> NLPResult:
@@ -408,10 +354,6 @@ class ShootingTranscription:
             off += nx * (n_nodes + 1)
         x0 = np.clip(x0, lbx, ubx)
         args = dict(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=par)
-        if data.lam_g0 is not None and data.lam_g0.size == self.ng:
-            args["lam_g0"] = data.lam_g0
-        if data.lam_x0 is not None and data.lam_x0.size == self.n_w:
-            args["lam_x0"] = data.lam_x0
         t0 = time.perf_counter()
         sol = self.solver(**args)
         dt = time.perf_counter() - t0
@@ -432,11 +374,7 @@ class ShootingTranscription:
             p=p_tilde * ps,
             x=xs_list,
             node_times=times,
-            node_segment=self._node_segment,
-            stats=dict(st),
             lam_dyn=lam_dyn,
-            lam_g=lam_g,
-            lam_x=np.array(sol["lam_x"]).ravel(),
             success=bool(st.get("success", False)),
             return_status=str(st.get("return_status", "unknown")),
             iterations=int(st.get("iter_count", -1)),
