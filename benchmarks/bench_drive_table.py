@@ -41,10 +41,11 @@ def export_rows(name: str) -> list[dict[str, Any]]:
     import numpy as np
 
     from wb_ocp.analysis.drive import DriveTable, drive_table, play_table
+    from wb_ocp.design import solve_problem
     from wb_ocp.io import load_problem
 
     prob = load_problem(ROOT / "problems" / "thesis" / f"{name}.toml")
-    sol = prob.solve()
+    sol = solve_problem(prob)
     out = []
     for rate in EXPORT_RATES:
         table = drive_table(sol, rate)

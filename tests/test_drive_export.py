@@ -18,6 +18,7 @@ from tests.drive_common import DESCENT, lsq_solution, play_zoh
 from wb_ocp.analysis.drive import MAX_ROWS, drive_table, period_means, play_table
 from wb_ocp.cli import main
 from wb_ocp.command import Command
+from wb_ocp.design import solve_problem
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import export_csv, load_problem, save_solution
 from wb_ocp.ocp.problem import Move
@@ -214,7 +215,7 @@ def test_nonlinear_design_holds_gravity_after_the_table(tmp_path, capsys):
     from tests.conftest import PROBLEMS
 
     prob = load_problem(PROBLEMS / "nonlinear" / "ascent_clamp.toml")
-    sol = prob.solve(robust=0)
+    sol = solve_problem(prob, robust=0)
     path = save_solution(sol, tmp_path / "nl.json")
     rate = 20000.0
     capsys.readouterr()

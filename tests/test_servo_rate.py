@@ -17,6 +17,7 @@ from tests.drive_common import DESCENT, lsq_solution, play_zoh, zoh_step, zoh_ti
 from wb_ocp.analysis.closed_loop import SATURATION_RTOL, simulate_closed_loop
 from wb_ocp.analysis.servo import simulate_servo
 from wb_ocp.cli import main
+from wb_ocp.design import solve_problem
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import load_problem, save_solution
 from wb_ocp.plants import from_spec
@@ -139,7 +140,7 @@ def test_pid_starts_in_equilibrium_and_stays_within(reserved):
 def test_continuous_loop_no_longer_calls_the_limit_saturation():
     # the continuous loop used to report "saturated 99.6 %" with PD effort ~1e-15 N*m for a
     # bang-bang at exactly Tm on the exact model: saturated now means the demand exceeds Tm
-    sol = load_problem(PROBLEMS / "thesis" / "ascent_loop.toml").solve()
+    sol = solve_problem(load_problem(PROBLEMS / "thesis" / "ascent_loop.toml"))
     rep, _, _ = simulate_closed_loop(sol, from_spec({**sol.plant_spec, "robust_order": 0}), "linear")
     assert rep.peak_pd_torque_Nm < 1e-9 and rep.saturated_fraction == 0.0 and rep.within_limit
 
@@ -195,7 +196,7 @@ def test_servo_options_need_closed_loop(reserved, tmp_path, capsys):
 def test_continuous_design_in_the_servo_loop_saturates_without_reserve():
     # the robust continuous descent, no reserve: at 20 kHz the resampled feedforward leaves the
     # loop work at the torque limit, so it saturates and says so (measured 43 % of the move)
-    from wb_ocp.ocp.solve import solve
+    from wb_ocp.design import solve
 
     prob = load_problem(DESCENT)
     sol = solve(prob.plant, prob.move, "bang-bang", robust=1)

@@ -133,7 +133,7 @@ def design_samples(sol: Any) -> np.ndarray | None:
     ``None`` if ``sol.move.drive_rate_hz`` is unset or the command is not a zero-order hold on
     exactly ``arange(N+1) / drive_rate_hz``.
     """
-    rate = getattr(sol.move, "drive_rate_hz", None)
+    rate = sol.move.drive_rate_hz
     cmd = sol.command
     if rate is None or cmd.hold != "zoh":
         return None
@@ -163,7 +163,7 @@ def drive_table(sol: Any, rate_hz: float | None = None, *, resample: bool = Fals
         without ``resample`` (the message names both rates).
     """
     cmd = sol.command
-    design_rate = getattr(sol.move, "drive_rate_hz", None)
+    design_rate = sol.move.drive_rate_hz
     if rate_hz is None:
         if design_rate is None:
             raise ProblemError(f"{key}: required for a continuous design (the solution has no drive_rate_hz)")

@@ -46,10 +46,9 @@ from scipy.optimize import brentq
 from ..baselines.pao_lsq import zoh_discretize
 from ..errors import ProblemError
 from ..plants.base import Plant
-from ..plants.lti import LTIPlant
 from .closed_loop import DEFAULT_BANDWIDTH_HZ, SATURATION_RTOL, PDGains, closed_loop_plant
 from .drive import MAX_ROWS, check_rate, drive_table, nominal_design_plant, reference_at
-from .simulate import SAMPLES_PER_PERIOD, Trajectory, _tip, default_window_s, plant_flexible_modes
+from .simulate import SAMPLES_PER_PERIOD, Trajectory, _tip, default_window_s
 from .vibration import peak_tip_acceleration, residual_vibration, settling_time
 
 SERVO_FEEDFORWARDS = ("command", "none")
@@ -108,7 +107,7 @@ class _Stepper:
 
     def __init__(self, plant: Plant, Ts: float, sub: int) -> None:
         self.plant, self.Ts, self.sub = plant, Ts, sub
-        self.lti = isinstance(plant, LTIPlant)
+        self.lti = plant.is_lti
         if self.lti:
             self.Phi, self.Gam = zoh_discretize(plant.A, plant.B, Ts / sub)
         else:
@@ -215,7 +214,7 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
         theta0 = brentq(imbalance, th_ref[0] - span, th_ref[0] + span, xtol=1e-15)
     x = plant.rest_state(theta0)
 
-    modes = plant_flexible_modes(plant)
+    modes = plant.flexible_modes()
     w_max = max((m[0] for m in modes), default=0.0)
     sub = max(1, math.ceil(Ts * w_max * SAMPLES_PER_PERIOD / (2 * math.pi))) if w_max > 0 else 1
     stepper = _Stepper(plant, Ts, sub)
