@@ -54,7 +54,6 @@ from scipy.optimize import brentq
 
 from ..errors import ProblemError
 from ..plants.base import Plant, RigidBody
-from ..plants.linear import LinearWireBonder
 from ..plants.slider_crank import NonlinearWireBonder
 from .simulate import Trajectory, simulate
 from .vibration import peak_tip_acceleration, residual_vibration, settling_time
@@ -246,13 +245,6 @@ def reference_model(sol: Any) -> Plant:
     return nominal_plant(sol)
 
 
-def _ff_model(plant: Plant) -> NonlinearWireBonder | None:
-    params = getattr(plant, "params", None)
-    if not isinstance(plant, (LinearWireBonder, NonlinearWireBonder)) or params is None:
-        return None
-    return NonlinearWireBonder(params)
-
-
 def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",
                       bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ, reference: Plant | None = None) -> ClosedLoopPlant:
     """Build the 2-DOF closed loop of solution ``sol`` around ``plant``.
@@ -262,13 +254,12 @@ def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", ga
     """
     ref = reference if reference is not None else reference_model(sol)
     move = sol.move
-    if isinstance(ref, NonlinearWireBonder):
-        J_eff, b = ref.effective_inertia(move.start, move.end), ref.b_eff
-    else:
-        rb = ref.rigid_body()
-        J_eff, b = rb.inertia, rb.damping
+    # the move-averaged inertia on the nonlinear model (its linear model), the rigid body on a linear one
+    rb = (ref if ref.is_lti else ref.linear_model(move.start, move.end) or ref).rigid_body()
+    J_eff, b = rb.inertia, rb.damping
     g = pd_gains(gains, J_eff, b, bandwidth_hz)
-    return ClosedLoopPlant(plant, ref, feedforward, g, move.torque_limit, J_eff, b, _ff_model(ref) or _ff_model(plant))
+    ff_model = ref.computed_torque_model() or plant.computed_torque_model()
+    return ClosedLoopPlant(plant, ref, feedforward, g, move.torque_limit, J_eff, b, ff_model)
 
 
 def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",

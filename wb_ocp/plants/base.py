@@ -122,6 +122,11 @@ class Plant(ABC):
         ``None`` if it has none. LTI plants are their own."""
         return self if self.is_lti else None
 
+    def computed_torque_model(self) -> "Plant | None":
+        """The nominal nonlinear model whose inverse dynamics make a computed-torque feedforward for
+        this machine, or ``None`` (then the feedforward is the rigid body's)."""
+        return None
+
     def exact_step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Exact zero-order-hold ``(Phi, Gamma)`` over a step ``dt`` (LTI plants only)."""
         raise ProblemError(f"plant kind {self.kind!r} is not LTI: it has no exact discretisation")

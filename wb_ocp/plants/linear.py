@@ -111,6 +111,12 @@ class LinearWireBonder(LTIPlant):
     def input_lag_s(self) -> float:
         return self.params.tau if self.amplifier_lag else 0.0
 
+    def computed_torque_model(self):
+        """The nominal slider-crank of the same machine (the thesis's eq. 6.28 feedforward)."""
+        from .slider_crank import NonlinearWireBonder
+
+        return NonlinearWireBonder(self.params)
+
     def spec(self) -> dict[str, Any]:
         return {
             "kind": "wire-bonder-linear",

@@ -199,8 +199,12 @@ class NonlinearWireBonder(Plant):
 
     def linear_model(self, start: float, end: float) -> LinearWireBonder:
         """The thesis's linear model with this move's averaged inertia (:meth:`effective_inertia`)."""
-        factor = self.effective_inertia(start, end) / self.params.J
+        factor = self.effective_inertia(start, end) / self.J_eff  # J_eff: inertia_scale is applied once
         return LinearWireBonder(self.params, factor, self.amplifier_lag, **self.scales).robustified(self.robust_order)
+
+    def computed_torque_model(self) -> NonlinearWireBonder:
+        """The nominal slider-crank of the same machine (no lag, no scales)."""
+        return NonlinearWireBonder(self.params)
 
     def inverse_dynamics(self, position: Any, velocity: Any, acceleration: Any) -> Any:
         """Computed torque of eq. 4.25 (inertia, velocity terms, damping, gravity) from the Lagrangian."""
