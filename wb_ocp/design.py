@@ -25,7 +25,7 @@ from typing import Any
 from .errors import ProblemError
 from .front_ends import FrontEndResult, front_end_class, get_front_end
 from .io import load_solution
-from .ocp.context import DesignContext, make_context
+from .ocp.context import make_context
 from .ocp.problem import Move, Problem, SolverOptions
 from .ocp.transcription import MultipleShooting
 from .plants.base import Plant
@@ -43,15 +43,14 @@ def load_warm_start(warm_start: Any) -> Solution | None:
     raise ProblemError(f"warm_start: expected a Solution or a solution file path, got {type(warm_start).__name__}")
 
 
-def _solution(fe: Any, res: FrontEndResult, ctx: DesignContext, stats: dict[str, Any]) -> Solution:
+def _solution(fe: Any, res: FrontEndResult, move: Move, scenarios: list[Plant], stats: dict[str, Any],
+              problem: dict[str, Any]) -> Solution:
+    """The one place a :class:`Solution` is built (``scenarios[0]`` is the design plant)."""
     return Solution(
-        status=res.status, command=res.command, move=ctx.move, plant_spec=ctx.plant.spec(), front_end=fe.name,
+        status=res.status, command=res.command, move=move, plant_spec=scenarios[0].spec(), front_end=fe.name,
         front_end_options=fe.options(), decision=res.decision, node_times_s=res.node_times_s,
-        node_states=res.node_states, scenario_specs=[p.spec() for p in ctx.scenarios], stats=stats,
-        checks=dict(res.checks),
-        problem={"robust": ctx.robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
-                 "transcription": dataclasses.asdict(ctx.transcription),
-                 "solver": {"name": ctx.solver.name, "tol": ctx.solver.tol}},
+        node_states=res.node_states, scenario_specs=[p.spec() for p in scenarios], stats=stats,
+        checks=dict(res.checks), problem=problem,
     )
 
 
@@ -98,7 +97,10 @@ def solve(
     if warm is not None and warm.front_end == fe.name:
         ctx.seed = fe.seed(ctx, warm)
     res = fe.design(ctx)
-    return _solution(fe, res, ctx, ctx.stats(wall))
+    return _solution(fe, res, ctx.move, ctx.scenarios, ctx.stats(wall),
+                     {"robust": ctx.robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
+                      "transcription": dataclasses.asdict(ctx.transcription),
+                      "solver": {"name": ctx.solver.name, "tol": ctx.solver.tol}})
 
 
 def solve_problem(problem: Problem, *, warm_start: Any = None, **overrides: Any) -> Solution:
@@ -134,10 +136,5 @@ def resolve(solution: Any, plant: Plant | None = None, move: Move | None = None)
     move = sol.move if move is None else move
     fe = front_end_class(sol.front_end, "solution.front_end")(**sol.front_end_options)
     res = fe.resolve(sol, design, move)
-    stats = {**res.stats, "solve_time_s": time.perf_counter() - wall}
-    return Solution(
-        status=res.status, command=res.command, move=move, plant_spec=design.spec(), front_end=fe.name,
-        front_end_options=fe.options(), decision=res.decision, node_times_s=res.node_times_s,
-        node_states=res.node_states, scenario_specs=[design.spec()], stats=stats, checks=dict(res.checks),
-        problem=dict(sol.problem),
-    )
+    return _solution(fe, res, move, [design], {**res.stats, "solve_time_s": time.perf_counter() - wall},
+                     dict(sol.problem))

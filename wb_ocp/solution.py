@@ -45,26 +45,19 @@ def _convert(key: str, kind: str, v: Any) -> Any:
             raise ProblemError(f"decision.{key}: expected an integer, got {x!r}")
         return int(x) if integer else float(x)
 
-    if kind == "float":
-        return num(v)
-    if kind == "int":
-        return num(v, True)
+    if kind in ("float", "int"):
+        return num(v, kind == "int")
     if kind in ("floats", "ints"):
         if not isinstance(v, (list, tuple)):
             raise ProblemError(f"decision.{key}: expected a list of numbers, got {type(v).__name__}")
         return tuple(num(x, kind == "ints") for x in v)
-    if kind == "str":
-        if not isinstance(v, str):
-            raise ProblemError(f"decision.{key}: expected a string, got {v!r}")
-        return v
-    if kind == "bool":
-        if not isinstance(v, bool):
-            raise ProblemError(f"decision.{key}: expected true or false, got {v!r}")
-        return v
     if kind == "table":
         if not isinstance(v, dict):
             raise ProblemError(f"decision.{key}: expected a table, got {type(v).__name__}")
         return dict(v)
+    expected = {"str": (str, "a string"), "bool": (bool, "true or false")}.get(kind)
+    if expected is not None and not isinstance(v, expected[0]):
+        raise ProblemError(f"decision.{key}: expected {expected[1]}, got {v!r}")
     return v
 
 
@@ -119,6 +112,13 @@ class Decision:
     def validate(self, command: Command) -> None:
         """Raise :class:`ProblemError` if the decision does not describe ``command``."""
 
+    @staticmethod
+    def check_duration(key: str, value: float, command: Command, what: str = "") -> None:
+        """Raise unless ``value`` (s) is the command's duration (to 1e-9 relative), naming ``decision.key``."""
+        if abs(value - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
+            raise ProblemError(f"decision.{key}: {what}{value:.12g} s does not match the command's duration "
+                               f"{command.duration_s:.12g} s")
+
     def summary(self, command: Command) -> dict[str, Any]:
         """Front-end keys of a solution's summary (SPEC 7: ``switch_times_s`` for bang-bang)."""
         return {"switch_times_s": []}
@@ -128,15 +128,6 @@ class Decision:
 
     def get(self, key: str, default: Any = None) -> Any:
         return self.to_dict().get(key, default)
-
-    def __contains__(self, key: str) -> bool:
-        return key in self.to_dict()
-
-    def __iter__(self) -> Any:
-        return iter(self.to_dict())
-
-    def keys(self) -> Any:
-        return self.to_dict().keys()
 
 
 @dataclass(frozen=True)

@@ -23,15 +23,8 @@ def solution_report(sol: Any, plant: Plant | None = None) -> dict[str, Any]:
     """
     plant = plant or nominal_plant(sol)
     rep, _ = evaluate(sol, plant)
-    out = sol.summary()
-    out.update({
-        "residual_vibration_m_s2": rep.residual_vibration_m_s2,
-        "percentage_residual": rep.percentage_residual,
-        "settling_time_s": rep.settling_time_s,
-        "end_position_error": rep.end_position_error,
-        "end_velocity": rep.end_velocity,
-        "vibration_limit_m_s2": rep.vibration_limit_m_s2,
-        "within_limit": rep.within_limit,
-        "evaluation_plant": plant.spec().get("kind"),
-    })
+    out, d = sol.summary(), rep.to_dict()
+    out.update({k: d[k] for k in ("residual_vibration_m_s2", "percentage_residual", "settling_time_s",
+                                  "end_position_error", "end_velocity", "vibration_limit_m_s2", "within_limit")})
+    out["evaluation_plant"] = plant.spec().get("kind")
     return out

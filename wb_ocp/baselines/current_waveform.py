@@ -36,7 +36,7 @@ from scipy.optimize import brentq
 from ..command import Command
 from ..errors import ProblemError
 from ..validation import finite, positive
-from .rigid_body import time_from_amplitude
+from .rigid_body import move_ends, time_from_amplitude
 
 #: Move times of the current command, s (Table 7.7, "Current command" column).
 CURRENT_MOVE_TIMES_S: dict[str, float] = {
@@ -100,14 +100,10 @@ def current_command(plant: Any, start: float, end: float, move_time_s: float, sa
     Command
         First-order hold, zero torque at both ends, ``meta`` with the shape and peak acceleration.
     """
-    start, end = finite("start", start), finite("end", end)
-    if start == end:
-        raise ProblemError("end: must differ from start")
+    start, end = move_ends(plant, start, end)
     T = positive("move_time_s", move_time_s)
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 10:
         raise ProblemError(f"samples: expected an integer >= 10, got {samples!r}")
-    plant.check_position(start, "start")
-    plant.check_position(end, "end")
     rigid = plant.rigid_body()
     J, b = rigid.inertia, rigid.damping
     s = np.union1d(np.linspace(0.0, 1.0, samples + 1), _peak_instants(J, b, T))
@@ -128,9 +124,7 @@ def torque_optimised_move_time(
     plant: Any, start: float, end: float, torque_limit: float, acceleration_limit: float | None = None
 ) -> float:
     """Shortest hump duration (s) with peak ``|u| <= Tm`` (and ``|thdd| <= acceleration_limit``)."""
-    start, end = finite("start", start), finite("end", end)
-    if start == end:
-        raise ProblemError("end: must differ from start")
+    start, end = move_ends(plant, start, end, check_range=False)
     Tm = positive("torque_limit", torque_limit)
     rigid = plant.rigid_body()
     J, b, d = rigid.inertia, rigid.damping, abs(end - start)

@@ -36,8 +36,8 @@ from scipy.optimize import lsq_linear
 from ..command import Command
 from ..errors import InfeasibleMoveError, ProblemError
 from ..plants.expm import zoh_discretize  # noqa: F401  (re-exported: the thesis's discretisation)
-from ..validation import finite, positive
-from .rigid_body import time_from_amplitude
+from ..validation import positive
+from .rigid_body import move_ends, time_from_amplitude
 
 #: Default sample time (s) -- the thesis's 0.1 ms.
 DEFAULT_SAMPLE_TIME_S = 1e-4
@@ -132,14 +132,10 @@ def solve_lsq(
     """
     if not plant.is_lti:
         raise ProblemError(f"plant: the least-squares baseline needs an LTI plant, got kind {plant.kind!r}")
-    start, end = finite("start", start), finite("end", end)
-    if start == end:
-        raise ProblemError("end: must differ from start")
+    start, end = move_ends(plant, start, end)
     Tm = positive("torque_limit", torque_limit)
     Ts = positive("sample_time_s", sample_time_s)
     tol = positive("tol", tol)
-    plant.check_position(start, "start")
-    plant.check_position(end, "end")
     t_start = time.perf_counter()
 
     n = plant.nx

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.optimize import brentq
@@ -44,6 +45,17 @@ class RigidBangBang:
             np.array([s * self.torque_limit, -s * self.torque_limit]),
             label="rigid bang-bang",
         )
+
+
+def move_ends(plant: Any, start: float, end: float, check_range: bool = True) -> tuple[float, float]:
+    """A baseline's ``(start, end)``, checked: finite, different and (``check_range``) inside the plant's range."""
+    start, end = finite("start", start), finite("end", end)
+    if start == end:
+        raise ProblemError("end: must differ from start")
+    if check_range:
+        plant.check_position(start, "start")
+        plant.check_position(end, "end")
+    return start, end
 
 
 def switch_fraction(move_time_s: float, inertia: float, damping: float) -> float:

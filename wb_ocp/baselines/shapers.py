@@ -34,7 +34,7 @@ import numpy as np
 from ..command import Command
 from ..errors import ProblemError
 from ..validation import finite, in_range, positive
-from .rigid_body import time_from_amplitude
+from .rigid_body import move_ends, time_from_amplitude
 
 SHAPERS = ("zv", "zvd", "ei")
 #: Default EI vibration tolerance (fraction of the unshaped vibration at the model frequency).
@@ -162,12 +162,8 @@ def shaped_bang_bang(
     """
     if not isinstance(shaper, str) or shaper.lower() not in SHAPERS:
         raise ProblemError(f"shaper: unknown value {shaper!r}; valid: {', '.join(SHAPERS)}")
-    start, end = finite("start", start), finite("end", end)
-    if start == end:
-        raise ProblemError("end: must differ from start")
+    start, end = move_ends(plant, start, end)
     Tm = positive("torque_limit", torque_limit)
-    plant.check_position(start, "start")
-    plant.check_position(end, "end")
     rigid = plant.rigid_body()
     bb = time_from_amplitude(end - start, Tm, rigid.inertia, rigid.damping)
     impulses = plant_shaper(plant, shaper, vibration_tolerance)

@@ -57,7 +57,7 @@ import numpy as np
 
 from ..command import Command
 from ..errors import ProblemError, SolveError
-from ..ocp.transcription import FrontEndNLP, NLPData, Schedule
+from ..ocp.transcription import FrontEndNLP, Schedule
 from ..plants.base import Plant
 from ..solution import Decision, decision_field
 from ..validation import in_range, integer
@@ -210,9 +210,7 @@ class RampedSinusoidDecision(Decision):
     def validate(self, command: Command) -> None:
         if len(self.coefficients) != self.harmonics:
             raise ProblemError(f"decision.coefficients: {len(self.coefficients)} values for {self.harmonics} harmonics")
-        if abs(self.move_time_s - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
-            raise ProblemError(f"decision.move_time_s: {self.move_time_s:.12g} s does not match the command's "
-                               f"duration {command.duration_s:.12g} s")
+        self.check_duration("move_time_s", self.move_time_s, command)
 
 
 class RampedSinusoid(FrontEnd):
@@ -389,19 +387,15 @@ class RampedSinusoid(FrontEnd):
             # the bound is stage 1's unless a start needs more (the longer retry): one problem per move
             band_max = max(band_stage1, self.band_measure(t_guess, c0, mode) * (1.0 + 1e-9))
             u0 = self.torque_samples(ctx.plant, theta0, dtheta, t_guess, c0, np.arange(M + 1) / M)
-            guesses = ctx.propagate(tr, np.full(M, t_guess / M), u0[:M], u0[1:])
             t_min, t_max = ctx.t_bounds
             fixed = np.array([theta0, dtheta, band_max, t_guess])
             cs = max(float(np.abs(c0).max()), 1.0)
-            data = NLPData(
-                p0=np.concatenate([[t_guess], fixed, c0]),
+            data = ctx.nlp_data(
+                tr, (np.full(M, t_guess / M), u0[:M], u0[1:]), p0=np.concatenate([[t_guess], fixed, c0]),
                 p_lb=np.concatenate([[t_min], fixed, np.full(self.harmonics, -np.inf)]),
                 p_ub=np.concatenate([[t_max], fixed, np.full(self.harmonics, np.inf)]),
                 p_scale=np.concatenate([[t_guess], np.maximum(np.abs(fixed), [1e-3 * abs(dtheta)] * 3 + [t_guess]),
-                                        np.full(self.harmonics, cs)]),
-                limit=ctx.limit, x_start=ctx.x_start, x_end=ctx.x_end, x_guess=guesses,
-                x_scale=ctx.state_scale(guesses), t_scale=t_guess, budget=ctx.move.vibration_budget or 0.0,
-            )
+                                        np.full(self.harmonics, cs)]), t_scale=t_guess)
             res = ctx.run(tr, data, f"ramped sinusoid ({self.harmonics} harmonics)")
             if res.success:
                 break

@@ -38,7 +38,7 @@ import numpy as np
 from ..baselines.rigid_body import time_from_amplitude
 from ..command import Command
 from ..errors import ProblemError, SolveError
-from ..ocp.transcription import FrontEndNLP, NLPData, Schedule
+from ..ocp.transcription import FrontEndNLP, Schedule
 from ..solution import Decision, decision_field
 from ..validation import boolean, choice, integer
 from .base import FrontEnd, FrontEndResult, option
@@ -89,9 +89,7 @@ class SCurveDecision(Decision):
 
     def validate(self, command: Command) -> None:
         choice("decision.ramps", self.ramps, RAMPS)
-        if abs(self.move_time_s - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
-            raise ProblemError(f"decision.move_time_s: {self.move_time_s:.12g} s does not match the command's "
-                               f"duration {command.duration_s:.12g} s")
+        self.check_duration("move_time_s", self.move_time_s, command)
 
 
 class SCurve(FrontEnd):
@@ -174,7 +172,7 @@ class SCurve(FrontEnd):
             except SolveError as exc:
                 log.info("s-curve start failed: %s", exc)
                 continue
-            t_f = float(self._numeric_schedule(res.p, R, seg_groups, ctx.move.direction)[0].sum())
+            t_f = float(tr.schedule_values(res.p, scale, ctx.limit)[0][seg_groups].sum())
             if best is None or t_f < best[0]:
                 best = (t_f, res, scale, g, tf0)
         if best is None:
@@ -214,24 +212,9 @@ class SCurve(FrontEnd):
         t_scale = tf0 / 4.0
         scale = np.concatenate([np.full(3, ctx.limit), np.full(R, t_scale), [t_scale, t_scale, ctx.limit, ctx.limit],
                                 [t_scale] if self.coast else []])
-        durs, ua, ub_ = self._numeric_schedule(p0, R, seg_groups, ctx.move.direction)
-        guesses = ctx.propagate(tr, durs, ua, ub_)
-        data = NLPData(
-            p0=p0, p_lb=lb, p_ub=ub, p_scale=scale, limit=ctx.limit, x_start=ctx.x_start, x_end=ctx.x_end,
-            x_guess=guesses, x_scale=ctx.state_scale(guesses), t_scale=tf0,
-            budget=ctx.move.vibration_budget or 0.0,
-        )
+        d0, ua, ub_ = tr.schedule_values(p0, scale, ctx.limit)
+        data = ctx.nlp_data(tr, (d0[seg_groups], ua, ub_), p0=p0, p_lb=lb, p_ub=ub, p_scale=scale, t_scale=tf0)
         res = ctx.run(tr, data, f"s-curve ({self.ramps} ramps)")
         if not res.success:
             raise SolveError(f"s-curve OCP failed: {res.return_status}", res.return_status)
         return res, scale, tf0
-
-    def _numeric_schedule(self, p: np.ndarray, R: int, seg_groups: list[int], direction: float):
-        """Segment durations and start/end inputs of the schedule at numeric decisions ``p``."""
-        hb, um, ha = p[0], p[1], p[2]
-        up, dn = direction * p[5 + R], -direction * p[6 + R]
-        groups = list(p[3:3 + R]) + [p[3 + R], p[4 + R]] + ([p[7 + R]] if self.coast else [])
-        durs = np.array([groups[k] for k in seg_groups])
-        starts = [hb, up, up] + ([um] if self.coast else []) + [um, dn, dn]
-        ends = [up, up, um] + ([um] if self.coast else []) + [dn, dn, ha]
-        return durs, np.array(starts), np.array(ends)

@@ -76,49 +76,35 @@ class EndWithinBudget(Constraint):
     key: str = "budget"
 
     def expressions(self, plant, s, X, x_end, budget):
-        return budget_constraints(plant, X[:, -1], x_end, budget, self.targets[s])
+        """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
+
+        Linearise the plant at the target (``targets[s]``, numeric) and decompose the end-state
+        error ``d = X[:, -1] - x_end`` on its eigenvectors: non-oscillatory modes (the rigid body)
+        must vanish; each lightly damped mode's tip-acceleration amplitude ``2 |c v_k w_k d|``
+        (the initial amplitude of the free response, which then decays) is bounded, summed over
+        modes (conservative for several). Fictitious robust copies are left free: a budget
+        replaces exact rest.
+        """
+        A, c, n = plant.linearization(self.targets[s])
+        lam, V = np.linalg.eig(A[:n, :n])
+        W = np.linalg.inv(V)
+        d = (X[:, -1] - x_end)[:n]
+        g, amp = [], 0
+        for k, lk in enumerate(lam):
+            row = W[k]
+            if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
+                g.append(ca.mtimes(ca.DM(np.real(row) / max(np.abs(row).max(), 1e-300)).T, d))
+            elif lk.imag > 0:
+                coeff = 2.0 * (c[:n] @ V[:, k]) * row
+                re = ca.mtimes(ca.DM(np.real(coeff)).T, d)
+                im = ca.mtimes(ca.DM(np.imag(coeff)).T, d)
+                amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
+        n_zero = len(g)
+        g.append(amp - budget)
+        return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)
 
 
 def end_constraints(budget_targets: list[np.ndarray] | None) -> list[Constraint]:
     """The constraint list of a design: rest/steady end, or the budget when ``budget_targets`` are given."""
     end: Constraint = EndWithinBudget(budget_targets) if budget_targets is not None else FixedEnd()
     return [FixedStart(), end, PositionRange()]
-
-
-def budget_constraints(
-    plant: Plant, x_end: ca.SX, x_target: ca.SX, budget: ca.SX, target_value: np.ndarray
-) -> tuple[ca.SX, list[float], list[float]]:
-    """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
-
-    Linearise the plant at the target (``target_value``, numeric) and decompose the end-state
-    error ``d = x_end - x_target`` on its eigenvectors: non-oscillatory modes (the rigid body)
-    must vanish; each lightly damped mode's tip-acceleration amplitude ``2 |c v_k w_k d|``
-    (the initial amplitude of the free response, which then decays) is bounded, summed over
-    modes (conservative for several). Fictitious robust copies are left free: a budget
-    replaces exact rest.
-    """
-    A, c, n = plant.linearization(target_value)
-    lam, V = np.linalg.eig(A[:n, :n])
-    W = np.linalg.inv(V)
-    d = (x_end - x_target)[:n]
-    cr = c[:n]
-    g = []
-    lb: list[float] = []
-    ub: list[float] = []
-    amp = 0
-    for k, lk in enumerate(lam):
-        row = W[k]
-        if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
-            r = np.real(row) / max(np.abs(row).max(), 1e-300)
-            g.append(ca.mtimes(ca.DM(r).T, d))
-            lb.append(0.0)
-            ub.append(0.0)
-        elif lk.imag > 0:
-            coeff = 2.0 * (cr @ V[:, k]) * row
-            re = ca.mtimes(ca.DM(np.real(coeff)).T, d)
-            im = ca.mtimes(ca.DM(np.imag(coeff)).T, d)
-            amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
-    g.append(amp - budget)
-    lb.append(-np.inf)
-    ub.append(0.0)
-    return ca.vertcat(*g), lb, ub

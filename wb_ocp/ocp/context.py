@@ -21,7 +21,7 @@ from ..errors import InfeasibleMoveError, ProblemError
 from ..plants.base import Plant
 from .cache import CACHE, structure_key
 from .constraints import Constraint, end_constraints
-from .problem import Move, SolverOptions, boundary_states, validate_scenarios
+from .problem import Move, SolverOptions, boundary_states, end_input, validate_scenarios
 from .transcription import (
     FrontEndNLP,
     MultipleShooting,
@@ -53,11 +53,8 @@ def default_transcription(plant: Plant, transcription: MultipleShooting | None =
     m/s^2). The one home of this rule: problem files, the CLI and cycles call it.
     """
     tr = transcription or MultipleShooting()
-    if plant.is_lti:
-        return dataclasses.replace(tr, nodes_per_segment=1) if tr.nodes_per_segment != 1 else tr
-    if tr.nodes_per_segment == 1:
-        return dataclasses.replace(tr, nodes_per_segment=NONLINEAR_NODES_PER_SEGMENT)
-    return tr
+    m = 1 if plant.is_lti else tr.nodes_per_segment if tr.nodes_per_segment > 1 else NONLINEAR_NODES_PER_SEGMENT
+    return tr if m == tr.nodes_per_segment else dataclasses.replace(tr, nodes_per_segment=m)
 
 
 @dataclass
@@ -107,9 +104,7 @@ class DesignContext:
 
     @property
     def hold_after(self) -> float:
-        if self.move.terminal_velocity:
-            return self.plant.moving_input(self.move.end, self.move.terminal_velocity)
-        return self.plant.hold_input(self.move.end)
+        return end_input(self.plant, self.move)
 
     @property
     def hold_before(self) -> float:
@@ -152,6 +147,15 @@ class DesignContext:
                   u_end: np.ndarray) -> list[np.ndarray]:
         """Node states of every scenario under a schedule, by the transcription's own stepper."""
         return [propagate_nodes(pl, tr, durations, u_start, u_end, x0) for pl, x0 in zip(self.scenarios, self.x_start)]
+
+    def nlp_data(self, tr: ShootingTranscription, schedule: tuple[np.ndarray, np.ndarray, np.ndarray],
+                 **data: Any) -> NLPData:
+        """:class:`NLPData` of this move: ``data`` (``p0``, bounds, ``p_scale``, ``t_scale``), the limit, boundary
+        states and budget, and node guesses propagated under ``schedule = (durations, u_start, u_end)``
+        (they also set the state scale)."""
+        guesses = self.propagate(tr, *schedule)
+        return NLPData(limit=self.limit, x_start=self.x_start, x_end=self.x_end, x_guess=guesses,
+                       x_scale=self.state_scale(guesses), budget=self.move.vibration_budget or 0.0, **data)
 
     def run(self, tr: ShootingTranscription, data: NLPData, stage: str) -> NLPResult:
         res = tr.solve(data)
@@ -219,18 +223,13 @@ def make_context(
         # longer move: each must end within the vibration limit instead (with a margin for
         # the linearised budget constraint and the integrator)
         move = move.replace(vibration_budget=SCENARIO_BUDGET_FRACTION * move.vibration_limit)
-    transcription = default_transcription(plant, transcription)
-    x_start, x_end = [], []
-    for p in plants:
-        a, b = boundary_states(p, move)
-        x_start.append(a)
-        x_end.append(b)
+    x_start, x_end = (list(x) for x in zip(*(boundary_states(p, move) for p in plants)))
     rb = plant.rigid_body()
     if move.amplitude == 0.0:
         raise InfeasibleMoveError("move: zero amplitude")
     rigid = time_from_amplitude(move.amplitude, move.design_torque_limit, rb.inertia, rb.damping)
     return DesignContext(
         plant=design, scenarios=plants, move=move, x_start=x_start, x_end=x_end, rigid=rigid,
-        transcription=transcription or MultipleShooting(), solver=solver or SolverOptions(),
+        transcription=default_transcription(plant, transcription), solver=solver or SolverOptions(),
         robust=robust, scenario_scales=scales,
     )

@@ -154,6 +154,13 @@ def boundary_states(plant: Any, move: Move) -> tuple[np.ndarray, np.ndarray]:
     return x0, xf
 
 
+def end_input(plant: Any, move: Move) -> float:
+    """Input after the move: the hold input at the end, or what keeps a terminal-velocity move going."""
+    if move.terminal_velocity:
+        return plant.moving_input(move.end, move.terminal_velocity)
+    return plant.hold_input(move.end)
+
+
 @dataclass
 class Problem:
     """A complete design problem, as a TOML problem file describes it.

@@ -199,18 +199,19 @@ class ShootingTranscription:
         self.hold = sched.hold
 
         # node times and per-interval inputs
-        node_seg = np.repeat(np.arange(n_segments), m)
-        self._node_segment = node_seg
+        self._node_segment = np.repeat(np.arange(n_segments), m)
         self.graph = "sx" if all(pl.is_lti for pl in plants) else transcription.graph
         # continuity rows of scenario s, interval k, state i: s * n_nodes * nx + k * nx + i
         self._dyn_rows = [s * n_nodes * nx + np.arange(n_nodes * nx).reshape(n_nodes, nx) for s in range(n_sc)]
         t_f = sum(sched.durations[gi] for gi in sched.segment_group)
+        inputs = self._interval_inputs(sched)
         extra = front_end.extra_constraints(p, limit) if front_end.extra_constraints is not None else None
         if self.graph == "sx" or self.graph == "inline":
-            w, g, Xs = self._build_inline(plants, sched, p_tilde, x_scale, h_max)
+            w, g, Xs = self._build_inline(plants, sched, inputs, p_tilde, x_scale, h_max)
             nlp_par, extra_g = par, None if extra is None else extra[0]
         else:  # the parameters, t_f and the extra rows are those of the MX graph
-            w, g, Xs, nlp_par, t_f, extra_g = self._build_mapped(plants, sched, p_tilde, par, t_f, extra, h_max)
+            w, g, Xs, nlp_par, t_f, extra_g = self._build_mapped(plants, sched, inputs, p_tilde, par, t_f, extra,
+                                                                 h_max)
             x_end_par, budget, t_scale = self._split_par(nlp_par)[3:]
         lbg = ubg = [0.0] * (n_sc * nx * n_nodes)
         rows = [c.expressions(pl, s, Xs[s], x_end_par[:, s], budget) for c in self.constraints
@@ -227,11 +228,8 @@ class ShootingTranscription:
         if self.graph == "map-expand":
             opts["expand"] = True
         self.solver = ca.nlpsol("minimum_time", plugin, nlp, opts)
-        self.node_time_fn = ca.Function(
-            "node_times", [p_tilde, p_scale, limit],
-            [ca.vertcat(0, *[ca.cumsum(ca.vertcat(*[sched.durations[sched.segment_group[int(node_seg[k])]] / m
-                                                    for k in range(n_nodes)]))])],
-        )
+        self.node_time_fn = ca.Function("node_times", [p_tilde, p_scale, limit],
+                                        [ca.vertcat(0, ca.cumsum(ca.vertcat(*inputs[0])))])
         self.schedule_fn = ca.Function(
             "schedule", [p_tilde, p_scale, limit],
             [sched.durations, sched.u_start, sched.u_end],
@@ -258,12 +256,12 @@ class ShootingTranscription:
         return (par[0], par[1:1 + nx], par[1 + nx:off], ca.reshape(par[off:off + nx * n_sc], nx, n_sc),
                 par[off + nx * n_sc], par[off + nx * n_sc + 1])
 
-    def _build_inline(self, plants, sched, p_tilde, x_scale, h_max):
+    def _build_inline(self, plants, sched, inputs, p_tilde, x_scale, h_max):
         """One SX expression graph: every interval's integrator inlined (exact LTI steps are cheap).
         Returns the NLP variables, the continuity rows and the node states."""
         nx, n_nodes = self.nx, self.n_nodes
         X_tilde = [ca.SX.sym(f"X{s}", nx, n_nodes + 1) for s in range(len(plants))]
-        hs, uas, ubs = self._interval_inputs(sched)
+        hs, uas, ubs = inputs
         g: list[ca.SX] = []
         for s, pl in enumerate(plants):
             X = ca.diag(x_scale) @ X_tilde[s]
@@ -275,7 +273,7 @@ class ShootingTranscription:
         w = ca.vertcat(p_tilde, *[ca.vec(X) for X in X_tilde])
         return w, g, [ca.diag(x_scale) @ X for X in X_tilde]
 
-    def _build_mapped(self, plants, sched, p_tilde, par, t_f, extra, h_max):
+    def _build_mapped(self, plants, sched, inputs, p_tilde, par, t_f, extra, h_max):
         """MX graph: one RK4 interval is a CasADi Function (SX inside), called once per node via ``map``.
 
         The schedule (an SX expression of the front end's decisions) becomes one small Function
@@ -286,7 +284,7 @@ class ShootingTranscription:
         """
         nx, n_nodes, n_sc = self.nx, self.n_nodes, len(plants)
         n_p = self.front_end.n_p
-        hs, uas, ubs = self._interval_inputs(sched)
+        hs, uas, ubs = inputs
         sched_fn = ca.Function(
             "interval_inputs", [p_tilde, par],
             [ca.horzcat(*hs), ca.horzcat(*uas), ca.horzcat(*ubs), t_f] + ([extra[0]] if extra else []),

@@ -72,15 +72,11 @@ def convert(plant: Plant, kind: str, start: float | None = None, end: float | No
             plant, (LinearWireBonder, NonlinearWireBonder)):
         raise ProblemError(f"plant: cannot convert a {plant.kind!r} plant to {kind!r}; valid: linear, nonlinear "
                            "(wire-bonder plants only)")
-    scales = dict(plant.scales)
     if kind == "wire-bonder-nonlinear":
-        return NonlinearWireBonder(plant.params, plant.amplifier_lag, **scales)
-    if start is not None and end is not None:
-        factor = plant.effective_inertia(start, end) / plant.params.J
-    else:
-        lo, hi = plant.position_range()
-        factor = plant.effective_inertia(lo, hi) / plant.params.J
-    return LinearWireBonder(plant.params, factor, plant.amplifier_lag, **scales)
+        return NonlinearWireBonder(plant.params, plant.amplifier_lag, **plant.scales)
+    if start is None or end is None:
+        start, end = plant.position_range()
+    return plant.linear_model(start, end)
 
 
 __all__ = [

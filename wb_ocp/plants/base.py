@@ -166,10 +166,6 @@ class Plant(ABC):
             return self
         raise ProblemError(f"robustness: plant kind {self.kind!r} does not support parameter scales")
 
-    def flexible_state_indices(self) -> list[int]:
-        """Indices of states that must come to rest at the end (all, by default)."""
-        return list(range(self.nx))
-
     def check_position(self, position: float, key: str = "position") -> None:
         rng = self.position_range()
         if rng is not None and not rng[0] - 1e-12 <= position <= rng[1] + 1e-12:
@@ -179,24 +175,26 @@ class Plant(ABC):
             )
 
     # --- CasADi Functions (built once per plant object) ---------------------------
+    def _xu_function(self, name: str, outputs: Any, names: list[str]) -> ca.Function:
+        """``(x, u) -> outputs(x, u)`` as a named CasADi Function."""
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u")
+        return ca.Function(name, [x, u], outputs(x, u), ["x", "u"], names)
+
     @cached_property
     def ode(self) -> ca.Function:
-        x = ca.SX.sym("x", self.nx)
-        u = ca.SX.sym("u")
-        return ca.Function("ode", [x, u], [self.ode_expr(x, u)], ["x", "u"], ["xdot"])
+        return self._xu_function("ode", lambda x, u: [self.ode_expr(x, u)], ["xdot"])
 
     @cached_property
     def tip_acceleration(self) -> ca.Function:
-        x = ca.SX.sym("x", self.nx)
-        u = ca.SX.sym("u")
-        return ca.Function("tip", [x, u], [self.tip_expr(x, u)], ["x", "u"], ["a_tip"])
+        return self._xu_function("tip", lambda x, u: [self.tip_expr(x, u)], ["a_tip"])
 
     @cached_property
     def ode_jacobian(self) -> ca.Function:
-        x = ca.SX.sym("x", self.nx)
-        u = ca.SX.sym("u")
-        f = self.ode_expr(x, u)
-        return ca.Function("ode_jac", [x, u], [ca.jacobian(f, x), ca.jacobian(f, u)], ["x", "u"], ["A", "B"])
+        def jacobians(x: ca.SX, u: ca.SX) -> list[ca.SX]:
+            f = self.ode_expr(x, u)
+            return [ca.jacobian(f, x), ca.jacobian(f, u)]
+
+        return self._xu_function("ode_jac", jacobians, ["A", "B"])
 
     def discretize(self, hold: str = "zoh", substeps: int = 4, h_max: float = 1.0) -> ca.Function:
         """Step Function ``F(x0, u0, u1, h) -> x1`` over one interval of length ``h``.

@@ -109,21 +109,6 @@ class LagrangianSystem:
         return self._M
 
     @property
-    def velocity_terms(self) -> ca.SX:
-        """Symbolic ``c(q, qd) = (d2T/dqd dq) qd - dT/dq``, shape ``(n, 1)``."""
-        return self._c
-
-    @property
-    def generalized_gravity(self) -> ca.SX:
-        """Symbolic ``dU/dq``, shape ``(n, 1)``."""
-        return self._G
-
-    @property
-    def dissipation_force(self) -> ca.SX:
-        """Symbolic ``dR/dqd``, shape ``(n, 1)``."""
-        return self._D
-
-    @property
     def acceleration_expr(self) -> ca.SX:
         """Symbolic ``qdd(q, qd, u)``, shape ``(n, 1)``."""
         return self._qdd

@@ -10,7 +10,6 @@ evaluate, as the thesis designed without it.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -43,6 +42,14 @@ def wire_bonder_table_args(t: dict[str, Any], section: str,
         raise ProblemError(f"{section}.{exc}") from None
     scales = {k: positive(f"{section}.{k}", t[k]) for k in SCALE_KEYS if k in t}
     return params, boolean(f"{section}.amplifier_lag", t.get("amplifier_lag", False)), scales
+
+
+def scaled_scales(scales: dict[str, float], factors: dict[str, float]) -> dict[str, float]:
+    """``scales`` multiplied by ``factors`` (keys :data:`SCALE_KEYS`; an unknown key is an error)."""
+    for k in factors:
+        if k not in SCALE_KEYS:
+            raise ProblemError(f"unknown scale {k!r}; valid: {', '.join(SCALE_KEYS)}")
+    return {k: scales[k] * positive(k, factors.get(k, 1.0)) for k in SCALE_KEYS}
 
 
 class LinearWireBonder(LTIPlant):
@@ -122,11 +129,8 @@ class LinearWireBonder(LTIPlant):
         }
 
     def scaled(self, **scales: float) -> "LinearWireBonder":
-        for k in scales:
-            if k not in SCALE_KEYS:
-                raise ProblemError(f"unknown scale {k!r}; valid: {', '.join(SCALE_KEYS)}")
-        new = {k: self.scales[k] * scales.get(k, 1.0) for k in SCALE_KEYS}
-        plant = LinearWireBonder(self.params, self.inertia_factor, self.amplifier_lag, **new)
+        plant = LinearWireBonder(self.params, self.inertia_factor, self.amplifier_lag,
+                                 **scaled_scales(self.scales, scales))
         return plant.robustified(self.robust_order)
 
     def with_amplifier_lag(self) -> "LinearWireBonder":
@@ -148,7 +152,3 @@ class LinearWireBonder(LTIPlant):
         A = np.array([[0, 1, 0, 0], [0, -tau_star, 0, 0], [0, 0, 0, 1], [1, 0, -1, -2 * z]], float)
         B = np.array([0, 1, 0, 0], float)
         return A, B, {"time_s": 1.0 / w, "input_Nm": self.J_eff * w**2, "tau_star": tau_star}
-
-    @property
-    def flexible_period_s(self) -> float:
-        return 2 * math.pi / (self.omega_eff * math.sqrt(1 - self.zeta_eff**2))

@@ -62,12 +62,9 @@ class LTIPlant(Plant):
         for k in ("A", "B", "tip_acceleration"):
             if k not in t:
                 raise ProblemError(f"{section}.{k}: required for kind = \"lti\"")
-        return cls(
-            t["A"], t["B"], t["tip_acceleration"], finite(f"{section}.tip_feedthrough", t.get("tip_feedthrough", 0.0)),
-            t.get("position_index", 0), flexible_output=t.get("flexible_output"),
-            state_names=tuple(t["state_names"]) if "state_names" in t else None, name=t.get("name", "lti"),
-            position_unit=choice(f"{section}.position_unit", t.get("position_unit", "m"), ("m", "rad")),
-        )
+        finite(f"{section}.tip_feedthrough", t.get("tip_feedthrough", 0.0))
+        choice(f"{section}.position_unit", t.get("position_unit", "m"), ("m", "rad"))
+        return cls.from_spec(t)
 
     def __init__(
         self,
@@ -118,46 +115,36 @@ class LTIPlant(Plant):
         return ca.mtimes(ca.DM(self.tip_row).T, x) + self.tip_feedthrough * u
 
     def rest_state(self, position: float) -> np.ndarray:
-        return self._rest(position)[0]
+        return self._steady(position)[0]
 
     def hold_input(self, position: float) -> float:
-        return self._rest(position)[1]
+        return self._steady(position)[1]
 
     def moving_state(self, position: float, velocity: float) -> np.ndarray:
-        return self._moving(position, velocity)[0]
+        return self._steady(position, velocity)[0]
 
     def moving_input(self, position: float, velocity: float) -> float:
-        return self._moving(position, velocity)[1]
+        return self._steady(position, velocity)[1]
 
-    def _moving(self, position: float, velocity: float) -> tuple[np.ndarray, float]:
-        # steady motion: xdot = velocity * dx_rest/dposition, A x + B u = xdot, x[pos] = position
-        n = self.nx
-        direction = self.rest_state(1.0) - self.rest_state(0.0)
-        M = np.zeros((n + 1, n + 1))
-        M[:n, :n] = self.A
-        M[:n, n] = self.B
-        M[n, self.position_index] = 1.0
-        rhs = np.concatenate([velocity * direction, [position]])
-        rows = np.maximum(np.abs(M).max(axis=1), 1e-300)
-        sol = np.linalg.lstsq(M / rows[:, None], rhs / rows, rcond=None)[0]
-        if np.linalg.norm((M @ sol - rhs) / rows) > 1e-9 * max(1.0, abs(position), abs(velocity)):
-            raise ProblemError(f"move.terminal_velocity: the plant cannot move steadily at {velocity:g}")
-        return sol[:n], float(sol[n])
-
-    def _rest(self, position: float) -> tuple[np.ndarray, float]:
+    def _steady(self, position: float, velocity: float | None = None) -> tuple[np.ndarray, float]:
+        """State and input at rest at ``position`` or, with a ``velocity``, in steady motion through it:
+        ``A x + B u = xdot``, ``x[pos] = position`` with ``xdot = 0`` or ``velocity * dx_rest/dposition``."""
         n = self.nx
         M = np.zeros((n + 1, n + 1))
         M[:n, :n] = self.A
         M[:n, n] = self.B
         M[n, self.position_index] = 1.0
-        rhs = np.zeros(n + 1)
-        rhs[n] = position
+        xdot = np.zeros(n) if velocity is None else velocity * (self.rest_state(1.0) - self.rest_state(0.0))
+        rhs = np.concatenate([xdot, [position]])
         rows = np.maximum(np.abs(M).max(axis=1), 1e-300)  # row scaling: omega^2 entries
         Ms, rs = M / rows[:, None], rhs / rows
         sol = np.linalg.lstsq(Ms, rs, rcond=None)[0]
-        if np.linalg.norm(Ms @ sol - rs) > 1e-9 * max(1.0, abs(position)):
-            raise ProblemError(f"position: the plant cannot rest at {position:g}")
-        sol[np.abs(sol) < 1e-12 * max(np.abs(sol).max(), 1e-300)] = 0.0  # lstsq round-off
+        if np.linalg.norm(Ms @ sol - rs) > 1e-9 * max(1.0, abs(position), abs(velocity or 0.0)):
+            if velocity is None:
+                raise ProblemError(f"position: the plant cannot rest at {position:g}")
+            raise ProblemError(f"move.terminal_velocity: the plant cannot move steadily at {velocity:g}")
+        if velocity is None:
+            sol[np.abs(sol) < 1e-12 * max(np.abs(sol).max(), 1e-300)] = 0.0  # lstsq round-off
         return sol[:n], float(sol[n])
 
     def rigid_body(self) -> RigidBody:

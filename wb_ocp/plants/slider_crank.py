@@ -32,7 +32,7 @@ from ..params import THESIS_MACHINE, MachineParams
 from ..validation import finite, integer, positive
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
-from .linear import SCALE_KEYS, LinearWireBonder, wire_bonder_spec_args, wire_bonder_table_args
+from .linear import SCALE_KEYS, LinearWireBonder, scaled_scales, wire_bonder_spec_args, wire_bonder_table_args
 from .lti import MAX_ROBUST_ORDER
 
 BASE_STATES = ("theta", "theta_dot", "y", "y_dot")
@@ -91,7 +91,7 @@ class NonlinearWireBonder(Plant):
         self.mP_eff = params.mP * self.scales["inertia_scale"]
         self.b_eff = params.b * self.scales["damping_scale"]
         self.robust_order = 0
-        self.state_names = BASE_STATES + (("torque_acting",) if self.amplifier_lag else ())
+        self.state_names = self._base_states()
         self.name = "wire-bonder-nonlinear" + ("+lag" if self.amplifier_lag else "")
         self.lagrangian = self._crank_lagrangian()
 
@@ -199,8 +199,7 @@ class NonlinearWireBonder(Plant):
 
     def linear_model(self, start: float, end: float) -> LinearWireBonder:
         """The thesis's linear model with this move's averaged inertia (:meth:`effective_inertia`)."""
-        factor = self.effective_inertia(start, end) / self.params.J
-        return LinearWireBonder(self.params, factor, self.amplifier_lag, **self.scales).robustified(self.robust_order)
+        return self.linearize(start, self.effective_inertia(start, end) / self.params.J)
 
     def inverse_dynamics(self, position: Any, velocity: Any, acceleration: Any) -> Any:
         """Computed torque of eq. 4.25 (inertia, velocity terms, damping, gravity) from the Lagrangian."""
@@ -290,11 +289,8 @@ class NonlinearWireBonder(Plant):
 
     def scaled(self, **scales: float) -> NonlinearWireBonder:
         """Copy with the scales multiplied (keys: omega_scale, zeta_scale, inertia_scale, damping_scale)."""
-        for k in scales:
-            if k not in SCALE_KEYS:
-                raise ProblemError(f"unknown scale {k!r}; valid: {', '.join(SCALE_KEYS)}")
-        new = {k: self.scales[k] * positive(k, scales.get(k, 1.0)) for k in SCALE_KEYS}
-        return NonlinearWireBonder(self.params, self.amplifier_lag, **new).robustified(self.robust_order)
+        return NonlinearWireBonder(self.params, self.amplifier_lag, **scaled_scales(self.scales, scales)).robustified(
+            self.robust_order)
 
     def with_amplifier_lag(self) -> NonlinearWireBonder:
         """The same plant with the amplifier lag ``1/(tau s + 1)``: an evaluation plant."""

@@ -24,7 +24,7 @@ import numpy as np
 
 from ...command import Command
 from ...errors import ProblemError, SolveError
-from ...ocp.transcription import FrontEndNLP, NLPData, NLPResult, Schedule
+from ...ocp.transcription import FrontEndNLP, NLPResult, Schedule
 from ...solution import Decision, decision_field
 from ...validation import boolean, integer
 from ..base import FrontEnd, FrontEndResult, option
@@ -76,9 +76,7 @@ class BangBangDecision(Decision):
         if signs.size != durs.size or not np.all(np.isin(signs, (-1.0, 1.0))) or np.any(durs < 0):
             raise ProblemError(f"decision: expected as many signs (+1/-1) as arc durations (>= 0), "
                                f"got {signs.size} signs and {durs.size} durations")
-        if abs(durs.sum() - command.duration_s) > 1e-9 * max(command.duration_s, 1e-300):
-            raise ProblemError(f"decision.durations_s: sum {durs.sum():.12g} s does not match the "
-                               f"command's duration {command.duration_s:.12g} s")
+        self.check_duration("durations_s", float(durs.sum()), command, "sum ")
 
     def summary(self, command: Command) -> dict[str, Any]:
         return {"switch_times_s": [float(t) for t in command.switch_times()]}
@@ -154,15 +152,10 @@ class BangBang(FrontEnd):
         tf0 = GUESS_STRETCH * ctx.rigid.move_time_s
         tc = (np.arange(N) + 0.5) / N * tf0
         u0 = np.where(tc < ctx.rigid.switch_fraction * tf0, 1.0, -1.0) * ctx.move.direction * ctx.limit
-        guesses = ctx.propagate(tr, np.full(N, tf0 / N), u0, u0)
-        data = NLPData(
-            p0=np.concatenate([[tf0], u0]),
-            p_lb=np.concatenate([[t_min], np.full(N, -ctx.limit)]),
-            p_ub=np.concatenate([[t_max], np.full(N, ctx.limit)]),
-            p_scale=np.concatenate([[tf0], np.full(N, ctx.limit)]),
-            limit=ctx.limit, x_start=ctx.x_start, x_end=ctx.x_end, x_guess=guesses,
-            x_scale=ctx.state_scale(guesses), t_scale=tf0, budget=ctx.move.vibration_budget or 0.0,
-        )
+        data = ctx.nlp_data(tr, (np.full(N, tf0 / N), u0, u0), p0=np.concatenate([[tf0], u0]),
+                            p_lb=np.concatenate([[t_min], np.full(N, -ctx.limit)]),
+                            p_ub=np.concatenate([[t_max], np.full(N, ctx.limit)]),
+                            p_scale=np.concatenate([[tf0], np.full(N, ctx.limit)]), t_scale=tf0)
         res = ctx.run(tr, data, "bang-bang grid")
         if not res.success:
             raise SolveError(f"bang-bang grid stage failed: {res.return_status}", res.return_status)
@@ -215,12 +208,8 @@ class BangBang(FrontEnd):
         t_max = ctx.t_bounds[1]
         d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
         u = np.asarray(signs, float) * ctx.limit
-        guesses = ctx.propagate(tr, d0, u, u)
-        data = NLPData(
-            p0=d0, p_lb=np.zeros(K), p_ub=np.full(K, t_max), p_scale=np.full(K, d0.sum() / K),
-            limit=ctx.limit, x_start=ctx.x_start, x_end=ctx.x_end, x_guess=guesses,
-            x_scale=ctx.state_scale(guesses), t_scale=d0.sum(), budget=ctx.move.vibration_budget or 0.0,
-        )
+        data = ctx.nlp_data(tr, (d0, u, u), p0=d0, p_lb=np.zeros(K), p_ub=np.full(K, t_max),
+                            p_scale=np.full(K, d0.sum() / K), t_scale=d0.sum())
         res = ctx.run(tr, data, f"bang-bang arcs ({K})")
         if not res.success:
             raise SolveError(f"bang-bang switching-time refinement failed: {res.return_status}", res.return_status)

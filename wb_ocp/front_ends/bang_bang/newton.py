@@ -36,7 +36,7 @@ import numpy as np
 from ...command import Command
 from ...errors import ProblemError, SolveError
 from ...ocp.cache import CACHE
-from ...ocp.problem import Move, boundary_states
+from ...ocp.problem import Move, boundary_states, end_input
 from ...plants.base import Plant
 from ...plants.expm import balancing, expm_sx, hold_matrix
 from ..base import FrontEndResult
@@ -182,7 +182,7 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     dec = solution.decision
     if not isinstance(dec, BangBangDecision) or not dec.has_arcs:
         raise ProblemError("newton_resolve: needs a bang-bang solution with arcs (decision.signs); "
-                           f"got front end {solution.front_end!r} with decision keys {sorted(dec)}")
+                           f"got front end {solution.front_end!r} with decision keys {sorted(dec.to_dict())}")
     if len(solution.scenario_specs) > 1:
         raise ProblemError("newton_resolve: robust scenarios share one command (more end conditions than arcs); "
                            "use solve(..., warm_start=solution)")
@@ -191,10 +191,10 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
         raise ProblemError("newton_resolve: a vibration budget is an inequality; use solve(..., warm_start=solution)")
     design.check_position(move.start, "move.start")
     design.check_position(move.end, "move.end")
-    signs = tuple(int(s) for s in dec["signs"])
+    signs = tuple(int(s) for s in dec.signs)
     if np.sign(signs[0]) != np.sign(move.direction):
         raise ProblemError("newton_resolve: the move's direction differs from the solution's")
-    d0 = np.asarray(dec["durations_s"], float)
+    d0 = np.asarray(dec.durations_s, float)
     K, nx = len(signs), design.nx
     if K < nx:
         raise ProblemError(f"newton_resolve: {K} arcs but {nx} end conditions; use solve(..., warm_start=solution)")
@@ -231,10 +231,8 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     if np.any(d <= 0.0):
         raise SolveError("newton_resolve: an arc shrank to zero (the switch structure changed); "
                          "use solve(..., warm_start=solution)", "structure_changed")
-    hold_after = design.moving_input(move.end, move.terminal_velocity) if move.terminal_velocity else \
-        design.hold_input(move.end)
     knots = np.concatenate([[0.0], np.cumsum(d)])
-    cmd = Command(knots, np.asarray(signs, float) * move.design_torque_limit, "zoh", hold_after,
+    cmd = Command(knots, np.asarray(signs, float) * move.design_torque_limit, "zoh", end_input(design, move),
                   design.hold_input(move.start), label=f"bang-bang r={robust} (newton)")
     stats = {"iterations": iters, "solve_time_s": time.perf_counter() - wall, "newton_time_s": newton_s,
              "built": not hit, "return_status": "success", "solver": "newton", "end_residual": res_norm,
