@@ -162,21 +162,13 @@ def parse_scenarios(t: dict) -> tuple[dict[str, float], ...]:
                     raise ProblemError(f"robustness.{k}: scale {x:g} outside the valid range [0.5, 2]")
     if not lists:
         raise ProblemError(f"[robustness]: give at least one of {', '.join(SCENARIO_KEYS)}")
-    out: list[dict[str, float]] = []
     if combine == "product":
-        keys = list(lists)
-        for combo in itertools.product(*(lists[k] for k in keys)):
-            out.append(dict(zip(keys, combo)))
+        out = [dict(zip(lists, combo)) for combo in itertools.product(*lists.values())]
     else:
-        for k, vals in lists.items():
-            out += [{k: x} for x in vals]
-    seen, unique = set(), []
-    for sc in out:
-        key = tuple(sorted((k, v) for k, v in sc.items() if v != 1.0))
-        if key and key not in seen:
-            seen.add(key)
-            unique.append(dict(key))
-    return tuple(unique)
+        out = [{k: x} for k, vals in lists.items() for x in vals]
+    # scales of 1 are the nominal plant (always included): drop them, then repeated scenarios
+    unique = dict.fromkeys(tuple(sorted((k, v) for k, v in sc.items() if v != 1.0)) for sc in out)
+    return tuple(dict(key) for key in unique if key)
 
 
 def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
@@ -304,12 +296,8 @@ def loads_problem(text: str, source: str = "<string>") -> Problem:
 
 
 def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
+    if isinstance(o, (np.ndarray, np.generic)):  # arrays to lists, numpy scalars to Python ones
         return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
     raise TypeError(f"not JSON-able: {type(o).__name__}")
 
 
