@@ -378,7 +378,6 @@ class RampedSinusoid(FrontEnd):
         if ctx.seed is not None:
             starts.insert(0, ctx.seed)
         starts.append((t1 * _RETRY_STRETCH, self.coefficients(t1 * _RETRY_STRETCH, mode, ctx.robust)))
-        res = None
         b1 = self.band_measure(t1, c1, mode)
         # the floor keeps the grid's sampling error (a few 0.01 %) from making stage 1 infeasible
         floor = self.band_floor / 100.0 * peak_shape_acceleration(c1, self.harmonics)
@@ -400,9 +399,8 @@ class RampedSinusoid(FrontEnd):
             if res.success:
                 break
             log.info("ramped sinusoid OCP failed (%s); retrying from a longer move", res.return_status)
-        if res is None or not res.success:
-            raise SolveError(f"ramped-sinusoid OCP failed: {res.return_status if res else 'not run'}",
-                             res.return_status if res else "not_run")
+        if not res.success:  # starts[:2] holds two starts at least (stage 1 and its longer retry)
+            raise SolveError(f"ramped-sinusoid OCP failed: {res.return_status}", res.return_status)
         t_f = float(res.p[0])
         c = res.p[5:] * (t_f / res.p[4]) ** 2
         d, ua, ub = tr.schedule_values(res.p, data.p_scale, ctx.limit)

@@ -214,7 +214,5 @@ class SCurve(FrontEnd):
                                 [t_scale] if self.coast else []])
         d0, ua, ub_ = tr.schedule_values(p0, scale, ctx.limit)
         data = ctx.nlp_data(tr, (d0[seg_groups], ua, ub_), p0=p0, p_lb=lb, p_ub=ub, p_scale=scale, t_scale=tf0)
-        res = ctx.run(tr, data, f"s-curve ({self.ramps} ramps)")
-        if not res.success:
-            raise SolveError(f"s-curve OCP failed: {res.return_status}", res.return_status)
+        res = ctx.run(tr, data, f"s-curve ({self.ramps} ramps)", "s-curve OCP failed")
         return res, scale, tf0

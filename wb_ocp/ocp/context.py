@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..baselines.rigid_body import RigidBangBang, time_from_amplitude
-from ..errors import InfeasibleMoveError, ProblemError
+from ..errors import InfeasibleMoveError, ProblemError, SolveError
 from ..plants.base import Plant
 from .cache import CACHE, structure_key
 from .constraints import Constraint, end_constraints
@@ -157,11 +157,14 @@ class DesignContext:
         return NLPData(limit=self.limit, x_start=self.x_start, x_end=self.x_end, x_guess=guesses,
                        x_scale=self.state_scale(guesses), budget=self.move.vibration_budget or 0.0, **data)
 
-    def run(self, tr: ShootingTranscription, data: NLPData, stage: str) -> NLPResult:
+    def run(self, tr: ShootingTranscription, data: NLPData, stage: str, failure: str | None = None) -> NLPResult:
+        """Solve one stage and log it; with a ``failure`` message, an unsuccessful solve is a :class:`SolveError`."""
         res = tr.solve(data)
         self.solve_log.append({"stage": stage, "iterations": res.iterations, "solve_time_s": res.solve_time_s,
                                "return_status": res.return_status, "success": res.success})
         log.info("%s: %s after %d iterations (%.3f s)", stage, res.return_status, res.iterations, res.solve_time_s)
+        if failure is not None and not res.success:
+            raise SolveError(f"{failure}: {res.return_status}", res.return_status)
         return res
 
     def stats(self, wall_start: float) -> dict[str, Any]:

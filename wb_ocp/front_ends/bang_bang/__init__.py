@@ -156,9 +156,7 @@ class BangBang(FrontEnd):
                             p_lb=np.concatenate([[t_min], np.full(N, -ctx.limit)]),
                             p_ub=np.concatenate([[t_max], np.full(N, ctx.limit)]),
                             p_scale=np.concatenate([[tf0], np.full(N, ctx.limit)]), t_scale=tf0)
-        res = ctx.run(tr, data, "bang-bang grid")
-        if not res.success:
-            raise SolveError(f"bang-bang grid stage failed: {res.return_status}", res.return_status)
+        res = ctx.run(tr, data, "bang-bang grid", "bang-bang grid stage failed")
         tf = float(res.p[0])
         return {"u": res.p[1:], "h": tf / N, "t_f": tf, "result": res, "N": N}
 
@@ -210,9 +208,7 @@ class BangBang(FrontEnd):
         u = np.asarray(signs, float) * ctx.limit
         data = ctx.nlp_data(tr, (d0, u, u), p0=d0, p_lb=np.zeros(K), p_ub=np.full(K, t_max),
                             p_scale=np.full(K, d0.sum() / K), t_scale=d0.sum())
-        res = ctx.run(tr, data, f"bang-bang arcs ({K})")
-        if not res.success:
-            raise SolveError(f"bang-bang switching-time refinement failed: {res.return_status}", res.return_status)
+        res = ctx.run(tr, data, f"bang-bang arcs ({K})", "bang-bang switching-time refinement failed")
         return res, tr
 
     # -- results ---------------------------------------------------------------------
