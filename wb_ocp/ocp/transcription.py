@@ -326,53 +326,36 @@ class ShootingTranscription:
     def solve(self, data: NLPData) -> NLPResult:
         import time
 
-        nx, n_nodes = self.nx, self.n_nodes
-        n_sc = len(self.plants)
+        nx, n_nodes, n_sc = self.nx, self.n_nodes, len(self.plants)
         xs = np.asarray(data.x_scale, float)
         ps = np.asarray(data.p_scale, float)
         par = np.concatenate([[data.limit], xs, ps, np.concatenate(data.x_end), [data.budget], [data.t_scale]])
-        lbx = np.full(self.n_w, -np.inf)
-        ubx = np.full(self.n_w, np.inf)
         n_p = ps.size
-        lbx[:n_p] = data.p_lb / ps
-        ubx[:n_p] = data.p_ub / ps
-        x0 = np.zeros(self.n_w)
-        x0[:n_p] = data.p0 / ps
-        off = n_p
+        # node-state blocks of w, one per scenario: (n_sc, n_nodes + 1, nx) views
+        lbx, ubx, x0 = np.full(self.n_w, -np.inf), np.full(self.n_w, np.inf), np.zeros(self.n_w)
+        lbx[:n_p], ubx[:n_p], x0[:n_p] = data.p_lb / ps, data.p_ub / ps, data.p0 / ps
+        lo, hi, xg = (v[n_p:].reshape(n_sc, n_nodes + 1, nx) for v in (lbx, ubx, x0))
         for s, pl in enumerate(self.plants):
-            blk = slice(off, off + nx * (n_nodes + 1))
-            lo = np.full((n_nodes + 1, nx), -np.inf)
-            hi = np.full((n_nodes + 1, nx), np.inf)
             for c in self.constraints:
-                c.node_bounds(lo, hi, pl, data.x_start[s], data.x_end[s])
-            lbx[blk] = (lo / xs).ravel()
-            ubx[blk] = (hi / xs).ravel()
+                c.node_bounds(lo[s], hi[s], pl, data.x_start[s], data.x_end[s])
             if data.x_guess is not None:
-                x0[blk] = (np.asarray(data.x_guess[s]) / xs).ravel()
-            off += nx * (n_nodes + 1)
+                xg[s] = np.asarray(data.x_guess[s])
+        lo /= xs
+        hi /= xs
+        xg /= xs
         x0 = np.clip(x0, lbx, ubx)
-        args = dict(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=par)
         t0 = time.perf_counter()
-        sol = self.solver(**args)
+        sol = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=par)
         dt = time.perf_counter() - t0
         st = self.solver.stats()
         w = np.array(sol["x"]).ravel()
         lam_g = np.array(sol["lam_g"]).ravel()
         p_tilde = w[:n_p]
-        xs_list = []
-        lam_dyn = []
-        off = n_p
-        for s in range(n_sc):
-            X = w[off: off + nx * (n_nodes + 1)].reshape(n_nodes + 1, nx) * xs
-            xs_list.append(X)
-            lam_dyn.append(lam_g[self._dyn_rows[s]] / xs)
-            off += nx * (n_nodes + 1)
-        times = np.array(self.node_time_fn(p_tilde, ps, data.limit)).ravel()
         return NLPResult(
             p=p_tilde * ps,
-            x=xs_list,
-            node_times=times,
-            lam_dyn=lam_dyn,
+            x=list(w[n_p:].reshape(n_sc, n_nodes + 1, nx) * xs),
+            node_times=np.array(self.node_time_fn(p_tilde, ps, data.limit)).ravel(),
+            lam_dyn=[lam_g[rows] / xs for rows in self._dyn_rows],
             success=bool(st.get("success", False)),
             return_status=str(st.get("return_status", "unknown")),
             iterations=int(st.get("iter_count", -1)),
