@@ -20,7 +20,6 @@ from .slider_crank import NonlinearWireBonder
 PLANTS: dict[str, type[Plant]] = {
     cls.kind: cls for cls in (LinearWireBonder, NonlinearWireBonder, LTIPlant, TwoMassPlant)
 }
-PLANT_KINDS = tuple(PLANTS)
 
 
 def register_plant(cls: type[Plant]) -> type[Plant]:
@@ -59,8 +58,8 @@ def from_table(table: dict[str, Any], section: str = "plant") -> Plant:
 def convert(plant: Plant, kind: str, start: float | None = None, end: float | None = None) -> Plant:
     """The same machine as a plant of another kind (CLI ``--plant linear|nonlinear``).
 
-    Nonlinear -> linear uses the move-averaged inertia over ``[start, end]`` (or J1 at the
-    middle of the operating range without a move); linear -> nonlinear keeps the machine
+    Nonlinear -> linear is :meth:`~NonlinearWireBonder.linear_model`: the inertia averaged over ``[start, end]`` (or
+    over the whole operating range without a move); linear -> nonlinear keeps the machine
     parameters (the inertia factor is then replaced by the geometry). Scales and the
     amplifier lag carry over.
     """
@@ -81,6 +80,6 @@ def convert(plant: Plant, kind: str, start: float | None = None, end: float | No
 
 __all__ = [
     "Plant", "RigidBody", "LTIPlant", "TwoMassPlant", "LinearWireBonder", "NonlinearWireBonder",
-    "LagrangianSystem", "from_spec", "from_table", "convert", "PLANTS", "PLANT_KINDS", "register_plant",
+    "LagrangianSystem", "from_spec", "from_table", "convert", "PLANTS", "register_plant",
     "plant_class",
 ]
