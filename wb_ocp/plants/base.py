@@ -205,28 +205,31 @@ class Plant(ABC):
         :class:`~wb_ocp.ocp.transcription.MultipleShooting` for the measured choice of RK4
         and of this graph); LTI plants are integrated exactly by the transcription instead.
         """
+        def rk4(x: ca.SX, u0: ca.SX, u1: ca.SX, h: ca.SX) -> ca.SX:
+            dt = h / substeps
+
+            def u_at(s: Any) -> Any:  # s in [0, 1] across the interval
+                return u0 if hold == "zoh" else u0 + (u1 - u0) * s
+
+            for i in range(substeps):
+                s0 = i / substeps
+                sm = (i + 0.5) / substeps
+                s1 = (i + 1) / substeps
+                k1 = self.ode_expr(x, u_at(s0))
+                k2 = self.ode_expr(x + dt / 2 * k1, u_at(sm))
+                k3 = self.ode_expr(x + dt / 2 * k2, u_at(sm))
+                k4 = self.ode_expr(x + dt * k3, u_at(s1))
+                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            return x
+
+        return self.step_function(hold, rk4)
+
+    def step_function(self, hold: str, step: Any) -> ca.Function:
+        """``F(x0, u0, u1, h) -> x1 = step(x0, u0, u1, h)`` (SX) for a ``hold`` of :data:`HOLDS`."""
         if hold not in HOLDS:
             raise ProblemError(f"hold: unknown value {hold!r}; valid: {', '.join(HOLDS)}")
-        x0 = ca.SX.sym("x0", self.nx)
-        u0 = ca.SX.sym("u0")
-        u1 = ca.SX.sym("u1")
-        h = ca.SX.sym("h")
-        dt = h / substeps
-        x = x0
-
-        def u_at(s: Any) -> Any:  # s in [0, 1] across the interval
-            return u0 if hold == "zoh" else u0 + (u1 - u0) * s
-
-        for i in range(substeps):
-            s0 = i / substeps
-            sm = (i + 0.5) / substeps
-            s1 = (i + 1) / substeps
-            k1 = self.ode_expr(x, u_at(s0))
-            k2 = self.ode_expr(x + dt / 2 * k1, u_at(sm))
-            k3 = self.ode_expr(x + dt / 2 * k2, u_at(sm))
-            k4 = self.ode_expr(x + dt * k3, u_at(s1))
-            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ca.Function("F", [x0, u0, u1, h], [x], ["x0", "u0", "u1", "h"], ["x1"])
+        x0, u0, u1, h = ca.SX.sym("x0", self.nx), ca.SX.sym("u0"), ca.SX.sym("u1"), ca.SX.sym("h")
+        return ca.Function("F", [x0, u0, u1, h], [step(x0, u0, u1, h)], ["x0", "u0", "u1", "h"], ["x1"])
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r} nx={self.nx}>"

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..validation import choice, finite, integer, no_unknown_keys, nonnegative, positive
-from .base import FLEXIBLE_DAMPING_MAX, HOLDS, Plant, RigidBody
+from .base import FLEXIBLE_DAMPING_MAX, Plant, RigidBody
 from .expm import expm_function, hold_matrix, zoh_discretize
 
 MAX_ROBUST_ORDER = 4
@@ -259,18 +259,12 @@ class LTIPlant(Plant):
         ``substeps`` is ignored: the step is the exact matrix-exponential solution,
         valid to ~1e-14 relative for ``h <= h_max``.
         """
-        if hold not in HOLDS:
-            raise ProblemError(f"hold: unknown value {hold!r}; valid: {', '.join(HOLDS)}")
-        n = self.nx
-        x0 = ca.SX.sym("x0", n)
-        u0 = ca.SX.sym("u0")
-        u1 = ca.SX.sym("u1")
-        h = ca.SX.sym("h")
-        Phi, G0, G1 = self.exact_step_function(h_max)(h)
-        x1 = ca.mtimes(Phi, x0) + G0 * u0
-        if hold == "foh":
-            x1 = x1 + G1 * (u1 - u0) / h
-        return ca.Function("F", [x0, u0, u1, h], [x1], ["x0", "u0", "u1", "h"], ["x1"])
+        def exact(x0: ca.SX, u0: ca.SX, u1: ca.SX, h: ca.SX) -> ca.SX:
+            Phi, G0, G1 = self.exact_step_function(h_max)(h)
+            x1 = ca.mtimes(Phi, x0) + G0 * u0
+            return x1 + G1 * (u1 - u0) / h if hold == "foh" else x1
+
+        return self.step_function(hold, exact)
 
     def linearization(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         return self.A, self.tip_row, self.base.nx
