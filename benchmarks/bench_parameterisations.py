@@ -127,10 +127,10 @@ def methods(prob: Any, quick: bool) -> dict[str, Any]:
     return out
 
 
-def _short_decision(d: dict[str, Any]) -> dict[str, Any]:
+def _short_decision(d: Any) -> dict[str, Any]:
     keep = ("signs", "durations_s", "coefficients", "coefficient_sum", "ramp_times_s", "hold_times_s", "levels_Nm",
             "band_measure")
-    return {k: v for k, v in d.items() if k in keep}
+    return {k: v for k, v in d.to_dict().items() if k in keep}
 
 
 def evaluate_command(obj: Any, prob: Any) -> dict[str, Any]:
