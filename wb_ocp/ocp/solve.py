@@ -262,6 +262,7 @@ def solve(
     transcription: MultipleShooting | None = None,
     solver: SolverOptions | None = None,
     warm_start: Any = None,
+    drive_rate_hz: float | None = None,
     **front_end_options: Any,
 ):
     """Design the minimum-time command of ``move`` on ``plant``.
@@ -277,6 +278,8 @@ def solve(
         default ``SCENARIO_BUDGET_FRACTION * move.vibration_limit``), not exactly at rest
     transcription, solver : :class:`MultipleShooting` (default :func:`default_transcription`), :class:`SolverOptions`
     warm_start : a :class:`~wb_ocp.solution.Solution` (or path to a solution file) to seed from
+    drive_rate_hz : the drive's sample rate (Hz; sets ``move.drive_rate_hz``): design the sampled-data
+        minimum time on its grid, seeded by the continuous optimum (:mod:`wb_ocp.ocp.sampled`)
     **front_end_options : passed to the front end when ``front_end`` is a name
 
     Returns
@@ -291,9 +294,16 @@ def solve(
         from ..io import load_solution
 
         warm_start = load_solution(warm_start)
+    if drive_rate_hz is not None:
+        move = move.replace(drive_rate_hz=drive_rate_hz)
     ctx = make_context(plant, move, robust=robust, scenarios=scenarios, transcription=transcription,
                        solver=solver, warm_start=warm_start)
-    sol = fe.design(ctx)
+    if ctx.move.drive_rate_hz is not None:
+        from .sampled import design_on_grid
+
+        sol = design_on_grid(ctx, fe)
+    else:
+        sol = fe.design(ctx)
     sol.stats = ctx.stats(wall)
     sol.scenario_specs = [p.spec() for p in ctx.scenarios]
     sol.problem = {"robust": robust, "scenarios": [dict(s) for s in ctx.scenario_scales],

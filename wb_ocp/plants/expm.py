@@ -43,3 +43,31 @@ def taylor_squaring(X: ca.SX, squarings: int) -> ca.SX:
     for _ in range(squarings):
         E = ca.mtimes(E, E)
     return E
+
+
+def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold ``(Phi, Gamma)`` of ``xdot = A x + B u`` over a step ``dt`` (numeric).
+
+    ``Phi = exp(A dt)``, ``Gamma = int_0^dt exp(A s) ds B``, read off ``scipy.linalg.expm`` of the
+    augmented matrix ``[[A, B], [0, 0]] dt``, balanced first (the flexible mode's ``omega^2``
+    entries make it badly scaled; balancing keeps the small entries of the exponential accurate).
+
+    Parameters
+    ----------
+    A : (nx, nx) array; B : (nx,) or (nx, 1) array; dt : step (s), > 0
+
+    Returns
+    -------
+    Phi : (nx, nx) array; Gamma : (nx,) array
+    """
+    from scipy.linalg import expm
+
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    M[:n, n] = np.asarray(B, dtype=float).ravel()
+    Mb, T = matrix_balance(M * float(dt), permute=False, separate=False)
+    d = np.diag(T)
+    E = (d[:, None] * expm(Mb)) / d[None, :]
+    return E[:n, :n], E[:n, n]

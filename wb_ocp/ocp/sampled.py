@@ -1,0 +1,558 @@
+"""Sampled-data minimum time: the shortest command the drive can play (SPEC 8).
+
+A drive plays a torque table with a zero-order hold at its sample period ``Ts = 1 / drive_rate_hz``.
+The design here is made on that grid: ``u`` is constant on ``[k Ts, (k+1) Ts)``, ``t_f = N Ts``, and
+``N`` is the smallest number of samples for which the sampled command, run through the plant's
+exact discretisation, lands at rest (every scenario, the robust copies, the vibration budget, the
+terminal velocity and, if the design plant has it, the amplifier lag).
+
+LTI plants (:class:`~wb_ocp.plants.lti.LTIPlant`: the linear wire bonder with or without the lag,
+generic LTI, the two-mass example). With ``(Phi, Gamma)`` of
+:func:`~wb_ocp.plants.expm.zoh_discretize`, the end state is affine in the samples, so each ``N`` is
+an LP: minimise the largest scaled end-condition violation ``t`` with ``|u_k| <= limit``; ``N`` is
+feasible when ``t`` is zero (below :data:`LP_FEASIBLE`). Rows are divided by a per-state scale
+(the largest excursion of each state along the seed), since the states differ by orders of
+magnitude (1 um of tip deflection is ~17 m/s^2). Exact rest is an equality per state; a vibration
+budget keeps the non-oscillatory part of the end error at zero and bounds each flexible mode's
+tip-acceleration amplitude by a regular :data:`POLYGON_SIDES`-gon inscribed in its circle (the
+circle of :func:`~wb_ocp.ocp.transcription.budget_constraints`, so the LP is conservative), the
+amplitudes summed within the budget. Solver: HiGHS through ``scipy.optimize.linprog(method="highs")``.
+Feasibility in ``N`` is monotone (a feasible command with one more sample of the start hold in
+front stays feasible) and every sampled command is a continuous one, so ``N >= ceil(t_f* / Ts)``
+of the continuous optimum: the search starts there, goes down while feasible and up while not, and
+ends with ``N`` feasible and ``N - 1`` infeasible -- a certain minimum, the LP being convex.
+
+Among the commands with the minimal ``N`` the smoothest is chosen: least ``sum (u_k - u_(k-1))^2``
+including the steps from the hold input before and to the hold input after the move (strictly
+convex in ``u``, so the answer is unique), a QP solved by DAQP (CasADi ``conic``, in the
+CasADi wheel; a dual active-set method; HiGHS's QP solver as the fallback). The QP's equality residual at solver tolerances is then
+polished away: the saturated samples are fixed at ``+-limit`` and the free samples corrected by
+the least-norm solution of the exact end conditions (``numpy.linalg.lstsq``). The end state is
+checked in physical units (position error, the tip-acceleration amplitude the end error leaves)
+and the command is re-simulated with scipy (:func:`wb_ocp.analysis.evaluate`).
+
+Non-LTI plants (the nonlinear slider crank, with or without the lag): an NLP on the fixed grid
+per ``N`` (IPOPT): decisions the samples and the node states of every scenario, continuity through
+the plant's RK4 step (``plant.discretize("zoh", substeps, Ts)``, ``Function.map`` over the samples),
+rest at both ends (the hold torque after the move keeps the plant there), the crank's operating
+range, ``|u| <= limit``, the same secondary objective. ``N`` goes down from the seed until IPOPT
+finds no feasible point: this minimum is **local** (IPOPT's infeasibility report is not a proof).
+The result is re-simulated with scipy on the nominal design plant.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from scipy.optimize import linprog
+
+from ..command import Command
+from ..errors import InfeasibleMoveError, ProblemError, SolveError
+from ..plants.expm import zoh_discretize
+from ..plants.lti import LTIPlant
+
+log = logging.getLogger(__name__)
+
+#: Fewest samples a move may have (fewer: the drive rate is too low for the move).
+MIN_SAMPLES = 3
+#: Scaled end-condition violation of the LP counted as zero (rows are O(1) after scaling).
+LP_FEASIBLE = 1e-7
+#: HiGHS primal/dual feasibility tolerances.
+HIGHS_TOL = 1e-10
+#: Sides of the polygon inscribed in each mode's amplitude circle (budget mode).
+POLYGON_SIDES = 16
+#: A sample within this fraction of the limit counts as saturated when polishing.
+SATURATED = 1e-7
+#: Largest scaled end-condition residual after polishing.
+POLISH_TOL = 1e-9
+#: Rest mode: largest tip-acceleration amplitude (m/s^2, as a fraction of the move's vibration limit)
+#: the polished end state may leave.
+REST_TIP_FRACTION = 1e-5
+#: Search window: give up beyond this many samples above the start of the search.
+MAX_EXTRA_FACTOR = 4.0
+#: RK4 substeps per sample on non-LTI plants (step <= NLP_STEP_S).
+NLP_STEP_S = 25e-6
+NLP_MIN_SUBSTEPS = 2
+#: IPOPT return statuses counted as "this N is feasible".
+NLP_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+#: QP solvers of the secondary objective (CasADi ``conic`` plugins in the CasADi wheel), tried in order:
+#: DAQP (dual active set, exact on these small dense QPs, silent), then HiGHS's QP solver.
+QP_SOLVERS = (("daqp", {}), ("highs", {"highs": {"output_flag": False}}))
+SECONDARY_OBJECTIVE = "least sum of squared sample steps (u_k - u_(k-1))^2, hold inputs before and after included"
+
+
+@dataclass
+class SampledDesign:
+    """Result of the search: the minimal ``samples`` and its command values (input units)."""
+
+    samples: int
+    u: np.ndarray
+    node_states: np.ndarray
+    tries: list[dict[str, Any]] = field(default_factory=list)
+    certified: bool = False
+    checks: dict[str, Any] = field(default_factory=dict)
+    method: str = ""
+
+
+# ---------------------------------------------------------------------------------------
+# entry point
+
+
+def design_on_grid(ctx: Any, front_end: Any) -> Any:
+    """Sampled-data minimum-time design of ``ctx.move`` at ``ctx.move.drive_rate_hz``.
+
+    The continuous optimum (``front_end.design(ctx)``, bang-bang only) seeds the search, unless
+    ``ctx.warm_start`` is a sampled solution: then its command seeds it at its sample count.
+
+    Returns
+    -------
+    Solution
+        ``command``: zero-order hold with knots ``arange(N + 1) / rate``; ``decision``:
+        ``{"drive_rate_hz", "samples", "secondary_objective", "continuous"}``; ``checks["drive_rate"]``:
+        the N search and the end-state checks. ``status`` is ``"optimal"`` only if verified.
+    """
+    from ..solution import Solution
+
+    rate = float(ctx.move.drive_rate_hz)
+    if getattr(front_end, "name", "") != "bang-bang":
+        raise ProblemError(
+            f"move.drive_rate_hz: a design at the drive rate is the time-optimal (bang-bang) problem on the "
+            f"sample grid; front end {getattr(front_end, 'name', front_end)!r} has no sampled form "
+            "(use front_end kind = \"bang-bang\", or drop drive_rate_hz)")
+    ws = ctx.warm_start
+    continuous: dict[str, Any] = {}
+    if ws is not None and "samples" in getattr(ws, "decision", {}):
+        seed_cmd = ws.command
+        ws_rate = float(ws.decision.get("drive_rate_hz", rate))
+        n0 = round(ws.move_time_s * rate) if ws_rate == rate else math.ceil(ws.move_time_s * rate - 1e-9)
+        continuous = dict(ws.decision.get("continuous", {}))
+        seed_from = "warm start (sampled solution)"
+    else:
+        seed = front_end.design(ctx)
+        seed_cmd = seed.command
+        n0 = math.ceil(seed.move_time_s * rate * (1 - 1e-12))
+        continuous = {"move_time_s": seed.move_time_s, "status": seed.status,
+                      "switch_times_s": seed.switch_times_s}
+        seed_from = "continuous optimum"
+    if n0 < MIN_SAMPLES:
+        raise ProblemError(
+            f"move.drive_rate_hz: {rate:g} Hz gives the move only {n0} samples (at least {MIN_SAMPLES} needed; "
+            f"the continuous move takes {seed_cmd.duration_s * 1e3:.4g} ms): raise the drive rate")
+    lti = all(isinstance(p, LTIPlant) for p in ctx.scenarios)
+    t0 = time.perf_counter()
+    res = _search_lti(ctx, rate, n0, seed_cmd) if lti else _search_nlp(ctx, rate, n0, seed_cmd)
+    N = res.samples
+    if N < MIN_SAMPLES:
+        raise ProblemError(f"move.drive_rate_hz: {rate:g} Hz gives the move only {N} samples "
+                           f"(at least {MIN_SAMPLES} needed): raise the drive rate")
+    cmd = Command(np.arange(N + 1) / rate, res.u, "zoh", ctx.hold_after, ctx.hold_before,
+                  label=f"sampled {rate:g} Hz r={ctx.robust}",
+                  meta={"drive_rate_hz": rate, "samples": N})
+    sol = Solution(
+        status="optimal", command=cmd, move=ctx.move, plant_spec=ctx.plant.spec(), front_end=front_end.name,
+        front_end_options=front_end.options(),
+        decision={"drive_rate_hz": rate, "samples": [float(v) for v in res.u],
+                  "secondary_objective": SECONDARY_OBJECTIVE, "continuous": continuous},
+        node_times_s=np.arange(N + 1) / rate, node_states=res.node_states,
+    )
+    verified = res.certified and _simulation_check(sol, ctx, res.checks)
+    sol.status = "optimal" if verified else "unverified"
+    sol.checks["drive_rate"] = {
+        "method": res.method, "seed": seed_from, "start_samples": n0, "samples": N,
+        "move_time_s": N / rate, "certified": res.certified, "verified": verified,
+        "search_time_s": time.perf_counter() - t0, "tries": res.tries, **res.checks,
+    }
+    return sol
+
+
+def _simulation_check(sol: Any, ctx: Any, checks: dict[str, Any]) -> bool:
+    """Re-simulate the command with scipy on the nominal design plant; within the limit?"""
+    from ..analysis.vibration import evaluate
+    from ..plants import from_spec
+
+    plant = from_spec({**ctx.plant.spec(), "robust_order": 0})
+    rep, _ = evaluate(sol, plant)
+    checks["simulated_residual_m_s2"] = rep.residual_vibration_m_s2
+    checks["simulated_end_position_error"] = rep.end_position_error
+    ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit
+    if not ctx.move.terminal_velocity:
+        ok = ok and abs(rep.end_position_error) <= 1e-6 * max(ctx.move.amplitude, 1e-300) + 1e-9
+    return bool(ok)
+
+
+def averaged_samples(cmd: Command, rate: float, n: int) -> np.ndarray:
+    """``cmd`` stretched to ``n`` samples of ``1 / rate`` and averaged over each sample (its impulse)."""
+    sub = 16
+    T = n / rate
+    s = (np.arange(n * sub) + 0.5) / (n * sub)
+    return cmd.torque(s * cmd.duration_s).reshape(n, sub).mean(axis=1) if T > 0 else np.zeros(n)
+
+
+def _record(ctx: Any, tries: list[dict[str, Any]], entry: dict[str, Any]) -> None:
+    tries.append(entry)
+    ctx.solve_log.append({"stage": f"sampled N={entry['samples']}", "iterations": entry.get("iterations", 0),
+                          "solve_time_s": entry["solve_time_s"], "success": entry["feasible"],
+                          "return_status": "feasible" if entry["feasible"] else "infeasible"})
+    log.info("sampled N=%d: %s (%.3f s)", entry["samples"], "feasible" if entry["feasible"] else "infeasible",
+             entry["solve_time_s"])
+
+
+def _search(n0: int, feasible: Any, limit_n: int) -> int:
+    """Smallest ``N`` with ``feasible(N)``, from ``n0`` down while feasible or up while not."""
+    if feasible(n0):
+        n = n0
+        while n - 1 >= 1 and feasible(n - 1):
+            n -= 1
+        return n
+    n = n0 + 1
+    while not feasible(n):
+        n += 1
+        if n > limit_n:
+            raise InfeasibleMoveError(f"move.drive_rate_hz: no sampled command lands at rest within {limit_n} samples")
+    return n
+
+
+# ---------------------------------------------------------------------------------------
+# LTI: one LP per N
+
+
+class _LTIGrid:
+    """End conditions of every scenario as affine functions of the scaled samples ``v = u / limit``."""
+
+    def __init__(self, ctx: Any, rate: float, seed_u: np.ndarray) -> None:
+        self.ctx = ctx
+        self.limit = ctx.limit
+        self.budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
+        self.mats = []
+        for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
+            Phi, Gam = zoh_discretize(p.A, p.B, 1.0 / rate)
+            # per-state scale: largest excursion of the end error along the seed
+            e = x0 - xe
+            peak = np.abs(e).copy()
+            x = x0.copy()
+            for u in seed_u:
+                x = Phi @ x + Gam * u
+                peak = np.maximum(peak, np.abs(x - xe))
+            scale = np.maximum(peak, 1e-9 * max(peak.max(), 1e-300))
+            self.mats.append({"plant": p, "Phi": Phi, "Gamma": Gam, "x0": x0, "xe": xe, "scale": scale,
+                              "cols": [Gam], "free": [x0]})
+        self.n_alpha = 0
+        if self.budget is not None:
+            for m in self.mats:
+                self._modal_rows(m)
+                self.n_alpha += len(m["complex"])
+
+    def _modal_rows(self, m: dict[str, Any]) -> None:
+        """Budget rows of :func:`~wb_ocp.ocp.transcription.budget_constraints` on the end error ``d``."""
+        p = m["plant"]
+        n = p.base.nx
+        lam, V = np.linalg.eig(p.A[:n, :n])
+        W = np.linalg.inv(V)
+        c = p.tip_row[:n]
+        real, cplx = [], []
+        for k, lk in enumerate(lam):
+            if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
+                r = np.zeros(p.nx)
+                r[:n] = np.real(W[k])
+                real.append(r)
+            elif lk.imag > 0:
+                co = np.zeros(p.nx, complex)
+                co[:n] = 2.0 * (c @ V[:, k]) * W[k]
+                cplx.append(co)
+        m["real"], m["complex"] = real, cplx
+
+    def _grow(self, m: dict[str, Any], N: int) -> None:
+        while len(m["cols"]) < N:
+            m["cols"].append(m["Phi"] @ m["cols"][-1])
+        while len(m["free"]) <= N:
+            m["free"].append(m["Phi"] @ m["free"][-1])
+
+    def end_map(self, m: dict[str, Any], N: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, f)`` with end error ``x_N - x_end = G v + f`` (physical units)."""
+        self._grow(m, N)
+        G = np.column_stack(m["cols"][:N][::-1]) * self.limit
+        return G, m["free"][N] - m["xe"]
+
+    def rows(self, N: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(Aeq, beq, Aub, bub)`` over ``[v (N), alpha (n_alpha)]``; ``alpha`` = amplitude / budget."""
+        nv = N + self.n_alpha
+        Aeq, beq, Aub, bub = [], [], [], []
+        ia = N
+        for m in self.mats:
+            G, f = self.end_map(m, N)
+            s = m["scale"]
+            if self.budget is None:
+                Aeq.append(np.hstack([G / s[:, None], np.zeros((G.shape[0], self.n_alpha))]))
+                beq.append(-f / s)
+                continue
+            for r in m["real"]:
+                rs = r * s
+                nr = max(np.abs(rs).max(), 1e-300)
+                Aeq.append(np.concatenate([(r @ G) / nr, np.zeros(self.n_alpha)])[None])
+                beq.append(np.array([-(r @ f) / nr]))
+            phis = 2 * np.pi * np.arange(POLYGON_SIDES) / POLYGON_SIDES
+            for co in m["complex"]:
+                for ph in phis:
+                    # Re(e^{-i ph} z) <= cos(pi/M) * amplitude: the inscribed M-gon
+                    w = (np.cos(ph) * np.real(co) + np.sin(ph) * np.imag(co)) / self.budget
+                    row = np.zeros(nv)
+                    row[:N] = w @ G
+                    row[ia] = -math.cos(math.pi / POLYGON_SIDES)
+                    Aub.append(row[None])
+                    bub.append(np.array([-(w @ f)]))
+                ia += 1
+            row = np.zeros(nv)
+            row[ia - len(m["complex"]):ia] = 1.0
+            Aub.append(row[None])
+            bub.append(np.array([1.0]))
+        cat = (lambda a, w: np.vstack(a) if a else np.zeros((0, w)))
+        return (cat(Aeq, nv), np.concatenate(beq) if beq else np.zeros(0), cat(Aub, nv),
+                np.concatenate(bub) if bub else np.zeros(0))
+
+    def bounds(self, N: int) -> list[tuple[float, float]]:
+        return [(-1.0, 1.0)] * N + [(0.0, None)] * self.n_alpha
+
+    def feasibility(self, N: int) -> tuple[float, np.ndarray]:
+        """LP: least largest scaled violation ``t`` of the end conditions; ``(t, [v, alpha])``."""
+        Aeq, beq, Aub, bub = self.rows(N)
+        nv = Aeq.shape[1]
+        ne, ni = Aeq.shape[0], Aub.shape[0]
+        # variables [v, alpha, t]: |Aeq x - beq| <= t, Aub x - bub <= t
+        A = np.vstack([np.hstack([Aeq, -np.ones((ne, 1))]), np.hstack([-Aeq, -np.ones((ne, 1))]),
+                       np.hstack([Aub, -np.ones((ni, 1))])])
+        b = np.concatenate([beq, -beq, bub])
+        c = np.zeros(nv + 1)
+        c[-1] = 1.0
+        res = linprog(c, A_ub=A, b_ub=b, bounds=self.bounds(N) + [(0.0, None)], method="highs",
+                      options={"primal_feasibility_tolerance": HIGHS_TOL, "dual_feasibility_tolerance": HIGHS_TOL})
+        if res.status != 0:
+            raise SolveError(f"sampled design: HiGHS failed at N = {N}: {res.message}", str(res.status))
+        return float(res.x[-1]), res.x[:-1]
+
+    def smoothest(self, N: int, x0: np.ndarray) -> tuple[np.ndarray, str]:
+        """QP: least ``sum (dv)^2`` (hold inputs at both ends) on the feasible set of ``N`` (:data:`QP_SOLVERS`)."""
+        Aeq, beq, Aub, bub = self.rows(N)
+        nv = Aeq.shape[1]
+        D = np.zeros((N + 1, nv))
+        D[np.arange(N), np.arange(N)] = 1.0
+        D[np.arange(1, N + 1), np.arange(N)] = -1.0
+        ends = np.zeros(N + 1)
+        ends[0] = self.ctx.hold_before / self.limit
+        ends[N] = -self.ctx.hold_after / self.limit
+        H = 2.0 * D.T @ D + 1e-12 * np.eye(nv)
+        g = -2.0 * D.T @ ends
+        A = np.vstack([Aeq, Aub]) if Aub.size else Aeq
+        lba = np.concatenate([beq, np.full(Aub.shape[0], -np.inf)])
+        uba = np.concatenate([beq, bub])
+        bnd = self.bounds(N)
+        lbx = np.array([b[0] for b in bnd])
+        ubx = np.array([np.inf if b[1] is None else b[1] for b in bnd])
+        sp = {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}
+        for plugin, opts in QP_SOLVERS:
+            qp = ca.conic("sampled_qp", plugin, sp, {**opts, "error_on_fail": False})
+            out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+            if qp.stats().get("success", False):
+                return np.array(out["x"]).ravel(), SECONDARY_OBJECTIVE + f" ({plugin})"
+            log.info("smoothing QP (%s) failed: %s", plugin, qp.stats().get("return_status"))
+        return x0, "none: the feasibility LP's point (the smoothing QP failed)"
+
+    def polish(self, N: int, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """Fix saturated samples, solve the free ones from the exact end conditions (least norm)."""
+        Aeq, beq, Aub, bub = self.rows(N)
+        x = x.copy()
+        x[:N] = np.clip(x[:N], -1.0, 1.0)
+        fixed = np.abs(x[:N]) >= 1.0 - SATURATED
+        for _ in range(N):
+            x[:N][fixed] = np.sign(x[:N][fixed])
+            free = np.concatenate([~fixed, np.zeros(self.n_alpha, bool)])
+            r = Aeq @ x - beq
+            if Aeq.shape[0]:
+                x[free] -= np.linalg.lstsq(Aeq[:, free], r, rcond=None)[0]
+            over = (np.abs(x[:N]) > 1.0) & ~fixed
+            if not over.any():
+                break
+            fixed |= over
+        x[:N] = np.clip(x[:N], -1.0, 1.0)
+        viol = float(np.abs(Aeq @ x - beq).max()) if Aeq.shape[0] else 0.0
+        if Aub.size:
+            viol = max(viol, float(np.max(Aub @ x - bub)))
+        return x, viol
+
+    def end_checks(self, N: int, v: np.ndarray) -> dict[str, Any]:
+        """End state of every scenario in physical units: position error and the tip amplitude left."""
+        out = []
+        for m in self.mats:
+            p = m["plant"]
+            G, f = self.end_map(m, N)
+            d = G @ v[:N] + f
+            n = p.base.nx
+            lam, V = np.linalg.eig(p.A[:n, :n])
+            modal = np.linalg.solve(V, d[:n])
+            amp = float(np.sum(np.abs((p.tip_row[:n] @ V) * modal)))
+            out.append({"end_error": d.tolist(), "end_position_error": float(d[p.position_index]),
+                        "tip_amplitude_m_s2": amp,
+                        "robust_copies_error": float(np.abs(d[n:] / m["scale"][n:]).max()) if p.nx > n else 0.0})
+        return {"scenarios": out}
+
+
+def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDesign:
+    grid = _LTIGrid(ctx, rate, averaged_samples(seed_cmd, rate, n0))
+    tries: list[dict[str, Any]] = []
+    points: dict[int, np.ndarray] = {}
+    viol: dict[int, float] = {}
+
+    def feasible(N: int) -> bool:
+        if N in viol:
+            return viol[N] <= LP_FEASIBLE
+        t0 = time.perf_counter()
+        t, x = grid.feasibility(N)
+        viol[N] = t
+        points[N] = x
+        _record(ctx, tries, {"samples": N, "move_time_s": N / rate, "feasible": t <= LP_FEASIBLE,
+                             "lp_violation": t, "solve_time_s": time.perf_counter() - t0})
+        return t <= LP_FEASIBLE
+
+    limit_n = int(MAX_EXTRA_FACTOR * n0) + 10
+    N = _search(n0, feasible, limit_n)
+    while True:
+        t0 = time.perf_counter()
+        x, objective = grid.smoothest(N, points[N])
+        x, residual = grid.polish(N, x)
+        if residual > POLISH_TOL:  # the QP point did not polish: try the LP's vertex
+            x, residual = grid.polish(N, points[N])
+        polish_time = time.perf_counter() - t0
+        checks = grid.end_checks(N, x)
+        ok = residual <= POLISH_TOL and _end_ok(ctx, checks)
+        if ok or N > limit_n:
+            break
+        log.info("sampled N=%d: LP feasible but the exact end conditions fail after polishing (%.3g); N+1", N, residual)
+        viol[N] = np.inf
+        N += 1
+        while not feasible(N):
+            N += 1
+            if N > limit_n:
+                raise InfeasibleMoveError(f"move.drive_rate_hz: no sampled command lands within {limit_n} samples")
+    certified = ok and (N - 1 in viol and viol[N - 1] > LP_FEASIBLE)
+    u = x[:N] * ctx.limit
+    X = [ctx.x_start[0]]
+    m = grid.mats[0]
+    for uk in u:
+        X.append(m["Phi"] @ X[-1] + m["Gamma"] * uk)
+    checks.update({"polish_residual": residual, "smooth_and_polish_time_s": polish_time, "secondary_objective": objective,
+                   "lp_violation_at_n_minus_1": viol.get(N - 1), "lp_feasible_tol": LP_FEASIBLE,
+                   "solver": "HiGHS LP (scipy linprog) + DAQP/HiGHS QP (CasADi conic)"})
+    return SampledDesign(N, u, np.array(X), tries, certified, checks, "LP per N (exact ZOH discretisation)")
+
+
+def _end_ok(ctx: Any, checks: dict[str, Any]) -> bool:
+    amp_max = (ctx.move.vibration_budget * (1 + 1e-9) if ctx.end_mode == "budget"
+               else REST_TIP_FRACTION * ctx.move.vibration_limit)
+    pos_tol = 1e-9 * max(ctx.move.amplitude, 1e-300)
+    for sc in checks["scenarios"]:
+        if sc["tip_amplitude_m_s2"] > amp_max or abs(sc["end_position_error"]) > pos_tol:
+            return False
+        if ctx.end_mode == "rest" and sc["robust_copies_error"] > 1e-8:
+            return False
+    return True
+
+
+# ---------------------------------------------------------------------------------------
+# non-LTI: one NLP per N
+
+
+def _substeps(rate: float) -> int:
+    return max(NLP_MIN_SUBSTEPS, math.ceil(1.0 / (rate * NLP_STEP_S) - 1e-9))
+
+
+def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+    X = [np.asarray(x0, float)]
+    for uk in u:
+        X.append(np.array(F(X[-1], uk, uk, h)).ravel())
+    return np.array(X)
+
+
+def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
+    from .transcription import budget_constraints
+
+    h = 1.0 / rate
+    sub = _substeps(rate)
+    limit = ctx.limit
+    opti = ca.Opti()
+    V = opti.variable(1, N)
+    U = limit * V
+    vb, va = ctx.hold_before / limit, ctx.hold_after / limit
+    dv = ca.horzcat(V[0] - vb, V[1:] - V[:-1], va - V[-1])
+    opti.minimize(ca.sumsqr(dv))
+    opti.subject_to(opti.bounded(-1.0, V, 1.0))
+    opti.set_initial(V, np.clip(u_guess / limit, -1, 1)[None])
+    states = []
+    for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
+        F = p.discretize("zoh", sub, h)
+        Xg = _propagate(F, x0, u_guess, h)
+        s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
+        Xs = opti.variable(p.nx, N + 1)
+        X = ca.diag(ca.DM(s)) @ Xs
+        opti.set_initial(Xs, (Xg / s).T)
+        Fm = F.map(N)
+        opti.subject_to(((Fm(X[:, :-1], U, U, h) - X[:, 1:]) / ca.repmat(ca.DM(s), 1, N)) == 0)
+        opti.subject_to(Xs[:, 0] == x0 / s)
+        if ctx.end_mode == "budget":
+            g, lb, ub = budget_constraints(p, X[:, N], ca.DM(xe), ctx.move.vibration_budget, xe)
+            for i in range(g.shape[0]):
+                if lb[i] == ub[i]:
+                    opti.subject_to(g[i] == lb[i])
+                else:
+                    opti.subject_to(g[i] / ctx.move.vibration_budget <= ub[i])
+        else:
+            opti.subject_to(Xs[:, N] == xe / s)
+        rng = p.position_range()
+        if rng is not None:
+            pi = p.position_index
+            opti.subject_to(opti.bounded(rng[0] / s[pi], Xs[pi, :], rng[1] / s[pi]))
+        states.append((Xs, s))
+    opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
+                {"print_level": 0, "tol": max(ctx.solver.tol, 1e-10), "max_iter": 500, "sb": "yes"})
+    try:
+        sol = opti.solve()
+    except RuntimeError:  # IPOPT found no feasible point (or gave up): this N is not feasible
+        sol = opti.debug
+    st = opti.stats()
+    ok = st.get("return_status") in NLP_SUCCESS
+    v = np.atleast_1d(np.array(sol.value(V))).ravel()
+    Xs_val = [np.array(sol.value(Xs)).T * s for Xs, s in states]
+    return ok, v * limit, Xs_val, {"return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
+
+
+def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDesign:
+    tries: list[dict[str, Any]] = []
+    found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
+    status: dict[int, bool] = {}
+    best_u = {"cmd": seed_cmd}
+
+    def feasible(N: int) -> bool:
+        if N in status:
+            return status[N]
+        t0 = time.perf_counter()
+        guess = averaged_samples(best_u["cmd"], rate, N)
+        ok, u, X, st = _nlp_solve(ctx, N, rate, guess)
+        status[N] = ok
+        if ok:
+            found[N] = (u, X)
+            best_u["cmd"] = Command(np.arange(N + 1) / rate, u, "zoh", ctx.hold_after, ctx.hold_before)
+        _record(ctx, tries, {"samples": N, "move_time_s": N / rate, "feasible": ok, "solve_time_s":
+                             time.perf_counter() - t0, **st})
+        return ok
+
+    N = _search(n0, feasible, int(MAX_EXTRA_FACTOR * n0) + 10)
+    u, X = found[N]
+    certified = (N - 1) in status and not status[N - 1]
+    checks = {"substeps": _substeps(rate), "solver": "IPOPT (CasADi Opti)", "secondary_objective": SECONDARY_OBJECTIVE,
+              "minimum": "local (IPOPT found no feasible point at N - 1)"}
+    return SampledDesign(N, u, X[0], tries, certified, checks, "NLP per N (RK4 on the sample grid)")
