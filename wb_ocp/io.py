@@ -508,6 +508,8 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
         if abs(durs.sum() - cmd.duration_s) > 1e-9 * max(cmd.duration_s, 1e-300):
             raise SolutionFileError(f"{source}: decision.durations_s: sum {durs.sum():.12g} s does not match the "
                                     f"command's duration {cmd.duration_s:.12g} s")
+    if "samples" in decision:
+        _check_samples(source, decision, cmd, move)
     return Solution(
         status=d["status"], command=cmd, move=move, plant_spec=d["plant"], front_end=str(fe["kind"]),
         front_end_options=dict(fe.get("options", {})), decision=decision,
@@ -515,6 +517,25 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
         np.zeros((0, plant.nx)), scenario_specs=list(d.get("scenarios", [])), stats=dict(d.get("stats", {})),
         checks=dict(d.get("checks", {})), problem=dict(d.get("problem", {})),
     )
+
+
+def _check_samples(source: str, decision: dict[str, Any], cmd: Command, move: Move) -> None:
+    """A design at the drive rate: one sample per zero-order-hold piece on the grid ``k / rate``, within the limit."""
+    u = _float_array(source, "decision.samples", decision["samples"], 1)
+    rate = decision.get("drive_rate_hz")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not rate > 0 or rate != move.drive_rate_hz:
+        raise SolutionFileError(f"{source}: decision.drive_rate_hz: {rate!r} does not match move.drive_rate_hz "
+                                f"{move.drive_rate_hz!r}")
+    if cmd.hold != "zoh" or u.size != cmd.values.size or u.size < 1:
+        raise SolutionFileError(f"{source}: decision.samples: {u.size} samples for a {cmd.hold} command of "
+                                f"{cmd.values.size} pieces")
+    if not np.allclose(cmd.knots_s, np.arange(u.size + 1) / rate, rtol=1e-12, atol=1e-15):
+        raise SolutionFileError(f"{source}: command.knots_s: not the sample grid k / {rate:g} Hz")
+    if not np.array_equal(u, cmd.values):
+        raise SolutionFileError(f"{source}: decision.samples: differ from the command's values")
+    if np.any(np.abs(u) > move.torque_limit * (1 + 1e-9)):
+        raise SolutionFileError(f"{source}: decision.samples: peak {np.abs(u).max():.6g} exceeds "
+                                f"move.torque_limit {move.torque_limit:g}")
 
 
 def save_solution(sol: Solution, path: str | os.PathLike) -> Path:

@@ -95,6 +95,8 @@ class Solution:
             "front_end": self.front_end,
             "plant": self.plant_spec.get("kind", "?"),
             "robust_order": int(self.plant_spec.get("robust_order", 0)),
+            "drive_rate_hz": self.move.drive_rate_hz,
+            "samples": len(self.decision["samples"]) if "samples" in self.decision else None,
         }
 
     def plot(self, path: str | None = None, **kwargs: Any) -> Any:

@@ -107,8 +107,11 @@ def apply_value(problem: Problem, name: str, value: float, unit: str = "rad") ->
 
 
 def solve_value(text: str, source: str, name: str, value: float, unit: str,
-                warm: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any] | None]:
+                warm: dict[str, Any] | None, drive_rate_hz: float | None = None
+                ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """Worker task: solve one value; returns ``(report, solution dict or None)``.
+
+    ``drive_rate_hz`` overrides ``[move] drive_rate_hz`` (a design on the drive's sample grid).
 
     A failed solve gives a report with ``status`` ``"failed"`` and the ``error``; the chain
     then continues cold.
@@ -123,7 +126,8 @@ def solve_value(text: str, source: str, name: str, value: float, unit: str,
     t0 = time.perf_counter()
     try:
         sol = solve(prob.plant, prob.move, prob.front_end, robust=prob.robust, scenarios=list(prob.scenarios) or None,
-                    transcription=prob.transcription, solver=prob.solver, warm_start=ws, **prob.front_end_options)
+                    transcription=prob.transcription, solver=prob.solver, warm_start=ws, drive_rate_hz=drive_rate_hz,
+                    **prob.front_end_options)
     except WbOcpError as exc:
         entry.update({"status": "failed", "error": str(exc), "solve_time_s": time.perf_counter() - t0})
         return entry, None
@@ -150,6 +154,7 @@ def sweep(
     scheduler: str | None = None,
     progress: bool | Callable[[int, int], None] = False,
     unit: str | None = None,
+    drive_rate_hz: float | None = None,
 ) -> dict[str, Any]:
     """Solve ``problem`` (a TOML problem file) for every value of ``param``.
 
@@ -161,6 +166,7 @@ def sweep(
     workers : parallel chains (default: the CPU count, at most one per value); 1 runs in this process
     scheduler : address of a Dask distributed scheduler (``"tcp://host:8786"``) to run the chains on
     progress : ``True`` for a tqdm bar on stderr, or a callable ``(done, total)``
+    drive_rate_hz : design every value on the drive's sample grid at this rate (overrides ``[move] drive_rate_hz``)
 
     Returns
     -------
@@ -183,6 +189,8 @@ def sweep(
     unit = unit or problem_unit(text, prob)
     if prob.cycle is not None:
         raise ProblemError(f"{path}: sweep takes a single-move problem ([move]), not a [cycle]")
+    if drive_rate_hz is not None:
+        prob.move.replace(drive_rate_hz=drive_rate_hz)  # validated here, before any work
     for v in vals:  # validate every value before any work starts
         apply_value(prob, param, float(v), unit)
     n = vals.size
@@ -196,14 +204,14 @@ def sweep(
     args = (text, str(path), param)
     try:
         if scheduler is not None:
-            _run_dask(scheduler, groups, vals, args, unit, results, report)
+            _run_dask(scheduler, groups, vals, args, unit, results, report, drive_rate_hz)
         elif len(groups) == 1:
             warm = None
             for i in groups[0]:
-                results[i], warm = solve_value(*args, float(vals[i]), unit, warm)
+                results[i], warm = solve_value(*args, float(vals[i]), unit, warm, drive_rate_hz)
                 report()
         else:
-            _run_pool(len(groups), groups, vals, args, unit, results, report)
+            _run_pool(len(groups), groups, vals, args, unit, results, report, drive_rate_hz)
     finally:
         if bar is not None:
             bar.close()
@@ -242,12 +250,13 @@ def _progress(progress: Any, n: int) -> tuple[Any, Callable[[], None]]:
 
 
 def _run_pool(n_workers: int, groups: list[list[int]], vals: np.ndarray, args: tuple, unit: str,
-              results: list, report: Callable[[], None]) -> None:
+              results: list, report: Callable[[], None], drive_rate_hz: float | None = None) -> None:
     import multiprocessing
 
     with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         pos = [0] * len(groups)
-        running = {ex.submit(solve_value, *args, float(vals[g[0]]), unit, None): c for c, g in enumerate(groups)}
+        running = {ex.submit(solve_value, *args, float(vals[g[0]]), unit, None, drive_rate_hz): c
+                   for c, g in enumerate(groups)}
         while running:
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for fut in finished:
@@ -257,12 +266,12 @@ def _run_pool(n_workers: int, groups: list[list[int]], vals: np.ndarray, args: t
                 report()
                 pos[c] += 1
                 if pos[c] < len(groups[c]):  # the chain's next value, warm-started from this one
-                    nxt = ex.submit(solve_value, *args, float(vals[groups[c][pos[c]]]), unit, sol)
+                    nxt = ex.submit(solve_value, *args, float(vals[groups[c][pos[c]]]), unit, sol, drive_rate_hz)
                     running[nxt] = c
 
 
 def _run_dask(address: str, groups: list[list[int]], vals: np.ndarray, args: tuple, unit: str,
-              results: list, report: Callable[[], None]) -> None:
+              results: list, report: Callable[[], None], drive_rate_hz: float | None = None) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
@@ -288,7 +297,7 @@ def _run_dask(address: str, groups: list[list[int]], vals: np.ndarray, args: tup
             for i in g:
                 # the previous value's solution dict (element 1) seeds this one; Dask resolves it on the worker
                 warm = client.submit(_second, prev, pure=False) if prev is not None else None
-                prev = client.submit(solve_value, *args, float(vals[i]), unit, warm, pure=False)
+                prev = client.submit(solve_value, *args, float(vals[i]), unit, warm, drive_rate_hz, pure=False)
                 index[prev.key] = i
                 futures.append(prev)
                 keep.append(warm)

@@ -212,6 +212,10 @@ def newton_resolve(solution: Any, plant: Plant | None = None, move: Move | None 
 
         solution = load_solution(solution)
     dec = solution.decision
+    if "samples" in dec or (move or solution.move).drive_rate_hz is not None:
+        # a design at the drive rate is N samples on a fixed grid, not arcs: no switch times to move
+        raise ProblemError("newton_resolve: the move has a drive rate (move.drive_rate_hz): its design is a whole "
+                           "number of samples, not arcs; re-solve on the grid with solve(..., warm_start=solution)")
     if solution.front_end != "bang-bang" or not dec.get("signs"):
         raise ProblemError("newton_resolve: needs a bang-bang solution with arcs (decision.signs); "
                            f"got front end {solution.front_end!r} with decision keys {sorted(dec)}")

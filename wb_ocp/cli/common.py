@@ -19,6 +19,21 @@ def add_problem_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robust", type=int, metavar="N", help="robust order: extra copies of the flexible mode (0-4)")
     p.add_argument("--plant", help="design plant: linear | nonlinear (overrides [plant] kind)")
     p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file")
+    add_drive_rate(p)
+
+
+def add_drive_rate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--drive-rate", type=float, metavar="HZ",
+                   help="design on the drive's sample grid at HZ (sampled-data minimum time; "
+                        "overrides [move] drive_rate_hz)")
+
+
+def drive_rate_of(args: argparse.Namespace) -> float | None:
+    """``--drive-rate`` checked (> 0, finite), or None."""
+    rate = getattr(args, "drive_rate", None)
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise ProblemError(f"--drive-rate: must be a positive number of Hz, got {rate:g}")
+    return rate
 
 
 def add_output(p: argparse.ArgumentParser) -> None:
@@ -27,7 +42,7 @@ def add_output(p: argparse.ArgumentParser) -> None:
 
 
 def problem_with_overrides(args: argparse.Namespace) -> Problem:
-    """Load the problem file and apply ``--front-end``, ``--robust``, ``--plant``."""
+    """Load the problem file and apply ``--front-end``, ``--robust``, ``--plant``, ``--drive-rate``."""
     from ..plants import convert
 
     prob = load_problem(args.problem)
@@ -50,6 +65,12 @@ def problem_with_overrides(args: argparse.Namespace) -> Problem:
             raise ProblemError(f"--plant: unknown plant {args.plant!r}; valid: linear, nonlinear")
         plant = convert(prob.plant, args.plant, prob.move.start, prob.move.end)
         changes["plant"] = plant  # solve() fits the transcription to the plant (default_transcription)
+    rate = drive_rate_of(args)
+    if rate is not None:
+        changes["move"] = prob.move.replace(drive_rate_hz=rate)
+        if prob.cycle is not None:
+            changes["cycle"] = dataclasses.replace(
+                prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves))
     return dataclasses.replace(prob, **changes) if changes else prob
 
 

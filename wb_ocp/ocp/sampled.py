@@ -25,11 +25,12 @@ ends with ``N`` feasible and ``N - 1`` infeasible -- a certain minimum, the LP b
 Among the commands with the minimal ``N`` the smoothest is chosen: least ``sum (u_k - u_(k-1))^2``
 including the steps from the hold input before and to the hold input after the move (strictly
 convex in ``u``, so the answer is unique), a QP solved by DAQP (CasADi ``conic``, in the
-CasADi wheel; a dual active-set method; HiGHS's QP solver as the fallback). The QP's equality residual at solver tolerances is then
-polished away: the saturated samples are fixed at ``+-limit`` and the free samples corrected by
-the least-norm solution of the exact end conditions (``numpy.linalg.lstsq``). The end state is
-checked in physical units (position error, the tip-acceleration amplitude the end error leaves)
-and the command is re-simulated with scipy (:func:`wb_ocp.analysis.evaluate`).
+CasADi wheel; a dual active-set method; HiGHS's QP solver as the fallback). The QP's equality
+residual at solver tolerances is then polished away: the saturated samples are fixed at
+``+-limit`` and the free samples corrected by the least-norm solution of the exact end conditions
+(``numpy.linalg.lstsq``). The end state is checked in physical units (position error, the
+tip-acceleration amplitude the end error leaves) and the command is re-simulated with scipy
+(:func:`wb_ocp.analysis.evaluate`).
 
 Non-LTI plants (the nonlinear slider crank, with or without the lag): an NLP on the fixed grid
 per ``N`` (IPOPT): decisions the samples and the node states of every scenario, continuity through
@@ -312,7 +313,9 @@ class _LTIGrid:
             row[ia - len(m["complex"]):ia] = 1.0
             Aub.append(row[None])
             bub.append(np.array([1.0]))
-        cat = (lambda a, w: np.vstack(a) if a else np.zeros((0, w)))
+        def cat(a: list[np.ndarray], w: int) -> np.ndarray:
+            return np.vstack(a) if a else np.zeros((0, w))
+
         return (cat(Aeq, nv), np.concatenate(beq) if beq else np.zeros(0), cat(Aub, nv),
                 np.concatenate(bub) if bub else np.zeros(0))
 
@@ -445,7 +448,8 @@ def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
     m = grid.mats[0]
     for uk in u:
         X.append(m["Phi"] @ X[-1] + m["Gamma"] * uk)
-    checks.update({"polish_residual": residual, "smooth_and_polish_time_s": polish_time, "secondary_objective": objective,
+    checks.update({"polish_residual": residual, "smooth_and_polish_time_s": polish_time,
+                   "secondary_objective": objective,
                    "lp_violation_at_n_minus_1": viol.get(N - 1), "lp_feasible_tol": LP_FEASIBLE,
                    "solver": "HiGHS LP (scipy linprog) + DAQP/HiGHS QP (CasADi conic)"})
     return SampledDesign(N, u, np.array(X), tries, certified, checks, "LP per N (exact ZOH discretisation)")

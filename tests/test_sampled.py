@@ -1,0 +1,242 @@
+"""Sampled-data minimum time (SPEC 8, issue 10 part 1): the smallest number of drive samples that lands.
+
+Every number here is checked against a source: SPEC 8's reference minima (exact LP), an LP written in
+this file on its own discretisation (``scipy.signal.cont2discrete``) and its own row scaling, and a
+playback of the exported table by ``scipy.integrate.solve_ivp`` on an ODE written in this file (the
+linear model from the machine parameters) or on the plant's own ODE (nonlinear), one sample at a time.
+"""
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import linprog
+from scipy.signal import cont2discrete
+
+import wb_ocp
+from wb_ocp.cli import main
+from wb_ocp.errors import ProblemError, SolutionFileError
+from wb_ocp.io import export_csv, load_problem, load_solution, save_solution, solution_to_dict
+from wb_ocp.plants.slider_crank import NonlinearWireBonder
+
+PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
+
+THESIS = PROBLEMS / "thesis"
+#: (problem, robust order, drive rate): the thesis moves of the issue's "must show".
+CASES = [(m, r, rate) for m in ("descent_first_bond", "ascent_clamp") for r in (0, 1) for rate in (10000.0, 20000.0)]
+_CACHE: dict = {}
+
+
+def design(move: str, robust: int, rate: float):
+    key = (move, robust, rate)
+    if key not in _CACHE:
+        prob = load_problem(THESIS / f"{move}.toml")
+        _CACHE[key] = (prob, wb_ocp.solve(prob.plant, prob.move, "bang-bang", robust=robust, drive_rate_hz=rate))
+    return _CACHE[key]
+
+
+def independent_lp_feasible(plant, move, n: int, rate: float) -> bool:
+    """Is there ``|u_k| <= Tm`` (k < n) taking the robust plant from rest to rest in ``n`` samples?
+
+    Own ZOH discretisation (cont2discrete), own end map, row equilibration, HiGHS's status of the
+    plain equality-constrained LP (status 2 = infeasible).
+    """
+    Phi, Gam, *_ = cont2discrete((plant.A, plant.B[:, None], np.eye(plant.nx), np.zeros((plant.nx, 1))),
+                                 1.0 / rate, method="zoh")
+    Gam = Gam.ravel()
+    x0, xf = plant.rest_state(move.start), plant.rest_state(move.end)
+    cols = []
+    P = np.eye(plant.nx)
+    for _ in range(n):
+        cols.append(P @ Gam)
+        P = Phi @ P
+    G = np.column_stack(cols[::-1])  # sample 0 acts longest
+    rhs = xf - P @ x0
+    row = np.abs(G).max(axis=1)
+    Tm = move.torque_limit
+    res = linprog(np.zeros(n), A_eq=G / row[:, None], b_eq=rhs / row, bounds=[(-Tm, Tm)] * n, method="highs")
+    assert res.status in (0, 2), res.message
+    return res.status == 0
+
+
+@pytest.mark.parametrize("move,robust,rate", CASES)
+def test_minimal_samples_match_an_independent_lp(move, robust, rate):
+    prob, sol = design(move, robust, rate)
+    n = len(sol.decision["samples"])
+    assert sol.status == "optimal" and sol.checks["drive_rate"]["certified"]
+    plant = prob.plant.robustified(robust)
+    assert independent_lp_feasible(plant, prob.move, n, rate)
+    assert not independent_lp_feasible(plant, prob.move, n - 1, rate)
+    # every sampled command is a continuous one: never shorter than the continuous optimum
+    assert n / rate >= sol.decision["continuous"]["move_time_s"] * (1 - 1e-9)
+    np.testing.assert_array_equal(sol.command.knots_s, np.arange(n + 1) / rate)
+    assert np.abs(sol.command.values).max() <= prob.move.torque_limit * (1 + 1e-12)
+
+
+def test_spec_8_reference_minima():
+    # Source: SPEC 8 (exact LP): thesis descent robust 1 is 7.1 ms at 10 kHz; ascent to clamp
+    # robust 0 is 3.9 ms at 10 kHz (Table 7.7's 3.90 ms).
+    _, d = design("descent_first_bond", 1, 10000.0)
+    _, c = design("ascent_clamp", 0, 10000.0)
+    assert len(d.decision["samples"]) == 71 and d.move_time_s == pytest.approx(7.1e-3, abs=1e-12)
+    assert len(c.decision["samples"]) == 39 and c.move_time_s == pytest.approx(3.9e-3, abs=1e-12)
+
+
+def read_table(path):
+    with open(path) as f:
+        rows = list(csv.reader(f))
+    return rows[0], np.array([[float(v) for v in r] for r in rows[1:]])
+
+
+def linear_rhs(plant):
+    """The linear design model written from the machine parameters (SPEC 3.1), not from plant.A."""
+    J, b, w, z = plant.J_eff, plant.b_eff, plant.omega_eff, plant.zeta_eff
+    k_tip = plant.params.gain * plant.params.Kk
+
+    def f(t, x, u):
+        th, thd, y, yd = x
+        ydd = w**2 * (th - y) - 2 * z * w * yd
+        return [thd, (u - b * thd) / J, yd, ydd]
+
+    def tip(x):
+        return k_tip * (w**2 * (x[0] - x[2]) - 2 * z * w * x[3])
+
+    return f, tip
+
+
+def play_back(f, x0, table, rate, hold_after, after_s):
+    """Row k held on [k Ts, (k+1) Ts) (one solve_ivp per row), then ``hold_after`` for ``after_s``."""
+    Ts = 1.0 / rate
+    x = np.asarray(x0, float)
+    for u in table:
+        x = solve_ivp(f, (0.0, Ts), x, args=(float(u),), method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
+    tail = solve_ivp(f, (0.0, after_s), x, args=(hold_after,), method="DOP853", rtol=1e-11, atol=1e-13,
+                     t_eval=np.linspace(0, after_s, 2001))
+    return x, tail
+
+
+@pytest.mark.parametrize("move,robust", [("descent_first_bond", 1), ("ascent_clamp", 0)])
+def test_exported_table_played_back_lands_linear(tmp_path, move, robust):
+    rate = 10000.0
+    prob, sol = design(move, robust, rate)
+    path = export_csv(sol, tmp_path / "table.csv", rate_hz=rate)
+    head, rows = read_table(path)
+    n = len(sol.decision["samples"])
+    # rows k = 0..N-1 are the designed samples at t = k Ts; the drive holds hold_after from t = N Ts
+    np.testing.assert_allclose(rows[:n, 0], np.arange(n) / rate, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rows[:n, 1], sol.decision["samples"], rtol=1e-11, atol=1e-12)
+    f, tip = linear_rhs(prob.plant)
+    x0 = prob.plant.rest_state(prob.move.start)
+    x, tail = play_back(f, x0, rows[:n, 1], rate, sol.command.hold_after, 0.02)
+    residual = max(abs(tip(xi)) for xi in tail.y.T)
+    assert residual <= prob.move.vibration_limit * 1e-3  # exact design: far inside the 10 m/s^2 limit
+    assert abs(x[0] - prob.move.end) <= 1e-9 and abs(x[1]) <= 1e-6
+
+
+def test_nonlinear_plant_with_lag_sampled_design_lands(tmp_path):
+    # one nonlinear move, designed through the acting-torque state of the lag, at 10 kHz
+    prob = load_problem(PROBLEMS / "nonlinear" / "ascent_clamp.toml")
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    rate = 10000.0
+    sol = wb_ocp.solve(plant, prob.move, "bang-bang", robust=0, transcription=prob.transcription,
+                       drive_rate_hz=rate)
+    n = len(sol.decision["samples"])
+    tries = sol.checks["drive_rate"]["tries"]
+    assert any(t["samples"] == n and t["feasible"] for t in tries)
+    assert any(t["samples"] == n - 1 and not t["feasible"] for t in tries)  # local minimum: IPOPT at N-1
+    assert n / rate >= sol.decision["continuous"]["move_time_s"] * (1 - 1e-6)
+    path = export_csv(sol, tmp_path / "nl.csv", rate_hz=rate)
+    _, rows = read_table(path)
+    ode = plant.ode
+    tip_f = plant.tip_acceleration
+
+    def f(t, x, u):
+        return np.asarray(ode(x, u)).ravel()
+
+    x0 = plant.rest_state(prob.move.start)
+    x, tail = play_back(f, x0, rows[:n, 1], rate, sol.command.hold_after, 0.02)
+    residual = max(abs(float(tip_f(xi, sol.command.hold_after))) for xi in tail.y.T)
+    assert residual <= prob.move.vibration_limit
+    assert abs(x[0] - prob.move.end) <= 1e-5  # rad: RK4 on the design grid vs DOP853 here
+    assert sol.command.hold_after == pytest.approx(plant.hold_input(prob.move.end), rel=1e-12)
+
+
+def test_scenarios_with_budget_every_scenario_within_limit():
+    prob = load_problem(THESIS / "ascent_clamp.toml")
+    scen = [{"omega_scale": 0.97}, {"omega_scale": 1.03}]
+    sol = wb_ocp.solve(prob.plant, prob.move, "bang-bang", robust=0, scenarios=scen, drive_rate_hz=10000.0)
+    assert sol.status == "optimal"
+    budget = 0.8 * prob.move.vibration_limit  # solve.SCENARIO_BUDGET_FRACTION
+    for sc in [{}] + scen:
+        rep, _ = wb_ocp.analysis.evaluate(sol, prob.plant.scaled(**sc)) if sc else wb_ocp.analysis.evaluate(
+            sol, prob.plant)
+        # the LP's polygon lies inside the amplitude circle: within the budget, with integrator slack
+        assert rep.residual_vibration_m_s2 <= budget * (1 + 1e-6)
+
+
+def test_solution_file_round_trip_and_validation(tmp_path):
+    _, sol = design("ascent_clamp", 0, 10000.0)
+    path = save_solution(sol, tmp_path / "s.json")
+    back = load_solution(path)
+    assert back.move.drive_rate_hz == 10000.0
+    assert back.decision["samples"] == sol.decision["samples"]
+    np.testing.assert_array_equal(back.command.knots_s, sol.command.knots_s)
+    assert back.summary()["samples"] == 39 and back.summary()["drive_rate_hz"] == 10000.0
+    d = solution_to_dict(sol)
+    bad = json.loads(json.dumps(d, default=float))
+    bad["decision"]["samples"] = bad["decision"]["samples"][:-1]
+    with pytest.raises(SolutionFileError, match="decision.samples"):
+        wb_ocp.io.solution_from_dict(bad)
+    bad = json.loads(json.dumps(d, default=float))
+    bad["decision"]["samples"][3] = bad["command"]["values"][3] = 2.0 * sol.move.torque_limit
+    with pytest.raises(SolutionFileError, match="torque_limit"):
+        wb_ocp.io.solution_from_dict(bad)
+
+
+def test_warm_start_seeds_the_search_at_its_samples():
+    prob, sol = design("descent_first_bond", 1, 20000.0)
+    again = wb_ocp.solve(prob.plant, prob.move, "bang-bang", robust=1, warm_start=sol, drive_rate_hz=20000.0)
+    dr = again.checks["drive_rate"]
+    assert dr["seed"].startswith("warm start") and dr["start_samples"] == len(sol.decision["samples"])
+    assert again.decision["samples"] == pytest.approx(sol.decision["samples"], abs=1e-9 * prob.move.torque_limit)
+    with pytest.raises(ProblemError, match="drive_rate_hz"):
+        wb_ocp.newton_resolve(sol)
+
+
+def test_other_front_ends_refuse_a_drive_rate():
+    prob = load_problem(THESIS / "ascent_clamp.toml")
+    with pytest.raises(ProblemError, match="drive_rate_hz"):
+        wb_ocp.solve(prob.plant, prob.move, "s-curve", drive_rate_hz=10000.0)
+
+
+@pytest.mark.parametrize("rate", ["0", "-5", "nan", "200"])
+def test_cli_bad_drive_rate_exit_2_one_line(tmp_path, capsys, rate):
+    # 200 Hz leaves the 7.05 ms descent ceil(1.41) = 2 samples: fewer than 3
+    out = tmp_path / "never.json"
+    code = main(["solve", str(THESIS / "descent_first_bond.toml"), "--drive-rate", rate, "--json", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert code == 2 and cap.out == ""
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "drive" in lines[0] and "Traceback" not in cap.err
+    assert not out.exists()
+
+
+def test_toml_drive_rate_and_cli_json(tmp_path, capsys):
+    text = (THESIS / "ascent_clamp.toml").read_text().replace("vibration_limit = 10.0",
+                                                               "vibration_limit = 10.0\ndrive_rate_hz = 10000")
+    p = tmp_path / "p.toml"
+    p.write_text(text.replace("robust = 1", "robust = 0"))
+    assert main(["solve", str(p), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["drive_rate_hz"] == 10000.0 and out["samples"] == 39  # SPEC 8
+    assert main(["solve", str(p), "--json", "--drive-rate", "20000"]) == 0  # the flag overrides the file
+    out = json.loads(capsys.readouterr().out)
+    assert out["drive_rate_hz"] == 20000.0 and math.isclose(out["move_time_s"], out["samples"] / 20000.0)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace("drive_rate_hz = 10000", "drive_rate_hz = 0"))
+    assert main(["solve", str(bad)]) == 2
+    assert "move.drive_rate_hz" in capsys.readouterr().err
