@@ -12,6 +12,11 @@ the nonlinear plant with the amplifier lag:
 It prints both cycle times beside the thesis's Table 7.6/7.7 and saves the solutions and
 figures (torque profiles, tip acceleration with the 10 m/s^2 band, a cycle timeline) into a
 folder. ``fast=True`` uses a coarser transcription (the CI test; same code path).
+
+Both designs are made for a drive: on its sample grid at ``drive_rate_hz`` (default
+:data:`DEFAULT_DRIVE_RATE_HZ`, 20 kHz, unless the problem file's ``[move] drive_rate_hz`` says
+otherwise; :mod:`wb_ocp.ocp.sampled`). The table gives the cycle time at that rate and the cost of
+sampling: the sum of the sampled move times minus the sum of the continuous optima that seeded them.
 """
 
 from __future__ import annotations
@@ -33,6 +38,8 @@ THESIS_CYCLE_MS = {"current command": 285.6, "torque-optimised": 216.6, "bang-ba
 TABLE_7_3_FILES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
 #: Coarser transcription of ``fast`` mode.
 FAST_TRANSCRIPTION = MultipleShooting(intervals=60, nodes_per_segment=8, substeps=3)
+#: Drive sample rate of the demo's designs when the problem file has none (Hz; SPEC 8: 10-20 kHz is typical).
+DEFAULT_DRIVE_RATE_HZ = 20000.0
 #: omega errors the robustness column checks.
 OMEGA_CHECK = (0.95, 1.05)
 
@@ -67,8 +74,12 @@ def _omega_worst(res: CycleResult) -> tuple[float, float]:
 
 
 def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: bool = False,
-             workers: int = 2) -> dict[str, Any]:
-    """Design the bond cycle the thesis's way and in the loop; returns ``{"text", "json"}``."""
+             workers: int = 2, drive_rate_hz: float | None = None) -> dict[str, Any]:
+    """Design the bond cycle the thesis's way and in the loop; returns ``{"text", "json"}``.
+
+    ``drive_rate_hz``: the drive's sample rate the moves are designed for (default: the problem
+    file's ``[move] drive_rate_hz``, else :data:`DEFAULT_DRIVE_RATE_HZ`).
+    """
     from .plotting import plot_cycle_timeline, plot_move_grid
 
     t0 = time.perf_counter()
@@ -76,6 +87,9 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     prob = load_problem(problem_dir() / "bond_cycle.toml")
     if fast:
         prob = dataclasses.replace(prob, transcription=FAST_TRANSCRIPTION)
+    rate = float(drive_rate_hz or prob.move.drive_rate_hz or DEFAULT_DRIVE_RATE_HZ)
+    prob = dataclasses.replace(prob, cycle=dataclasses.replace(
+        prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves)))
     ev = prob.evaluation_plant
     bar = _bar(progress, 2 * len(prob.cycle.moves))
     tick = (lambda k, n, cm: bar.update(1)) if bar is not None else None
@@ -94,8 +108,13 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
         worst_res, worst_cycle = _omega_worst(res)
         folder = out / ("thesis_way" if label.startswith("thesis") else "in_the_loop")
         res.save(folder)
-        rows.append({"design": label, **res.to_dict(), "worst_residual_omega_5pct_m_s2": worst_res,
-                     "worst_cycle_time_omega_5pct_s": worst_cycle, "solutions": str(folder)})
+        continuous = sum(m.solution.decision.get("continuous", {}).get("move_time_s", m.move_time_s)
+                         for m in res.moves)
+        d = res.to_dict()
+        rows.append({"design": label, **d, "worst_residual_omega_5pct_m_s2": worst_res,
+                     "worst_cycle_time_omega_5pct_s": worst_cycle, "solutions": str(folder), "drive_rate_hz": rate,
+                     "continuous_move_time_total_s": continuous,
+                     "sampling_cost_s": d["move_time_total_s"] - continuous})
     limit = prob.cycle.moves[0].vibration_limit
     figures = [out / "torque_and_tip_acceleration.png", out / "cycle_timeline.png"]
     plot_move_grid({k: r.trajectories() for k, r in designs.items()}, figures[0], limit=limit,
@@ -103,8 +122,9 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     plot_cycle_timeline({k: r.timeline() for k, r in designs.items()}, figures[1],
                         title=f"bond cycle on {ev.name} (dwell {prob.cycle.dwell_total_s * 1e3:g} ms)")
     wall = time.perf_counter() - t0
-    text = _table(rows, ev.name, limit) + f"\nfigures and solutions in {out}/ ({wall:.1f} s)"
+    text = _table(rows, ev.name, limit, rate) + f"\nfigures and solutions in {out}/ ({wall:.1f} s)"
     return {"text": text, "json": {"designs": rows, "thesis_cycle_ms": THESIS_CYCLE_MS, "out_dir": str(out),
+                                   "drive_rate_hz": rate,
                                    "figures": [str(f) for f in figures],
                                    "wall_time_s": wall, "fast": fast}}
 
@@ -119,14 +139,17 @@ def _bar(enabled: bool, total: int) -> Any:
     return tqdm(total=total, desc="demo: designing moves", file=sys.stderr, leave=False)
 
 
-def _table(rows: list[dict[str, Any]], plant: str, limit: float) -> str:
-    lines = [f"bond cycle (5 moves + 160.8 ms dwell), judged on {plant}; limit {limit:g} m/s^2", ""]
-    head = f"{'design':<50}{'cycle (ms)':>11}{'moves':>8}{'settle':>8}{'worst res':>11}{'w. omega+-5%':>14}"
+def _table(rows: list[dict[str, Any]], plant: str, limit: float, rate: float) -> str:
+    lines = [f"bond cycle (5 moves + 160.8 ms dwell), judged on {plant}; limit {limit:g} m/s^2",
+             f"designed at the drive rate {rate / 1e3:g} kHz (each move a whole number of samples; default 20 kHz); "
+             "'sampling' = sum of move times minus the continuous optima's", ""]
+    head = (f"{'design':<50}{'cycle (ms)':>11}{'moves':>8}{'settle':>8}{'sampling':>9}{'worst res':>11}"
+            f"{'w. omega+-5%':>14}")
     lines += [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['design']:<50}{r['cycle_time_s'] * 1e3:>11.2f}{r['move_time_total_s'] * 1e3:>8.2f}"
-                     f"{r['settling_time_total_s'] * 1e3:>8.2f}{r['worst_residual_m_s2']:>11.2f}"
-                     f"{r['worst_residual_omega_5pct_m_s2']:>14.2f}")
+                     f"{r['settling_time_total_s'] * 1e3:>8.2f}{r['sampling_cost_s'] * 1e3:>+9.3f}"
+                     f"{r['worst_residual_m_s2']:>11.2f}{r['worst_residual_omega_5pct_m_s2']:>14.2f}")
     lines.append("")
     lines.append("thesis, Table 7.6/7.7 (its linear model):")
     lines += [f"  {k:<48}{v:>11.1f}" for k, v in THESIS_CYCLE_MS.items()]

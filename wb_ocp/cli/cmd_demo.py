@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_output, print_json
+from .common import add_drive_rate, add_output, drive_rate_of, print_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -13,6 +13,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out-dir", default="wb_ocp_demo", metavar="DIR", help="folder for figures and solutions")
     p.add_argument("--fast", action="store_true", help="coarser transcription (quick check; same code path)")
     p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves (default 2)")
+    add_drive_rate(p)
     add_output(p)
     p.set_defaults(func=run)
 
@@ -20,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
-    result = run_demo(args.out_dir, progress=not (args.json or args.quiet), fast=args.fast, workers=args.workers)
+    result = run_demo(args.out_dir, progress=not (args.json or args.quiet), fast=args.fast, workers=args.workers,
+                      drive_rate_hz=drive_rate_of(args))
     if args.json:
         print_json(result["json"])
     elif not args.quiet:

@@ -37,7 +37,9 @@ per ``N`` (IPOPT): decisions the samples and the node states of every scenario, 
 the plant's RK4 step (``plant.discretize("zoh", substeps, Ts)``, ``Function.map`` over the samples),
 rest at both ends (the hold torque after the move keeps the plant there), the crank's operating
 range, ``|u| <= limit``, the same secondary objective. ``N`` goes down from the seed until IPOPT
-finds no feasible point: this minimum is **local** (IPOPT's infeasibility report is not a proof).
+finds no feasible point (reports infeasibility, or has not converged within :data:`NLP_PROBE_MIN_ITER`
+or :data:`NLP_PROBE_FACTOR` times the iterations of the last feasible ``N``, whichever is more):
+this minimum is **local** (IPOPT's infeasibility report is not a proof).
 The result is re-simulated with scipy on the nominal design plant.
 """
 
@@ -80,6 +82,14 @@ MAX_EXTRA_FACTOR = 4.0
 #: RK4 substeps per sample on non-LTI plants (step <= NLP_STEP_S).
 NLP_STEP_S = 25e-6
 NLP_MIN_SUBSTEPS = 2
+#: IPOPT iteration cap of a first solve, and of a probe one sample shorter than a feasible N: at least
+#: NLP_PROBE_MIN_ITER and NLP_PROBE_FACTOR times the iterations the feasible N took. Feasible solves from
+#: the seed take 15-20 iterations on the bond-cycle moves; proving infeasibility took IPOPT 60-90
+#: (measured 6-12 s per probe at 20 kHz, robust order 2), so a probe that has not converged by then
+#: counts as "no feasible point found" (the minimum is local either way).
+NLP_MAX_ITER = 500
+NLP_PROBE_MIN_ITER = 30
+NLP_PROBE_FACTOR = 2
 #: IPOPT return statuses counted as "this N is feasible".
 NLP_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -482,7 +492,8 @@ def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.nd
     return np.array(X)
 
 
-def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
+def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
+               max_iter: int = NLP_MAX_ITER) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
     from .transcription import budget_constraints
 
     h = 1.0 / rate
@@ -522,14 +533,15 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray) -> tuple[bool
             opti.subject_to(opti.bounded(rng[0] / s[pi], Xs[pi, :], rng[1] / s[pi]))
         states.append((Xs, s))
     opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
-                {"print_level": 0, "tol": max(ctx.solver.tol, 1e-10), "max_iter": 500, "sb": "yes"})
+                {"print_level": 0, "tol": max(ctx.solver.tol, 1e-10), "max_iter": max_iter, "sb": "yes"})
     try:
         sol = opti.solve()
     except RuntimeError:  # IPOPT found no feasible point (or gave up): this N is not feasible
         sol = opti.debug
     st = opti.stats()
     ok = st.get("return_status") in NLP_SUCCESS
-    v = np.atleast_1d(np.array(sol.value(V))).ravel()
+    # IPOPT relaxes bounds by its bound_relax_factor (1e-8): clip to the limit (the re-simulation checks the result)
+    v = np.clip(np.atleast_1d(np.array(sol.value(V))).ravel(), -1.0, 1.0)
     Xs_val = [np.array(sol.value(Xs)).T * s for Xs, s in states]
     return ok, v * limit, Xs_val, {"return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
 
@@ -538,18 +550,22 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
     tries: list[dict[str, Any]] = []
     found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
     status: dict[int, bool] = {}
-    best_u = {"cmd": seed_cmd}
+    best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None}
 
     def feasible(N: int) -> bool:
         if N in status:
             return status[N]
         t0 = time.perf_counter()
         guess = averaged_samples(best_u["cmd"], rate, N)
-        ok, u, X, st = _nlp_solve(ctx, N, rate, guess)
+        it = best_u["iterations"]
+        cap = NLP_MAX_ITER if it is None else max(NLP_PROBE_MIN_ITER, NLP_PROBE_FACTOR * it)
+        ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
+        st["max_iter"] = cap
         status[N] = ok
         if ok:
             found[N] = (u, X)
             best_u["cmd"] = Command(np.arange(N + 1) / rate, u, "zoh", ctx.hold_after, ctx.hold_before)
+            best_u["iterations"] = st["iterations"]
         _record(ctx, tries, {"samples": N, "move_time_s": N / rate, "feasible": ok, "solve_time_s":
                              time.perf_counter() - t0, **st})
         return ok
@@ -558,5 +574,5 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
     u, X = found[N]
     certified = (N - 1) in status and not status[N - 1]
     checks = {"substeps": _substeps(rate), "solver": "IPOPT (CasADi Opti)", "secondary_objective": SECONDARY_OBJECTIVE,
-              "minimum": "local (IPOPT found no feasible point at N - 1)"}
+              "minimum": "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"}
     return SampledDesign(N, u, X[0], tries, certified, checks, "NLP per N (RK4 on the sample grid)")
