@@ -219,7 +219,7 @@ def gravity_compensated(sol: Solution, design_plant: Plant, plant: Plant) -> Com
 
     The added torque is ``plant.hold_input(theta_plan(t)) - design_plant.hold_input(...)`` along the
     design model's planned position, as a staircase of :data:`GRAVITY_SUBPIECES` pieces per command
-    piece (zero-order hold). Returns the command unchanged if both plants hold alike.
+    piece (zero-order hold; one per sample for a design at the drive rate). Returns the command unchanged if both plants hold alike.
     """
     cmd = sol.command
     move = sol.move
@@ -227,7 +227,9 @@ def gravity_compensated(sol: Solution, design_plant: Plant, plant: Plant) -> Com
         return cmd
     plan = simulate(cmd, design_plant, after_s=0.0, start=move.start)
     k = cmd.knots_s
-    sub = np.unique(np.concatenate([np.linspace(a, b, GRAVITY_SUBPIECES + 1) for a, b in zip(k[:-1], k[1:])]))
+    # a design at the drive rate: the drive changes the torque once per sample, gravity included
+    pieces = 1 if "samples" in sol.decision else GRAVITY_SUBPIECES
+    sub = np.unique(np.concatenate([np.linspace(a, b, pieces + 1) for a, b in zip(k[:-1], k[1:])]))
     mid = 0.5 * (sub[:-1] + sub[1:])
     theta = np.interp(mid, plan.t, plan.position)
     extra = np.array([plant.hold_input(th) - design_plant.hold_input(th) for th in theta])
