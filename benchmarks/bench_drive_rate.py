@@ -7,14 +7,15 @@ each drive rate (5, 10, 20, 50 kHz):
   zero-order-hold command lands at rest through the exact discretisation (an LP per N, HiGHS; N - 1
   certified infeasible), the smoothest such command (least sum of squared sample steps);
 * **continuous**: the exact continuous-time optimum (bang-bang with exact switch times) that seeds it;
-  ``cost`` = sampled - continuous move time (at most one sample: the sampled optimum is between
-  ``t_f*`` and ``ceil(t_f* / Ts) Ts`` only if the continuous optimum's grid neighbour lands);
+  ``cost`` = sampled - continuous move time (>= 0 on LTI plants, since every sampled command is a
+  continuous one; in samples ``Ts`` as well);
 * **peer**: the thesis's discrete least squares (section 6.3.1, eq. 6.23/6.24, after Pao;
   :func:`wb_ocp.baselines.pao_lsq.solve_lsq`, BVLS with its own bisection over k) at the same rate.
   Ours must never be longer.
 
 Times: ``solve`` is the whole ``solve()`` call (continuous design, then the N search); ``search``
-the N search alone (LPs, smoothing QP, polish, re-simulation); ``peer`` the least-squares search.
+the N search alone (LPs, smoothing QP, polish, re-simulation); ``LPs`` its feasibility LPs (the
+work the peer's bisection does); ``peer`` the least-squares search.
 Then the nonlinear cycle moves (``problems/nonlinear/*.toml``, their plant, robust order and
 transcription) at one rate (20 kHz): an NLP per N (IPOPT; a local minimum), re-simulated with scipy.
 
@@ -69,6 +70,7 @@ def linear_rows(rates: tuple[float, ...]) -> list[dict[str, Any]]:
                 "tries": [(t["samples"], t["feasible"]) for t in dr["tries"]],
                 "simulated_residual_m_s2": dr["simulated_residual_m_s2"],
                 "solve_time_s": wall, "search_time_s": dr["search_time_s"],
+                "lp_time_s": sum(t["solve_time_s"] for t in dr["tries"]),
                 "peer_samples": peer.samples, "peer_move_time_s": peer.move_time_s, "peer_residual": peer.residual,
                 "peer_solve_time_s": peer.solve_time_s, "ours_not_longer": dr["samples"] <= peer.samples,
             })
@@ -110,15 +112,17 @@ def markdown(lin: list[dict[str, Any]], nl: list[dict[str, Any]], env: dict[str,
            "zero-order-hold command lands exactly (LP per N, N - 1 certified infeasible); **continuous**: the exact "
            "continuous optimum that seeds it; **peer**: the thesis's discrete least squares (section 6.3.1) at the "
            "same rate. Times: `solve` = whole `solve()` (continuous design + N search), `search` = the N search "
-           "alone, `peer` = the least-squares search.\n"]
+           "alone (LPs, smoothing QP, polish, scipy re-simulation), `LPs` = the feasibility LPs of the search "
+           "(what the peer's bisection of bounded least squares does), `peer` = the least-squares search.\n"]
     rows = [[r["move"], f"{r['rate_hz'] / 1e3:g}", r["samples"], f"{r['move_time_s'] * 1e3:.3f}",
              f"{r['continuous_move_time_s'] * 1e3:.4f}", f"{r['cost_s'] * 1e3:+.4f} ({r['cost_samples']:.2f} Ts)",
              r["peer_samples"], "yes" if r["ours_not_longer"] else "**no**", r["status"],
              f"{r['lp_violation_at_n_minus_1']:.2g}", f"{r['solve_time_s']:.2f}", f"{r['search_time_s']:.2f}",
-             f"{r['peer_solve_time_s']:.2f}", f"{r['peer_solve_time_s'] / r['search_time_s']:.1f}"] for r in lin]
+             f"{r['lp_time_s']:.3f}", f"{r['peer_solve_time_s']:.3f}",
+             f"{r['lp_time_s'] / r['peer_solve_time_s']:.2f}"] for r in lin]
     out.append(markdown_table(["move", "kHz", "N", "sampled (ms)", "continuous (ms)", "cost (ms)", "peer N",
-                               "ours <= peer", "status", "LP viol. at N-1", "solve (s)", "search (s)", "peer (s)",
-                               "peer / search"], rows))
+                               "ours <= peer", "status", "LP viol. at N-1", "solve (s)", "search (s)", "LPs (s)",
+                               "peer (s)", "LPs / peer"], rows))
     never = all(r["ours_not_longer"] for r in lin)
     out.append(f"\nOurs never longer than the peer: **{'yes' if never else 'no'}**.\n")
     if nl:

@@ -219,7 +219,8 @@ def gravity_compensated(sol: Solution, design_plant: Plant, plant: Plant) -> Com
 
     The added torque is ``plant.hold_input(theta_plan(t)) - design_plant.hold_input(...)`` along the
     design model's planned position, as a staircase of :data:`GRAVITY_SUBPIECES` pieces per command
-    piece (zero-order hold; one per sample for a design at the drive rate). Returns the command unchanged if both plants hold alike.
+    piece (zero-order hold; one per sample for a design at the drive rate). Returns the command
+    unchanged if both plants hold alike.
     """
     cmd = sol.command
     move = sol.move

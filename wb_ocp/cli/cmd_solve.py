@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
             ("front end", f"{sol.front_end} (robust {prob.robust}) on {report['plant']}"),
             ("status", sol.status),
             ("move time", fmt_ms(sol.move_time_s)),
+            *([("drive rate", f"{report['drive_rate_hz']:g} Hz, {report['samples']} samples of "
+                              f"{1e6 / report['drive_rate_hz']:g} us")] if report.get("samples") else []),
             ("switch times", ", ".join(f"{t * 1e3:.4f}" for t in report["switch_times_s"]) + " ms"
              if report["switch_times_s"] else "-"),
             ("peak torque", f"{sol.peak_torque_Nm:.4f}"),
