@@ -33,7 +33,7 @@ def bad(old: str, new: str) -> str:
 
 # (document, text the one-line message must contain)
 TOML_CASES = {
-    "unknown key": (bad("[move]", "[move]\nspeed = 1"), "[move] unknown key 'speed'; valid keys: end"),
+    "unknown key": (bad("[move]", "[move]\nspeed = 1"), "[move] unknown key 'speed'; valid keys: drive_rate_hz, end"),
     "unknown table": (GOOD + "\n[extras]\na = 1\n", "unknown key 'extras'; valid keys: cycle"),
     "wrong type": (bad("torque_limit = 1.6949", 'torque_limit = "big"'), "move.torque_limit: expected a number"),
     "bool for number": (bad("torque_limit = 1.6949", "torque_limit = true"), "move.torque_limit: expected a number"),
