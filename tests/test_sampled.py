@@ -240,3 +240,40 @@ def test_toml_drive_rate_and_cli_json(tmp_path, capsys):
     bad.write_text(text.replace("drive_rate_hz = 10000", "drive_rate_hz = 0"))
     assert main(["solve", str(bad)]) == 2
     assert "move.drive_rate_hz" in capsys.readouterr().err
+
+
+CYCLE = """
+[plant]
+kind = "wire-bonder-linear"
+inertia_factor = 1.15
+[move]
+torque_limit = 1.6949
+vibration_limit = 10.0
+[cycle]
+unit = "rad"
+waypoints = [0.0, 0.2882, 0.0]
+names = ["up", "down"]
+dwell_total = 1.0
+[front_end]
+kind = "bang-bang"
+robust = 0
+"""
+
+
+def test_cli_cycle_and_sweep_take_the_drive_rate(tmp_path, capsys):
+    p = tmp_path / "c.toml"
+    p.write_text(CYCLE)
+    assert main(["cycle", str(p), "--drive-rate", "10000", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for m in out["moves"]:
+        assert m["drive_rate_hz"] == 10000.0 and m["move_time_s"] == pytest.approx(m["samples"] / 1e4, abs=1e-15)
+    # the same move both ways (up and down on the linear model) takes the same number of samples
+    assert out["moves"][0]["samples"] == out["moves"][1]["samples"]
+    s = tmp_path / "s.toml"
+    s.write_text((THESIS / "ascent_clamp.toml").read_text().replace("robust = 1", "robust = 0"))
+    assert main(["sweep", str(s), "--param", "omega_scale=1:1:1", "--workers", "1", "--drive-rate", "10000",
+                 "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)["results"][0]
+    assert res["samples"] == 39  # SPEC 8: ascent to clamp, robust 0, 10 kHz
+    assert main(["sweep", str(s), "--param", "omega_scale=1:1:1", "--drive-rate", "-1"]) == 2
+    assert "--drive-rate" in capsys.readouterr().err
