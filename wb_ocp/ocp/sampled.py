@@ -173,7 +173,8 @@ def design_on_grid(ctx: Any, front_end: Any) -> Any:
                   "secondary_objective": SECONDARY_OBJECTIVE, "continuous": continuous},
         node_times_s=np.arange(N + 1) / rate, node_states=res.node_states,
     )
-    verified = res.certified and _simulation_check(sol, ctx, res.checks)
+    simulated_ok = _simulation_check(sol, ctx, res.checks)
+    verified = res.certified and simulated_ok
     sol.status = "optimal" if verified else "unverified"
     sol.checks["drive_rate"] = {
         "method": res.method, "seed": seed_from, "start_samples": n0, "samples": N,
