@@ -112,6 +112,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-closed-loop", action="store_true", help="skip the closed-loop cases")
     args = ap.parse_args(argv)
     prob = load_problem(ROOT / "problems" / "bond_cycle.toml")
+    # continuous-time designs of every front end (the file's drive rate is for bang-bang only;
+    # sampled designs are measured by bench_drive_rate.py)
+    prob = dataclasses.replace(prob, cycle=dataclasses.replace(
+        prob.cycle, moves=tuple(m.replace(drive_rate_hz=None) for m in prob.cycle.moves)))
     ev_lag = prob.evaluation_plant
     ev_nolag = NonlinearWireBonder()
     results: list[dict[str, Any]] = []
