@@ -58,3 +58,17 @@ def test_in_the_loop_meets_the_limit_resimulated(demo):
         assert abs(rep.end_position_error) < 1e-4, f.name  # lands at its waypoint (rad)
     assert loop["within_limit"]
     assert loop["settling_time_total_s"] == 0.0
+
+
+def test_demo_designs_at_the_drive_rate(demo):
+    # the demo designs for a drive at 20 kHz (demo.DEFAULT_DRIVE_RATE_HZ, also problems/bond_cycle.toml)
+    _, d = demo
+    assert d["drive_rate_hz"] == 20000.0
+    for r in d["designs"]:
+        for m in r["moves"]:
+            assert m["drive_rate_hz"] == 20000.0
+            assert m["move_time_s"] == pytest.approx(m["samples"] / 20000.0, abs=1e-15)
+        assert r["sampling_cost_s"] == pytest.approx(r["move_time_total_s"] - r["continuous_move_time_total_s"],
+                                                     abs=1e-15)
+    # thesis way (linear model): every sampled command is a continuous one, so sampling never shortens a move
+    assert d["designs"][0]["sampling_cost_s"] >= -1e-12
