@@ -22,12 +22,14 @@ import os
 import time
 from typing import Any
 
+from .analysis import evaluate
 from .errors import ProblemError
 from .front_ends import FrontEndResult, front_end_class, get_front_end
 from .io import load_solution
-from .ocp.context import make_context
+from .ocp.context import DesignContext, make_context
 from .ocp.problem import Move, Problem, SolverOptions
 from .ocp.transcription import MultipleShooting
+from .plants import from_spec
 from .plants.base import Plant
 from .solution import Solution
 
@@ -54,6 +56,22 @@ def _solution(fe: Any, res: FrontEndResult, move: Move, scenarios: list[Plant], 
     )
 
 
+def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
+    """Re-simulate a design at the drive rate with scipy (not its LP or RK4) on the nominal design plant:
+    ``optimal`` only if the front end certified its minimum and the plant lands within the limits."""
+    plant = from_spec({**ctx.plant.spec(), "robust_order": 0})
+    rep, _ = evaluate(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit, start=ctx.move.start)
+    ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit
+    if not ctx.move.terminal_velocity:
+        ok = ok and abs(rep.end_position_error) <= 1e-6 * max(ctx.move.amplitude, 1e-300) + 1e-9
+    checks = {**res.checks}
+    checks["drive_rate"] = {**checks.get("drive_rate", {}), "simulated_residual_m_s2": rep.residual_vibration_m_s2,
+                            "simulated_end_position_error": rep.end_position_error,
+                            "verified": bool(ok and res.status == "optimal")}
+    return dataclasses.replace(res, status="optimal" if ok and res.status == "optimal" else "unverified",
+                               checks=checks)
+
+
 def solve(
     plant: Plant,
     move: Move,
@@ -64,6 +82,7 @@ def solve(
     transcription: MultipleShooting | None = None,
     solver: SolverOptions | None = None,
     warm_start: Any = None,
+    drive_rate_hz: float | None = None,
     **front_end_options: Any,
 ) -> Solution:
     """Design the minimum-time command of ``move`` on ``plant``.
@@ -80,6 +99,8 @@ def solve(
     transcription, solver : :class:`MultipleShooting` (default
         :func:`~wb_ocp.ocp.context.default_transcription`), :class:`SolverOptions`
     warm_start : a :class:`Solution` (or path to a solution file) to seed from
+    drive_rate_hz : the drive's sample rate (Hz; sets ``move.drive_rate_hz``): design the sampled-data
+        minimum time on its grid (:mod:`wb_ocp.front_ends.bang_bang.sampled`), re-simulated here
     **front_end_options : passed to the front end when ``front_end`` is a name
 
     Returns
@@ -93,10 +114,18 @@ def solve(
         raise ProblemError(f"transcription: expected a MultipleShooting, got {type(transcription).__name__}")
     if solver is not None and not isinstance(solver, SolverOptions):
         raise ProblemError(f"solver: expected a SolverOptions, got {type(solver).__name__}")
+    if drive_rate_hz is not None and isinstance(move, Move):
+        move = move.replace(drive_rate_hz=drive_rate_hz)
     ctx = make_context(plant, move, robust=robust, scenarios=scenarios, transcription=transcription, solver=solver)
+    if ctx.move.drive_rate_hz is not None and not fe.samples_on_grid:
+        raise ProblemError(f"move.drive_rate_hz: front end {fe.name!r} has no design on a drive's sample grid; "
+                           "use front_end kind = \"bang-bang\" (the time-optimal problem on the grid), or drop "
+                           "drive_rate_hz")
     if warm is not None and warm.front_end == fe.name:
         ctx.seed = fe.seed(ctx, warm)
     res = fe.design(ctx)
+    if ctx.move.drive_rate_hz is not None:
+        res = _verify_on_grid(res, ctx)
     return _solution(fe, res, ctx.move, ctx.scenarios, ctx.stats(wall),
                      {"robust": ctx.robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
                       "transcription": dataclasses.asdict(ctx.transcription),

@@ -419,6 +419,13 @@ def solution_from_dict(d: Any, source: str = "<dict>") -> Solution:
         decision = fe_class.Decision.from_dict(d.get("decision", {}), cmd)
     except ProblemError as exc:
         raise SolutionFileError(f"{source}: {exc}") from None
+    rate = decision.get("drive_rate_hz")
+    if rate is not None and rate != move.drive_rate_hz:
+        raise SolutionFileError(f"{source}: decision.drive_rate_hz: {rate!r} does not match move.drive_rate_hz "
+                                f"{move.drive_rate_hz!r}")
+    if cmd.peak() > move.torque_limit * (1 + 1e-9):
+        raise SolutionFileError(f"{source}: command.values: peak {cmd.peak():.6g} exceeds move.torque_limit "
+                                f"{move.torque_limit:g}")
     return Solution(
         status=d["status"], command=cmd, move=move, plant_spec=d["plant"], front_end=str(fe["kind"]),
         front_end_options=dict(fe.get("options", {})), decision=decision, node_times_s=node_times,

@@ -79,6 +79,8 @@ class FrontEnd(ABC):
     Options: ClassVar[type] = NoOptions
     #: the decision dataclass (a :class:`~wb_ocp.solution.Decision` subclass)
     Decision: ClassVar[type[Decision]] = RawDecision
+    #: whether it designs on a drive's sample grid (``move.drive_rate_hz``); others refuse such a move
+    samples_on_grid: ClassVar[bool] = False
 
     def __init__(self, **options: Any) -> None:
         valid = [f.name for f in dataclasses.fields(self.Options)]

@@ -57,19 +57,27 @@ class BangBangOptions:
 
 @dataclass(frozen=True)
 class BangBangDecision(Decision):
-    """Arcs ``u = s_j Tm`` of durations ``d_j`` (refined), and/or the stage-1 grid."""
+    """Arcs ``u = s_j Tm`` of durations ``d_j`` (refined), and/or the stage-1 grid; or, for a move with a
+    drive rate, the ``samples`` of the sampled-data minimum time (:mod:`.sampled`)."""
 
     signs: tuple[int, ...] | None = decision_field("ints", optional=True, help="arc signs, +1/-1")
     durations_s: tuple[float, ...] | None = decision_field("floats", optional=True, help="arc durations, s")
     grid: dict | None = decision_field("table", optional=True, help="stage 1: intervals, move_time_s")
     u_grid: tuple[float, ...] | None = decision_field("floats", optional=True, help="stage-1 grid input")
     warm_from_move_time_s: float | None = decision_field("float", optional=True, help="Newton re-solve's seed")
+    drive_rate_hz: float | None = decision_field("float", optional=True, help="the drive's sample rate, Hz")
+    samples: tuple[float, ...] | None = decision_field("floats", optional=True, help="the N samples, input units")
+    secondary_objective: str | None = decision_field("str", optional=True, help="how one of the minimal-N "
+                                                     "commands was chosen")
+    continuous: dict | None = decision_field("table", optional=True, help="the continuous optimum that seeded it")
 
     @property
     def has_arcs(self) -> bool:
         return bool(self.signs)
 
     def validate(self, command: Command) -> None:
+        if self.samples is not None:
+            self._validate_samples(command)
         if self.signs is None and self.durations_s is None:
             return
         signs, durs = np.asarray(self.signs or (), float), np.asarray(self.durations_s or (), float)
@@ -77,6 +85,19 @@ class BangBangDecision(Decision):
             raise ProblemError(f"decision: expected as many signs (+1/-1) as arc durations (>= 0), "
                                f"got {signs.size} signs and {durs.size} durations")
         self.check_duration("durations_s", float(durs.sum()), command, "sum ")
+
+    def _validate_samples(self, command: Command) -> None:
+        """One sample per zero-order-hold piece, on the grid ``k / drive_rate_hz``."""
+        u, rate = np.asarray(self.samples, float), self.drive_rate_hz
+        if rate is None or not rate > 0:
+            raise ProblemError(f"decision.drive_rate_hz: expected a rate > 0 with the samples, got {rate!r}")
+        if command.hold != "zoh" or u.size != command.values.size or u.size < 1:
+            raise ProblemError(f"decision.samples: {u.size} samples for a {command.hold} command of "
+                               f"{command.values.size} pieces")
+        if not np.allclose(command.knots_s, np.arange(u.size + 1) / rate, rtol=1e-12, atol=1e-15):
+            raise ProblemError(f"command.knots_s: not the sample grid k / {rate:g} Hz")
+        if not np.array_equal(u, command.values):
+            raise ProblemError("decision.samples: differ from the command's values")
 
     def summary(self, command: Command) -> dict[str, Any]:
         return {"switch_times_s": [float(t) for t in command.switch_times()]}
@@ -88,11 +109,18 @@ class BangBang(FrontEnd):
     name = "bang-bang"
     Options = BangBangOptions
     Decision = BangBangDecision
+    samples_on_grid = True
 
     # ------------------------------------------------------------------------------
     def seed(self, ctx, warm) -> dict[str, Any] | None:
-        """The previous arcs, if they run in this move's direction (then the structure is the same)."""
+        """The previous arcs, if they run in this move's direction (then the structure is the same); with a
+        drive rate, a previous sampled design's command (the search for N starts at its length)."""
         dec = warm.decision
+        if ctx.move.drive_rate_hz is not None:
+            if isinstance(dec, BangBangDecision) and dec.samples is not None:
+                return {"sampled_command": warm.command, "drive_rate_hz": dec.drive_rate_hz,
+                        "continuous": dec.continuous}
+            return None
         if not (self.refine and isinstance(dec, BangBangDecision) and dec.has_arcs):
             return None
         if np.sign(dec.signs[0]) != np.sign(ctx.move.direction):
@@ -101,6 +129,17 @@ class BangBang(FrontEnd):
                 "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()}
 
     def design(self, ctx) -> FrontEndResult:
+        if ctx.move.drive_rate_hz is not None:  # the time-optimal problem on the drive's sample grid
+            from .sampled import design_on_grid
+
+            def continuous() -> FrontEndResult:
+                cctx = dataclasses.replace(ctx, move=ctx.move.replace(drive_rate_hz=None), seed=None)
+                try:
+                    return self.design(cctx)
+                finally:  # the stages went into the shared log; the build time into the copy
+                    ctx.build_time_s = cctx.build_time_s
+
+            return design_on_grid(ctx, continuous, ctx.seed)
         seed = ctx.seed
         if seed is not None:
             cold_solver = ctx.solver

@@ -180,6 +180,10 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
 
     wall = time.perf_counter()
     dec = solution.decision
+    if (isinstance(dec, BangBangDecision) and dec.samples is not None) or move.drive_rate_hz is not None:
+        # a design at the drive rate is N samples on a fixed grid, not arcs: no switch times to move
+        raise ProblemError("newton_resolve: the move has a drive rate (move.drive_rate_hz): its design is a whole "
+                           "number of samples, not arcs; re-solve on the grid with solve(..., warm_start=solution)")
     if not isinstance(dec, BangBangDecision) or not dec.has_arcs:
         raise ProblemError("newton_resolve: needs a bang-bang solution with arcs (decision.signs); "
                            f"got front end {solution.front_end!r} with decision keys {sorted(dec.to_dict())}")
