@@ -230,7 +230,7 @@ def gravity_compensated(sol: Solution, design_plant: Plant, plant: Plant) -> Com
     plan = simulate(cmd, design_plant, after_s=0.0, start=move.start)
     k = cmd.knots_s
     # a design at the drive rate: the drive changes the torque once per sample, gravity included
-    pieces = 1 if "samples" in sol.decision else GRAVITY_SUBPIECES
+    pieces = 1 if sol.move.drive_rate_hz is not None else GRAVITY_SUBPIECES
     sub = np.unique(np.concatenate([np.linspace(a, b, pieces + 1) for a, b in zip(k[:-1], k[1:])]))
     mid = 0.5 * (sub[:-1] + sub[1:])
     theta = np.interp(mid, plan.t, plan.position)

@@ -129,6 +129,9 @@ class Decision:
     def get(self, key: str, default: Any = None) -> Any:
         return self.to_dict().get(key, default)
 
+    def __contains__(self, key: str) -> bool:  # without it, ``in`` would iterate with integer keys
+        return key in self.to_dict()
+
 
 @dataclass(frozen=True)
 class RawDecision(Decision):
@@ -282,5 +285,6 @@ class Solution:
             "plant": self.plant_spec.get("kind", "?"),
             "robust_order": int(self.plant_spec.get("robust_order", 0)),
             "drive_rate_hz": self.move.drive_rate_hz,
-            "samples": len(self.decision["samples"]) if "samples" in self.decision else None,
+            # a design at a drive rate is one zero-order-hold piece per sample
+            "samples": int(self.command.values.size) if self.move.drive_rate_hz is not None else None,
         }
