@@ -69,9 +69,14 @@ class LagrangianSystem:
         (``R = 1/2 qd' D qd`` gives the damping force ``D qd``)
     Q : SX (n, 1) or number, generalised (non-conservative) force, may depend on ``u``
     u : SX (m, 1) purely symbolic input, or ``None`` for an autonomous system
+    parameters : SX (k, 1) purely symbolic, or ``None``: symbols (machine parameters) that
+        T, U, R, Q may depend on besides ``q, qd, u``. They stay free in the Functions, which
+        then evaluate only symbolically (parameter fitting, :mod:`wb_ocp.identification`).
     """
 
-    def __init__(self, q: ca.SX, qd: ca.SX, T: Any, U: Any, R: Any, Q: Any, u: ca.SX | None = None) -> None:
+    def __init__(self, q: ca.SX, qd: ca.SX, T: Any, U: Any, R: Any, Q: Any, u: ca.SX | None = None,
+                 parameters: ca.SX | None = None) -> None:
+        self.parameters = None if parameters is None else _symbolic_column("parameters", parameters)
         self.q = _symbolic_column("q", q)
         self.qd = _symbolic_column("qd", qd)
         n = self.q.numel()
@@ -134,14 +139,21 @@ class LagrangianSystem:
 
     # --- CasADi Functions --------------------------------------------------------------
     def _function(self, name: str, inputs: list[tuple[str, ca.SX]], outputs: list[tuple[str, ca.SX]]) -> ca.Function:
+        opts = {} if self.parameters is None else {"allow_free": True}
         try:
-            return ca.Function(
-                name, [v for _, v in inputs], [v for _, v in outputs], [k for k, _ in inputs], [k for k, _ in outputs]
+            fun = ca.Function(
+                name, [v for _, v in inputs], [v for _, v in outputs], [k for k, _ in inputs], [k for k, _ in outputs],
+                opts,
             )
         except RuntimeError as exc:
             raise ProblemError(
                 f"{name}: T, U, R, Q may only depend on q, qd and u (free symbol?): {str(exc).splitlines()[-1]}"
             ) from None
+        if self.parameters is not None:
+            stray = [str(s) for s in fun.free_sx() if not ca.depends_on(s, self.parameters)]
+            if stray:
+                raise ProblemError(f"{name}: T, U, R, Q depend on undeclared symbols {', '.join(stray)}")
+        return fun
 
     @cached_property
     def eom(self) -> ca.Function:

@@ -75,7 +75,7 @@ class NonlinearWireBonder(Plant):
         self.scales = {k: positive(k, v) for k, v in zip(SCALE_KEYS, values, strict=True)}
         self.omega_eff = params.omega * self.scales["omega_scale"]
         self.zeta_eff = params.zeta * self.scales["zeta_scale"]
-        if self.zeta_eff >= 1.0:
+        if isinstance(self.zeta_eff, float) and self.zeta_eff >= 1.0:  # symbolic: wb_ocp.identification
             raise ProblemError(f"zeta_scale: scaled damping ratio {self.zeta_eff:g} must stay below 1")
         self.J_eff = params.J * self.scales["inertia_scale"]
         self.mP_eff = params.mP * self.scales["inertia_scale"]
@@ -93,7 +93,10 @@ class NonlinearWireBonder(Plant):
         T = 0.5 * self.J_eff * theta_dot**2 + 0.5 * self.mP_eff * x_P_dot**2
         U = -self.mP_eff * p.g * x_P
         R = 0.5 * self.b_eff * theta_dot**2
-        return LagrangianSystem(theta, theta_dot, T, U, R, torque, torque)
+        # machine parameters given as SX symbols (wb_ocp.identification) stay free in the EOM
+        symbols = [v for v in vars(p).values() if isinstance(v, ca.SX)]
+        return LagrangianSystem(theta, theta_dot, T, U, R, torque, torque,
+                                parameters=ca.vertcat(*symbols) if symbols else None)
 
     # --- Plant interface -------------------------------------------------------------
     def _mode_rhs(self, drive: Any, pos: Any, rate: Any) -> Any:

@@ -1,0 +1,887 @@
+"""System identification: fit omega, zeta, J, b (and mP, tau, ...) of a plant to a logged move.
+
+The loop a motion engineer runs on a machine: log one move (torque, encoder angle, tip
+accelerometer), fit the model, design on the fitted plant (:func:`identify`, ``wb-ocp identify``).
+:func:`synthesize_log` makes such a log from any command on any plant, to rehearse the loop.
+
+**The fit** is a multiple-shooting least-squares problem in CasADi over the logged samples:
+one shooting node per sample (the node states are decisions), the logged torque held sample by
+sample (zero-order hold; the plant's amplifier lag acts on it if the model has one), each
+interval integrated by the plant's own RK4 step (:meth:`wb_ocp.plants.base.Plant.discretize`,
+with the free parameters carried as constant states), continuity as equality constraints, the
+first node at rest at the first logged angle (plus a fitted encoder offset). The residuals are
+the logged angle and tip acceleration minus the model's, each divided by its channel's noise
+level (given, or estimated: the fit is repeated with the residual RMS of the previous pass as
+the noise until it changes by less than 10 %). The free parameters are fitted as log-scales
+``p = p_start * exp(s)``, so every decision is O(1) and every parameter stays positive.
+
+**The solver** is IPOPT with a Gauss-Newton Hessian (``J_r' J_r`` of the weighted residuals,
+passed as ``hess_lag``; the constraints' curvature is left out, Bock's constrained
+Gauss-Newton). Why IPOPT and not ``sqpmethod``: the KKT system of one node per sample is large
+and banded, which IPOPT's sparse MUMPS factorisation handles in milliseconds, and IPOPT's
+filter line search is robust from a start 5-30 % off; ``sqpmethod`` needs a QP solver
+(qpOASES is dense-oriented) for the same structure.
+
+**Uncertainty**: the covariance of the log-scales is ``sigma^2 (J' J)^-1``, where ``J`` is
+the Jacobian of the weighted residuals with respect to the free log-scales and the encoder
+offset *through the integrated model* (the reduced, single-shooting Jacobian, by the chain rule
+of the step Jacobians at the optimum) and ``sigma^2 = |r|^2 / (n_residuals - n_free)`` the
+residual variance. 95 % intervals are ``p exp(+-1.96 sd(s))`` (in log space, so positive);
+correlations are the normalised covariance. A parameter is flagged *not identifiable* when its
+interval is wider than a factor 1.5 either way or its correlation with another one exceeds
+0.99 in magnitude.
+
+Plants: ``wire-bonder-nonlinear`` (the parameters become SX symbols of a
+:class:`~wb_ocp.params.MachineParams` built without its float validation, and the plant's own
+code -- its Lagrangian, kinematics and mode -- gives the symbolic ODE), ``wire-bonder-linear``
+(:func:`linear_wire_bonder_ode`, the ODE of :class:`~wb_ocp.plants.linear.LinearWireBonder`
+written with symbolic parameters; a test pins it to the plant's matrices), and ``lti`` (entries
+``A[i][j]``, ``B[i]`` of the plant's matrices).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import logging
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import ProblemError, SolveError
+from .params import THESIS_MACHINE, MachineParams
+from .plants.base import Plant, RigidBody
+from .plants.linear import LinearWireBonder
+from .plants.lti import LTIPlant
+from .plants.slider_crank import NonlinearWireBonder
+
+log = logging.getLogger(__name__)
+
+#: default log columns
+COLUMNS = ("t_s", "torque_Nm", "theta_rad", "tip_acc_m_s2")
+COLUMN_ROLES = ("time", "torque", "theta", "tip")
+#: machine parameters that enter each wire-bonder model (everything else is ignored by it)
+LINEAR_FIT = ("omega", "zeta", "J", "b", "tau", "gain", "Kk")
+NONLINEAR_FIT = ("omega", "zeta", "J", "b", "tau", "mP", "r1", "r2", "l", "g")
+DEFAULT_FIT = ("omega", "zeta", "J", "b")
+#: z of the two-sided 95 % interval
+Z95 = 1.959963984540054
+#: an interval wider than this factor either way, or a |correlation| above the next, is "not identifiable"
+WIDE_FACTOR = 1.5
+CORRELATION_MAX = 0.99
+#: RK4 substeps are chosen so that (fastest mode's omega) * h / substeps stays below this
+RK4_OMEGA_H = 0.12
+#: default time logged before (rest) and after the move, s
+LOG_BEFORE_S = 1e-3
+LOG_AFTER_S = 10e-3
+
+
+# ---------------------------------------------------------------------------------------
+# logs
+
+
+@dataclass(frozen=True)
+class MoveLog:
+    """A logged move: samples at ``t_s``; ``torque_Nm[k]`` is held on ``[t_k, t_k+1)``.
+
+    Attributes
+    ----------
+    t_s : (N,) sample times, increasing, s
+    torque_Nm : (N,) commanded torque (N*m; N on a force-driven plant)
+    theta_rad : (N,) encoder angle (position units of the plant), or ``None``
+    tip_acc_m_s2 : (N,) tip accelerometer, m/s^2, or ``None``
+    source : where the log came from
+    """
+
+    t_s: np.ndarray
+    torque_Nm: np.ndarray
+    theta_rad: np.ndarray | None = None
+    tip_acc_m_s2: np.ndarray | None = None
+    source: str = "<log>"
+    names: dict[str, str] = field(default_factory=lambda: dict(zip(COLUMN_ROLES, COLUMNS)), compare=False)
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t_s, float)
+        u = np.asarray(self.torque_Nm, float)
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "torque_Nm", u)
+        n = self.names
+        if t.ndim != 1 or t.size < 10:
+            raise ProblemError(f"{self.source}: column {n['time']!r}: expected at least 10 samples, got {t.size}")
+        chans = [("torque", u)]
+        for role, attr in (("theta", "theta_rad"), ("tip", "tip_acc_m_s2")):
+            v = getattr(self, attr)
+            if v is not None:
+                v = np.asarray(v, float)
+                object.__setattr__(self, attr, v)
+                chans.append((role, v))
+        for role, v in [("time", t)] + chans:
+            if v.shape != t.shape:
+                raise ProblemError(f"{self.source}: column {n[role]!r}: expected {t.size} values, got {v.size}")
+            bad = np.flatnonzero(~np.isfinite(v))
+            if bad.size:
+                raise ProblemError(f"{self.source}: column {n[role]!r}: NaN or inf in data row {bad[0] + 1}")
+        dt = np.diff(t)
+        if np.any(dt <= 0):
+            k = int(np.flatnonzero(dt <= 0)[0])
+            raise ProblemError(f"{self.source}: column {n['time']!r}: time must increase, but row {k + 2} "
+                               f"({t[k + 1]:g} s) does not follow row {k + 1} ({t[k]:g} s)")
+        if self.theta_rad is None and self.tip_acc_m_s2 is None:
+            raise ProblemError(f"{self.source}: the log has neither {n['theta']!r} nor {n['tip']!r}: nothing to fit")
+        if np.ptp(u) <= 1e-9 * max(np.max(np.abs(u)), 1e-300):
+            raise ProblemError(f"{self.source}: column {n['torque']!r}: the torque is constant: nothing to identify")
+
+    @property
+    def rate_hz(self) -> float:
+        """Median sample rate, Hz."""
+        return float(1.0 / np.median(np.diff(self.t_s)))
+
+    def channels(self) -> list[str]:
+        return [c for c, v in (("theta", self.theta_rad), ("tip", self.tip_acc_m_s2)) if v is not None]
+
+    def truncated(self, n: int) -> "MoveLog":
+        """The first ``n`` samples."""
+        cut = (lambda v: None if v is None else v[:n])
+        return MoveLog(self.t_s[:n], self.torque_Nm[:n], cut(self.theta_rad), cut(self.tip_acc_m_s2),
+                       self.source, self.names)
+
+
+def parse_columns(spec: str | dict[str, str] | None) -> dict[str, str]:
+    """Column map ``role -> name`` from ``"t_s=time,theta_rad=enc"`` (default name = logged name)."""
+    names = dict(zip(COLUMN_ROLES, COLUMNS))
+    if spec is None or spec == "":
+        return names
+    items = spec.items() if isinstance(spec, dict) else (
+        tuple(part.split("=", 1)) if "=" in part else (part, "") for part in spec.split(","))
+    for key, value in items:
+        key, value = key.strip(), value.strip()
+        if key in COLUMNS:
+            role = COLUMN_ROLES[COLUMNS.index(key)]
+        elif key in COLUMN_ROLES:
+            role = key
+        else:
+            raise ProblemError(f"--columns: unknown column {key!r}; valid: {', '.join(COLUMNS)}")
+        if not value:
+            raise ProblemError(f"--columns: {key}: give the name used in the log, e.g. {key}=NAME")
+        names[role] = value
+    return names
+
+
+def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> MoveLog:
+    """Read a CSV log (header row, then numbers). ``columns`` maps the default names to the log's.
+
+    The time and torque columns are required, and at least one of encoder and accelerometer;
+    a missing or unknown column, a non-numeric cell, NaN, non-increasing time or a constant
+    torque is a :class:`ProblemError` naming the column.
+    """
+    names = parse_columns(columns)
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ProblemError(f"{p}: no such log file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProblemError(f"{p}: cannot read: {exc}") from None
+    rows = [r for r in csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))]
+    if not rows:
+        raise ProblemError(f"{p}: empty log")
+    header = [h.strip() for h in rows[0]]
+    data: dict[str, np.ndarray] = {}
+    for role in COLUMN_ROLES:
+        name = names[role]
+        if name not in header:
+            if role in ("theta", "tip"):
+                continue
+            raise ProblemError(f"{p}: missing column {name!r} ({role}); the log has: {', '.join(header)}")
+        j = header.index(name)
+        vals = []
+        for i, r in enumerate(rows[1:], start=2):
+            cell = r[j].strip() if j < len(r) else ""
+            try:
+                vals.append(float(cell))
+            except ValueError:
+                raise ProblemError(f"{p}: column {name!r}, line {i}: not a number: {cell!r}") from None
+        data[role] = np.array(vals)
+    unknown = [names[r] for r in ("theta", "tip") if names[r] not in header and names[r] != COLUMNS[COLUMN_ROLES.index(r)]]
+    if unknown:
+        raise ProblemError(f"{p}: unknown column {unknown[0]!r} (from --columns); the log has: {', '.join(header)}")
+    return MoveLog(data["time"], data["torque"], data.get("theta"), data.get("tip"), str(p), names)
+
+
+def write_log(log_: MoveLog, path: str | Path) -> Path:
+    """Write a log as CSV (default column names) atomically."""
+    from .io import write_atomic
+
+    cols = [("t_s", log_.t_s), ("torque_Nm", log_.torque_Nm)]
+    if log_.theta_rad is not None:
+        cols.append(("theta_rad", log_.theta_rad))
+    if log_.tip_acc_m_s2 is not None:
+        cols.append(("tip_acc_m_s2", log_.tip_acc_m_s2))
+    lines = [",".join(c for c, _ in cols)]
+    lines += [",".join(f"{v:.12g}" for v in row) for row in zip(*(v for _, v in cols))]
+    return write_atomic(path, "\n".join(lines) + "\n")
+
+
+def cell_average(command: Any, edges: np.ndarray) -> np.ndarray:
+    """Mean of ``command`` over each cell ``[edges[k], edges[k+1])``: the table a drive plays.
+
+    Exact for zero-order-hold commands (piecewise constant: the integral is piecewise linear
+    between knots); 64-point Gauss-Legendre per cell for first-order hold.
+    """
+    if command.hold == "zoh":
+        knots = np.unique(np.concatenate([command.knots_s, edges]))
+        mids = 0.5 * (knots[:-1] + knots[1:])
+        integral = np.concatenate([[0.0], np.cumsum(command.torque(mids) * np.diff(knots))])
+        cum = np.interp(edges, knots, integral)
+        # outside [knots[0], knots[-1]]: the holds
+        return np.diff(cum) / np.diff(edges)
+    x, w = np.polynomial.legendre.leggauss(64)
+    a, b = edges[:-1, None], edges[1:, None]
+    t = 0.5 * (a + b) + 0.5 * (b - a) * x[None, :]
+    return 0.5 * (command.torque(t) * w[None, :]).sum(axis=1)
+
+
+def synthesize_log(
+    command: Any,
+    plant: Plant,
+    rate_hz: float,
+    *,
+    start: float | None = None,
+    before_s: float = LOG_BEFORE_S,
+    after_s: float = LOG_AFTER_S,
+    encoder_bits: int | None = None,
+    tip_noise_m_s2: float = 0.0,
+    seed: int = 0,
+) -> MoveLog:
+    """A synthetic log of ``command`` (a Command or a solution) played by a drive at ``rate_hz`` on ``plant``.
+
+    The drive plays the command's average over each sample (zero-order hold); the log starts
+    ``before_s`` early at rest, holding the start angle with ``plant``'s own hold torque (as a
+    servo at rest would), and continues ``after_s`` after the move (default 10 ms, about two
+    decay times of the thesis mode: the ringing identifies omega and zeta) under the command's
+    ``hold_after``. The truth is simulated by :func:`wb_ocp.analysis.simulate` (scipy DOP853,
+    not the fit's RK4). The encoder is quantised to ``2 pi / 2^encoder_bits`` per count
+    (``None``: exact); the accelerometer gets white Gaussian noise of ``tip_noise_m_s2`` RMS.
+    """
+    from .analysis.simulate import simulate
+    from .command import Command
+    from .validation import nonnegative, positive
+
+    cmd = command if hasattr(command, "knots_s") else command.command
+    rate = positive("rate", rate_hz)
+    before, after = nonnegative("before_s", before_s), nonnegative("after_s", after_s)
+    if start is None:
+        move = getattr(command, "move", None)
+        start = move.start if move is not None else 0.0
+    h = 1.0 / rate
+    n_before = int(round(before * rate))
+    n_move = int(math.ceil(cmd.duration_s * rate - 1e-9))
+    n_after = int(round(after * rate))
+    k = np.arange(n_before + n_move + n_after + 1)
+    t = k * h
+    edges = np.append(t, t[-1] + h) - n_before * h  # command time of each cell
+    u = cell_average(cmd, edges)
+    u[:n_before] = plant.hold_input(start)
+    table = Command(np.append(t, t[-1] + h), u, "zoh", hold_after=float(u[-1]), hold_before=float(u[0]))
+    traj = simulate(table, plant, after_s=0.0, x0=plant.rest_state(start))
+    x = np.array([np.interp(t, traj.t, traj.x[:, i]) for i in range(plant.nx)]).T
+    tip = np.interp(t, traj.t, traj.tip)
+    theta = x[:, plant.position_index]
+    rng = np.random.default_rng(seed)
+    if encoder_bits is not None:
+        if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 4 <= encoder_bits <= 40:
+            raise ProblemError(f"--encoder-bits: must be an integer in [4, 40], got {encoder_bits!r}")
+        q = 2 * math.pi / 2**encoder_bits
+        theta = np.round(theta / q) * q
+    noise = nonnegative("tip_noise", tip_noise_m_s2)
+    tip = tip + noise * rng.standard_normal(tip.size)
+    return MoveLog(t, u, theta, tip, source="synthetic")
+
+
+# ---------------------------------------------------------------------------------------
+# symbolic-parameter models (through the plant's own code)
+
+
+def symbolic_machine_params(base: MachineParams, values: dict[str, Any]) -> MachineParams:
+    """A :class:`MachineParams` whose fields in ``values`` are CasADi symbols (or expressions).
+
+    Built without ``__post_init__`` (its checks are float comparisons): the one place the
+    validation is bypassed, for symbolic evaluation of a plant's equations only.
+    """
+    p = object.__new__(MachineParams)
+    for f in dataclasses.fields(MachineParams):
+        object.__setattr__(p, f.name, values.get(f.name, getattr(base, f.name)))
+    return p
+
+
+def linear_wire_bonder_ode(plant: LinearWireBonder, P: dict[str, Any], x: Any, u: Any) -> tuple[Any, Any]:
+    """``(xdot, tip)`` of ``plant`` (eq. 4.1/6.22) with machine parameters ``P`` (symbols or floats).
+
+    The state-space form of :class:`LinearWireBonder` written as an ODE so that its parameters
+    can be symbols (that class builds float matrices); ``tests/test_identify.py`` checks that it
+    equals the plant's ``A``, ``B``, ``tip_row`` at numeric values.
+    """
+    s = plant.scales
+    w = P["omega"] * s["omega_scale"]
+    z = P["zeta"] * s["zeta_scale"]
+    J = P["J"] * plant.inertia_factor * s["inertia_scale"]
+    b = P["b"] * s["damping_scale"]
+    torque = x[4] if plant.amplifier_lag else u
+    mode = w**2 * (x[0] - x[2]) - 2 * z * w * x[3]
+    rates = [x[1], (torque - b * x[1]) / J, x[3], mode]
+    if plant.amplifier_lag:
+        rates.append((u - x[4]) / P["tau"])
+    return ca.vertcat(*rates), P["gain"] * P["Kk"] * mode
+
+
+_LTI_ENTRY = re.compile(r"^(A)\[(\d+)\]\[(\d+)\]$|^(B)\[(\d+)\]$")
+
+
+def fit_names(plant: Plant) -> tuple[str, ...]:
+    """Names of the parameters that can be fitted on ``plant``."""
+    if isinstance(plant, NonlinearWireBonder):
+        return NONLINEAR_FIT
+    if isinstance(plant, LinearWireBonder):
+        return LINEAR_FIT
+    if type(plant) is LTIPlant:
+        return tuple(f"A[{i}][{j}]" for i, j in zip(*np.nonzero(plant.A))) + tuple(
+            f"B[{i}]" for i in np.flatnonzero(plant.B))
+    raise ProblemError(f"--plant: cannot identify a {plant.kind!r} plant; valid: wire-bonder-nonlinear, "
+                       "wire-bonder-linear, lti")
+
+
+def start_values(plant: Plant, names: tuple[str, ...]) -> np.ndarray:
+    """The start plant's values of the parameters ``names``."""
+    out = []
+    for n in names:
+        m = _LTI_ENTRY.match(n)
+        if m and isinstance(plant, LTIPlant):
+            out.append(plant.A[int(m[2]), int(m[3])] if m[1] else plant.B[int(m[5])])
+        else:
+            out.append(getattr(plant.params, n))
+    return np.array(out, float)
+
+
+def parametric_model(plant: Plant, names: tuple[str, ...], p: ca.SX, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(xdot, tip)`` of ``plant`` as SX expressions of ``x, u`` and the parameters ``p`` (named ``names``)."""
+    if isinstance(plant, NonlinearWireBonder):
+        params = symbolic_machine_params(plant.params, {n: p[i] for i, n in enumerate(names)})
+        model = NonlinearWireBonder(params, plant.amplifier_lag, **plant.scales)
+        return model.ode_expr(x, u), model.tip_expr(x, u)
+    if isinstance(plant, LinearWireBonder):
+        P = {f.name: getattr(plant.params, f.name) for f in dataclasses.fields(MachineParams)}
+        P.update({n: p[i] for i, n in enumerate(names)})
+        return linear_wire_bonder_ode(plant, P, x, u)
+    A, B = ca.SX(ca.DM(plant.A)), ca.SX(ca.DM(plant.B))
+    for i, n in enumerate(names):
+        m = _LTI_ENTRY.match(n)
+        if m[1]:
+            A[int(m[2]), int(m[3])] = p[i]
+        else:
+            B[int(m[5])] = p[i]
+    return ca.mtimes(A, x) + B * u, plant.tip_expr(x, u)
+
+
+class _ParametersAsStates(Plant):
+    """``[x; p]`` with ``pdot = 0``: the fit's free parameters carried as constant states, so the
+    plant's own step (:meth:`Plant.discretize`, RK4) integrates the parametric model."""
+
+    def __init__(self, f: ca.Function, nx: int, n_p: int) -> None:
+        self._f, self._nx, self._np = f, nx, n_p
+        self.state_names = tuple(f"x{i}" for i in range(nx)) + tuple(f"p{i}" for i in range(n_p))
+
+    def ode_expr(self, x: ca.SX, u: ca.SX) -> ca.SX:
+        return ca.vertcat(self._f(x[: self._nx], u, x[self._nx:]), ca.SX.zeros(self._np))
+
+    def tip_expr(self, x: ca.SX, u: ca.SX) -> ca.SX:  # pragma: no cover - not used
+        raise NotImplementedError
+
+    def rest_state(self, position: float) -> np.ndarray:  # pragma: no cover - not used
+        raise NotImplementedError
+
+    def spec(self) -> dict[str, Any]:  # pragma: no cover - not used
+        return {"kind": "parameters-as-states"}
+
+    def rigid_body(self) -> RigidBody:  # pragma: no cover - not used
+        return RigidBody(1.0, 0.0)
+
+
+def fitted_plant(plant: Plant, names: tuple[str, ...], values: np.ndarray) -> Plant:
+    """``plant`` with the parameters ``names`` set to ``values`` (robust copies dropped)."""
+    values = [float(v) for v in values]
+    if isinstance(plant, (LinearWireBonder, NonlinearWireBonder)):
+        changes = dict(zip(names, values))
+        changes.setdefault("mP", plant.params.mP)  # fitting J alone keeps the slider mass
+        try:
+            params = plant.params.replace(**changes)
+        except ProblemError as exc:
+            raise SolveError(f"the fitted parameters are not a valid machine: {exc}", "invalid_fit") from None
+        if isinstance(plant, LinearWireBonder):
+            return LinearWireBonder(params, plant.inertia_factor, plant.amplifier_lag, **plant.scales)
+        return NonlinearWireBonder(params, plant.amplifier_lag, **plant.scales)
+    A, B = plant.A.copy(), plant.B.copy()
+    for n, v in zip(names, values):
+        m = _LTI_ENTRY.match(n)
+        if m[1]:
+            A[int(m[2]), int(m[3])] = v
+        else:
+            B[int(m[5])] = v
+    return LTIPlant(A, B, plant.tip_row, plant.tip_feedthrough, plant.position_index,
+                    flexible_output=plant.flexible_output, state_names=plant.state_names, name=plant.name,
+                    position_unit=plant.position_unit, input_unit=plant.input_unit)
+
+
+# ---------------------------------------------------------------------------------------
+# the fit
+
+
+@dataclass
+class Identification:
+    """Result of :func:`identify`.
+
+    Attributes
+    ----------
+    names : fitted parameter names
+    start : (P,) start values
+    estimate : (P,) estimates
+    interval95 : (P, 2) 95 % confidence intervals
+    std_log : (P,) standard deviation of ``log(p)`` (relative standard error)
+    correlation : (P, P) correlation of the estimates
+    identifiable : (P,) False when the interval is wide or a correlation is near +-1
+    rms : residual RMS per channel (``theta`` rad, ``tip`` m/s^2)
+    noise : noise level per channel used as weights (given or estimated)
+    theta_offset_rad : fitted encoder offset at the first sample
+    plant : the fitted plant
+    fitted : (N, 2) model angle and tip acceleration at the samples (NaN for a missing channel)
+    status : ``identified``, or ``not_identifiable`` if any parameter is flagged
+    solver_status, iterations, passes, fit_time_s, warnings
+    """
+
+    names: tuple[str, ...]
+    start: np.ndarray
+    estimate: np.ndarray
+    interval95: np.ndarray
+    std_log: np.ndarray
+    correlation: np.ndarray
+    identifiable: np.ndarray
+    rms: dict[str, float]
+    noise: dict[str, float]
+    theta_offset_rad: float
+    plant: Plant
+    log: MoveLog
+    fitted: np.ndarray
+    status: str
+    solver_status: str
+    iterations: int
+    passes: int
+    fit_time_s: float
+    warnings: list[str]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary (the CLI's ``--json``)."""
+        return {
+            "status": self.status,
+            "plant": self.plant.kind,
+            "amplifier_lag": bool(getattr(self.plant, "amplifier_lag", False)),
+            "parameters": {
+                n: {"estimate": float(e), "start": float(s), "interval95": [float(a), float(b)],
+                    "relative_std": float(sd), "identifiable": bool(ok)}
+                for n, e, s, (a, b), sd, ok in zip(self.names, self.estimate, self.start, self.interval95,
+                                                   self.std_log, self.identifiable)
+            },
+            "correlation": self.correlation.tolist(),
+            "residual_rms": self.rms,
+            "noise": self.noise,
+            "theta_offset_rad": self.theta_offset_rad,
+            "samples": int(self.log.t_s.size),
+            "iterations": self.iterations,
+            "passes": self.passes,
+            "fit_time_s": self.fit_time_s,
+            "warnings": self.warnings,
+        }
+
+    def plant_table(self) -> dict[str, Any]:
+        """The fitted plant as a ``[plant]`` table (the keys of a problem file)."""
+        return plant_table(self.plant)
+
+    def to_toml(self) -> str:
+        """``[plant]`` TOML text of the fitted plant, with the fit summary as comments."""
+        head = [f"# fitted by wb-ocp identify from {self.log.source} ({self.log.t_s.size} samples, "
+                f"status {self.status})"]
+        for n, e, (a, b), ok in zip(self.names, self.estimate, self.interval95, self.identifiable):
+            head.append(f"# {n} = {e:.6g}  (95 %: {a:.6g} .. {b:.6g}){'' if ok else '  NOT IDENTIFIABLE'}")
+        return "\n".join(head) + "\n" + toml_table("plant", self.plant_table())
+
+
+def plant_table(plant: Plant) -> dict[str, Any]:
+    """``[plant]`` table from which :func:`wb_ocp.io.parse_plant` rebuilds ``plant``."""
+    if isinstance(plant, (LinearWireBonder, NonlinearWireBonder)):
+        t: dict[str, Any] = {"kind": plant.kind, "amplifier_lag": plant.amplifier_lag}
+        if isinstance(plant, LinearWireBonder):
+            t["inertia_factor"] = plant.inertia_factor
+        for k, v in plant.params.to_dict().items():
+            if v != getattr(THESIS_MACHINE, k) or k in ("omega", "zeta", "J", "b", "tau", "mP"):
+                t[k] = v
+        t.update({k: v for k, v in plant.scales.items() if v != 1.0})
+        return t
+    if type(plant) is LTIPlant:
+        return {"kind": "lti", "A": plant.A.tolist(), "B": plant.B.tolist(), "tip_acceleration": plant.tip_row.tolist(),
+                "tip_feedthrough": plant.tip_feedthrough, "position_index": plant.position_index,
+                "flexible_output": plant.flexible_output.tolist(), "state_names": list(plant.state_names),
+                "name": plant.name, "position_unit": plant.position_unit}
+    raise ProblemError(f"plant kind {plant.kind!r}: no [plant] table writer")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ProblemError(f"cannot write {v!r} to TOML")
+
+
+def toml_table(name: str, table: dict[str, Any]) -> str:
+    """A flat TOML table (numbers, booleans, strings, arrays)."""
+    return f"[{name}]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in table.items())
+
+
+def _check_fit(plant: Plant, fit: Any) -> tuple[str, ...]:
+    valid = fit_names(plant)
+    if isinstance(fit, str):
+        fit = [f.strip() for f in fit.split(",") if f.strip()]
+    names = tuple(fit)
+    if not names:
+        raise ProblemError("--fit: give at least one parameter")
+    for n in names:
+        if n not in valid:
+            allp = {f.name for f in dataclasses.fields(MachineParams)}
+            why = (f"does not enter the {plant.kind!r} model" if n in allp else "unknown parameter")
+            raise ProblemError(f"--fit: {n!r}: {why}; valid: {', '.join(valid)}")
+    if len(set(names)) != len(names):
+        raise ProblemError(f"--fit: a parameter is listed twice: {', '.join(names)}")
+    if isinstance(plant, NonlinearWireBonder) and "tau" in names and not plant.amplifier_lag:
+        raise ProblemError("--fit: 'tau' needs the amplifier lag in the model (--amplifier-lag)")
+    if isinstance(plant, LinearWireBonder) and "tau" in names and not plant.amplifier_lag:
+        raise ProblemError("--fit: 'tau' needs the amplifier lag in the model (--amplifier-lag)")
+    return names
+
+
+def _parse_noise(noise: Any, channels: list[str]) -> dict[str, float] | None:
+    if noise is None or noise == "":
+        return None
+    from .validation import positive
+
+    if isinstance(noise, str):
+        items = {}
+        for part in noise.split(","):
+            if "=" not in part:
+                raise ProblemError(f"--noise: expected theta=VALUE,tip=VALUE, got {part!r}")
+            k, v = part.split("=", 1)
+            try:
+                items[k.strip()] = float(v)
+            except ValueError:
+                raise ProblemError(f"--noise: {k.strip()}: not a number: {v!r}") from None
+        noise = items
+    out = {}
+    for k, v in noise.items():
+        if k not in ("theta", "tip"):
+            raise ProblemError(f"--noise: unknown channel {k!r}; valid: theta, tip")
+        out[k] = positive(f"--noise {k}", v)
+    missing = [c for c in channels if c not in out]
+    if missing:
+        raise ProblemError(f"--noise: give every logged channel; missing {', '.join(missing)}")
+    return out
+
+
+def _difference_noise(v: np.ndarray) -> float:
+    """Robust white-noise level of a sampled smooth signal: MAD of its third differences.
+
+    A third difference of white noise has variance 20 sigma^2; the median ignores switches.
+    Only the first pass's weight: later passes use the fit's residual RMS.
+    """
+    d = np.diff(v, 3)
+    mad = float(np.median(np.abs(d - np.median(d)))) / 0.6745
+    return max(mad / math.sqrt(20.0), 1e-12 * max(float(np.max(np.abs(v))), 1.0))
+
+
+class _Fit:
+    """The multiple-shooting least-squares NLP for one log and one model structure (built once)."""
+
+    def __init__(self, log_: MoveLog, plant: Plant, names: tuple[str, ...], substeps: int | None,
+                 theta0: float, max_iter: int, tol: float) -> None:
+        self.log, self.plant, self.names = log_, plant, names
+        self.p0 = start_values(plant, names)
+        if np.any(self.p0 == 0):
+            bad = names[int(np.flatnonzero(self.p0 == 0)[0])]
+            raise ProblemError(f"--fit: {bad!r} is 0 in the start plant; a log-scale fit needs a nonzero start")
+        nx, n_p, N = plant.nx, len(names), log_.t_s.size
+        self.nx, self.np_, self.N = nx, n_p, N
+        h = np.diff(log_.t_s)
+        self.h = h
+        modes = _mode_frequencies(plant)
+        w_fast = max(modes + [1.0 / getattr(plant.params, "tau", 1.0) if getattr(plant, "amplifier_lag", False)
+                              else 0.0] + [1e-9])
+        self.substeps = substeps or max(1, int(math.ceil(w_fast * 1.3 * float(h.max()) / RK4_OMEGA_H)))
+        x, u, p = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("p", n_p)
+        xdot, tip = parametric_model(plant, names, p, x, u)
+        f = ca.Function("f", [x, u, p], [xdot])
+        self.tip_f = ca.Function("tip", [x, u, p], [tip])
+        aug = _ParametersAsStates(f, nx, n_p)
+        F = aug.discretize("zoh", self.substeps)
+        xa = ca.SX.sym("xa", nx + n_p)
+        ua, ha = ca.SX.sym("u"), ca.SX.sym("h")
+        step = F(xa, ua, ua, ha)
+        self.step_jac = ca.Function("step_jac", [xa, ua, ha], [step, ca.jacobian(step, xa)]).map(N - 1)
+        ta = self.tip_f(xa[:nx], ua, xa[nx:])
+        self.tip_jac = ca.Function("tip_jac", [xa, ua], [ta, ca.jacobian(ta, xa)]).map(N)
+        self.F = F
+        # first node: at rest at the first angle (+ offset d), acting torque = the logged torque
+        if log_.theta_rad is not None:
+            theta0 = float(log_.theta_rad[0])
+        self.theta0 = theta0
+        r0 = plant.rest_state(theta0)
+        eps = 1e-6
+        self.dr0 = (plant.rest_state(theta0 + eps) - plant.rest_state(theta0 - eps)) / (2 * eps)
+        if "torque_acting" in plant.state_names:
+            i = plant.state_names.index("torque_acting")
+            r0[i] = log_.torque_Nm[0]
+            self.dr0[i] = 0.0
+        self.r0 = r0
+        self.fit_offset = log_.theta_rad is not None
+        # start trajectory (start parameters) -> state scaling and initial guess
+        X = np.zeros((N, nx))
+        X[0] = r0
+        Ffun = F.map(1)
+        for k in range(N - 1):
+            X[k + 1] = np.asarray(Ffun(np.concatenate([X[k], self.p0]), log_.torque_Nm[k], log_.torque_Nm[k],
+                                       h[k])).ravel()[:nx]
+        if not np.all(np.isfinite(X)):
+            raise SolveError("the start model diverges on this log", "start_diverged")
+        self.X_start = X
+        self.D = np.maximum(np.abs(X).max(axis=0), 1e-6 * max(np.abs(X).max(), 1e-12))
+        self._build(max_iter, tol)
+
+    def _build(self, max_iter: int, tol: float) -> None:
+        nx, n_p, N, log_ = self.nx, self.np_, self.N, self.log
+        n_off = 1 if self.fit_offset else 0
+        s = ca.MX.sym("s", n_p)
+        d = ca.MX.sym("d", n_off)
+        Z = ca.MX.sym("Z", nx, N - 1)  # scaled node states 1..N-1
+        w_theta = ca.MX.sym("w_theta")
+        w_tip = ca.MX.sym("w_tip")
+        self.w = ca.vertcat(s, d, ca.vec(Z))
+        p = ca.DM(self.p0) * ca.exp(s)
+        D = ca.DM(self.D)
+        x0 = ca.DM(self.r0) + (ca.DM(self.dr0) * d if n_off else 0)
+        X = ca.horzcat(x0, ca.diag(D) @ Z)  # (nx, N)
+        U = ca.DM(log_.torque_Nm).T
+        Fm = self.F.map(N - 1)
+        Xa = ca.vertcat(X[:, : N - 1], ca.repmat(p, 1, N - 1))
+        X1 = Fm(Xa, U[:, : N - 1], U[:, : N - 1], ca.DM(self.h).T)[:nx, :]
+        g = ca.vec((X1 - X[:, 1:]) / ca.repmat(D, 1, N - 1))
+        res = []
+        pos = self.plant.position_index
+        if log_.theta_rad is not None:
+            res.append((X[pos, :].T - ca.DM(log_.theta_rad)) * w_theta)
+        if log_.tip_acc_m_s2 is not None:
+            tipm = self.tip_f.map(N)(X, U, ca.repmat(p, 1, N))
+            res.append((tipm.T - ca.DM(log_.tip_acc_m_s2)) * w_tip)
+        r = ca.vertcat(*res)
+        weights = ca.vertcat(w_theta, w_tip)
+        Jr = ca.jacobian(r, self.w)
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", g.shape[0])
+        H = ca.Function("nlp_hess_l", [self.w, weights, lam_f, lam_g], [ca.triu(lam_f * ca.mtimes(Jr.T, Jr))],
+                        ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        nlp = {"x": self.w, "p": weights, "f": 0.5 * ca.sumsqr(r), "g": g}
+        opts = {"hess_lag": H, "print_time": False,
+                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol,
+                          "mu_strategy": "adaptive", "linear_solver": "mumps"}}
+        self.solver = ca.nlpsol("identify", "ipopt", nlp, opts)
+        self.r_fun = ca.Function("r", [self.w, weights], [r])
+        self.X_fun = ca.Function("X", [self.w], [X])
+        self.n_off = n_off
+
+    def initial_guess(self) -> np.ndarray:
+        return np.concatenate([np.zeros(self.np_ + self.n_off), (self.X_start[1:] / self.D).ravel()])
+
+    def solve(self, w0: np.ndarray, noise: dict[str, float]) -> tuple[np.ndarray, str, int]:
+        weights = [1.0 / noise.get("theta", 1.0), 1.0 / noise.get("tip", 1.0)]
+        sol = self.solver(x0=w0, p=weights, lbg=0, ubg=0)
+        st = self.solver.stats()
+        return np.asarray(sol["x"]).ravel(), st["return_status"], int(st["iter_count"])
+
+    def channel_residuals(self, w: np.ndarray) -> dict[str, np.ndarray]:
+        X = np.asarray(self.X_fun(w))
+        out = {}
+        if self.log.theta_rad is not None:
+            out["theta"] = X[self.plant.position_index] - self.log.theta_rad
+        if self.log.tip_acc_m_s2 is not None:
+            p = self.p0 * np.exp(w[: self.np_])
+            tip = np.asarray(self.tip_f.map(self.N)(X, self.log.torque_Nm[None, :], np.tile(p[:, None], self.N)))
+            out["tip"] = tip.ravel() - self.log.tip_acc_m_s2
+        return out
+
+    def reduced_jacobian(self, w: np.ndarray, noise: dict[str, float]) -> np.ndarray:
+        """Jacobian of the weighted residuals w.r.t. ``[s, d]`` through the integrated model."""
+        nx, n_p, N = self.nx, self.np_, self.N
+        X = np.asarray(self.X_fun(w))
+        p = self.p0 * np.exp(w[:n_p])
+        Xa = np.vstack([X, np.tile(p[:, None], N)])
+        U = self.log.torque_Nm[None, :]
+        _, Phi = self.step_jac(Xa[:, : N - 1], U[:, : N - 1], self.h[None, :])
+        Phi = np.asarray(Phi).reshape(nx + n_p, N - 1, nx + n_p).transpose(1, 0, 2)
+        n_t = n_p + self.n_off
+        S = np.zeros((N, nx + n_p, n_t))
+        S[0, nx:, :n_p] = np.diag(p)
+        if self.n_off:
+            S[0, :nx, n_p] = self.dr0
+        for k in range(N - 1):
+            S[k + 1] = Phi[k] @ S[k]
+        rows = []
+        if self.log.theta_rad is not None:
+            rows.append(S[:, self.plant.position_index, :] / noise["theta"])
+        if self.log.tip_acc_m_s2 is not None:
+            _, G = self.tip_jac(Xa, U)
+            G = np.asarray(G).reshape(1, N, nx + n_p)[0]
+            rows.append(np.einsum("kj,kjt->kt", G, S) / noise["tip"])
+        return np.vstack(rows)
+
+
+def _mode_frequencies(plant: Plant) -> list[float]:
+    from .analysis.simulate import plant_flexible_modes
+
+    return [m[0] for m in plant_flexible_modes(plant)]
+
+
+def identify(
+    log_: MoveLog | str | Path,
+    plant: Plant | None = None,
+    fit: Any = DEFAULT_FIT,
+    *,
+    noise: Any = None,
+    columns: Any = None,
+    theta0: float = 0.0,
+    substeps: int | None = None,
+    max_iter: int = 100,
+    tol: float = 1e-10,
+    max_passes: int = 4,
+) -> Identification:
+    """Fit the parameters ``fit`` of ``plant`` to a logged move.
+
+    Parameters
+    ----------
+    log_ : a :class:`MoveLog` or the path of a CSV log (``columns`` maps its column names)
+    plant : model structure and start values (default: the thesis machine,
+        :class:`~wb_ocp.NonlinearWireBonder` without the lag); robust copies are dropped
+    fit : names of the free parameters (``"omega,zeta,J,b"`` or a list); see :func:`fit_names`
+    noise : ``{"theta": rad, "tip": m/s^2}`` (or ``"theta=..,tip=.."``) RMS noise per channel;
+        ``None`` estimates it (repeated fits weighted by the previous residual RMS)
+    theta0 : start angle for a log without an encoder, rad
+    substeps : RK4 substeps per sample (default from the fastest mode)
+
+    Returns
+    -------
+    Identification
+    """
+    t_start = time.perf_counter()
+    if not isinstance(log_, MoveLog):
+        log_ = read_log(log_, columns)
+    if plant is None:
+        plant = NonlinearWireBonder()
+    if getattr(plant, "robust_order", 0):
+        from .plants import from_spec
+
+        plant = from_spec({**plant.spec(), "robust_order": 0})
+    names = _check_fit(plant, fit)
+    given = _parse_noise(noise, log_.channels())
+    from .validation import integer
+
+    if substeps is not None:
+        substeps = integer("substeps", substeps, 1, 64)
+    fitter = _Fit(log_, plant, names, substeps, theta0, max_iter, tol)
+    w = fitter.initial_guess()
+    if given is not None:
+        sigma = dict(given)
+    else:
+        sigma = {}
+        if log_.theta_rad is not None:
+            sigma["theta"] = _difference_noise(log_.theta_rad)
+            if log_.t_s.size and np.ptp(log_.theta_rad) > 0:  # encoder quantum: at least q/sqrt(12)
+                steps = np.abs(np.diff(log_.theta_rad))
+                steps = steps[steps > 0]
+                if steps.size:
+                    sigma["theta"] = max(sigma["theta"], float(steps.min()) / math.sqrt(12))
+        if log_.tip_acc_m_s2 is not None:
+            sigma["tip"] = _difference_noise(log_.tip_acc_m_s2)
+    passes, iterations, status = 0, 0, "unknown"
+    while True:
+        passes += 1
+        w, status, it = fitter.solve(w, sigma)
+        iterations += it
+        if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            raise SolveError(f"identification did not converge ({status}) after {iterations} iterations; "
+                             "try a start closer to the machine (--plant-file) or fewer --fit parameters", status)
+        res = fitter.channel_residuals(w)
+        rms = {c: float(np.sqrt(np.mean(v**2))) for c, v in res.items()}
+        if given is not None or passes >= max_passes:
+            break
+        new = {c: max(rms[c], 1e-12) for c in rms}
+        change = max(abs(math.log(new[c] / sigma[c])) for c in new)
+        sigma = new
+        if change < math.log(1.1):
+            break
+    n_p = len(names)
+    Jred = fitter.reduced_jacobian(w, sigma)
+    r_w = np.concatenate([res[c] / sigma[c] for c in res])
+    dof = max(r_w.size - Jred.shape[1], 1)
+    s2 = float(r_w @ r_w) / dof
+    JtJ = Jred.T @ Jred
+    try:
+        cov = s2 * np.linalg.pinv(JtJ, rcond=1e-14, hermitian=True)
+    except np.linalg.LinAlgError:  # pragma: no cover
+        cov = np.full(JtJ.shape, np.inf)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))[:n_p]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov[:n_p, :n_p] / np.outer(sd, sd)
+    corr = np.nan_to_num(corr, nan=1.0)
+    np.fill_diagonal(corr, 1.0)
+    est = fitter.p0 * np.exp(w[:n_p])
+    interval = np.column_stack([est * np.exp(-Z95 * sd), est * np.exp(Z95 * sd)])
+    identifiable = np.ones(n_p, bool)
+    warnings = []
+    for i, n in enumerate(names):
+        wide = Z95 * sd[i] > math.log(WIDE_FACTOR)
+        others = [j for j in range(n_p) if j != i and abs(corr[i, j]) > CORRELATION_MAX]
+        if wide or others:
+            identifiable[i] = False
+            why = [f"95 % interval {interval[i, 0]:.4g} .. {interval[i, 1]:.4g}"] if wide else []
+            why += [f"correlation {corr[i, j]:+.3f} with {names[j]}" for j in others]
+            warnings.append(f"{n} is not identifiable from this log ({'; '.join(why)})")
+    for msg in warnings:
+        log.warning(msg)
+    X = np.asarray(fitter.X_fun(w))
+    fitted = np.full((fitter.N, 2), np.nan)
+    for j, c in enumerate(("theta", "tip")):
+        if c in res:
+            meas = log_.theta_rad if c == "theta" else log_.tip_acc_m_s2
+            fitted[:, j] = meas + res[c]
+    del X
+    return Identification(
+        names=names, start=fitter.p0, estimate=est, interval95=interval, std_log=sd, correlation=corr,
+        identifiable=identifiable, rms=rms, noise=sigma,
+        theta_offset_rad=float(w[n_p]) if fitter.n_off else 0.0,
+        plant=fitted_plant(plant, names, est), log=log_, fitted=fitted,
+        status="identified" if identifiable.all() else "not_identifiable", solver_status=status, iterations=iterations,
+        passes=passes, fit_time_s=time.perf_counter() - t_start, warnings=warnings,
+    )
