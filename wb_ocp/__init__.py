@@ -34,6 +34,8 @@ _LAZY = {
     "closed_loop": ("wb_ocp.analysis.closed_loop", None),
     "sweep": ("wb_ocp.sweep", None),
     "newton_resolve": ("wb_ocp.warm", "newton_resolve"),
+    "identify": ("wb_ocp.identification", "identify"),
+    "identification": ("wb_ocp.identification", None),
 }
 
 
@@ -51,4 +53,5 @@ __all__ = [
     "Solution", "Command", "simulate", "evaluate", "Trajectory", "load_problem", "loads_problem", "save_solution",
     "load_solution", "export_csv", "WbOcpError", "ProblemError", "SolveError", "InfeasibleMoveError",
     "SolutionFileError", "solve_cycle", "sensitivity", "closed_loop", "sweep", "newton_resolve",
+    "identify", "identification",
 ]

@@ -77,6 +77,8 @@ WIDE_FACTOR = 1.5
 CORRELATION_MAX = 0.99
 #: RK4 substeps are chosen so that (fastest mode's omega) * h / substeps stays below this
 RK4_OMEGA_H = 0.12
+#: the fit keeps every parameter within this log-scale of its start value (a factor 100)
+LOG_SCALE_MAX = math.log(100.0)
 #: default time logged before (rest) and after the move, s
 LOG_BEFORE_S = 1e-3
 LOG_AFTER_S = 10e-3
@@ -147,30 +149,41 @@ class MoveLog:
 
     def truncated(self, n: int) -> "MoveLog":
         """The first ``n`` samples."""
-        cut = (lambda v: None if v is None else v[:n])
+        def cut(v: np.ndarray | None) -> np.ndarray | None:
+            return None if v is None else v[:n]
+
         return MoveLog(self.t_s[:n], self.torque_Nm[:n], cut(self.theta_rad), cut(self.tip_acc_m_s2),
                        self.source, self.names)
 
 
 def parse_columns(spec: str | dict[str, str] | None) -> dict[str, str]:
-    """Column map ``role -> name`` from ``"t_s=time,theta_rad=enc"`` (default name = logged name)."""
+    """Column map ``role -> name`` from ``"t_s=time,theta_rad=enc,ignore=current_A"``.
+
+    Keys are the default column names (or the roles time, torque, theta, tip); ``ignore=NAME``
+    (repeatable) lets the log carry other columns. Returns the map with ``"ignore"`` as a
+    ``;``-joined list.
+    """
     names = dict(zip(COLUMN_ROLES, COLUMNS))
+    ignore: list[str] = []
     if spec is None or spec == "":
-        return names
+        return {**names, "ignore": ""}
     items = spec.items() if isinstance(spec, dict) else (
         tuple(part.split("=", 1)) if "=" in part else (part, "") for part in spec.split(","))
     for key, value in items:
         key, value = key.strip(), value.strip()
+        if not value:
+            raise ProblemError(f"--columns: {key}: give the name used in the log, e.g. {key}=NAME")
+        if key == "ignore":
+            ignore.append(value)
+            continue
         if key in COLUMNS:
             role = COLUMN_ROLES[COLUMNS.index(key)]
         elif key in COLUMN_ROLES:
             role = key
         else:
-            raise ProblemError(f"--columns: unknown column {key!r}; valid: {', '.join(COLUMNS)}")
-        if not value:
-            raise ProblemError(f"--columns: {key}: give the name used in the log, e.g. {key}=NAME")
+            raise ProblemError(f"--columns: unknown column {key!r}; valid: {', '.join(COLUMNS)}, ignore")
         names[role] = value
-    return names
+    return {**names, "ignore": ";".join(ignore)}
 
 
 def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> MoveLog:
@@ -181,6 +194,7 @@ def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> M
     torque is a :class:`ProblemError` naming the column.
     """
     names = parse_columns(columns)
+    ignore = set(filter(None, names.pop("ignore").split(";")))
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -192,6 +206,15 @@ def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> M
     if not rows:
         raise ProblemError(f"{p}: empty log")
     header = [h.strip() for h in rows[0]]
+    known = set(names.values()) | ignore
+    for h in header:
+        if h not in known:
+            raise ProblemError(f"{p}: unknown column {h!r}; expected {', '.join(names.values())} "
+                               "(map other names with --columns NAME=LOGGED, skip one with --columns ignore=LOGGED)")
+    for role, default in zip(COLUMN_ROLES, COLUMNS):
+        if role in ("theta", "tip") and names[role] != default and names[role] not in header:
+            raise ProblemError(f"{p}: column {names[role]!r} (from --columns) is not in the log; "
+                               f"it has: {', '.join(header)}")
     data: dict[str, np.ndarray] = {}
     for role in COLUMN_ROLES:
         name = names[role]
@@ -208,9 +231,6 @@ def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> M
             except ValueError:
                 raise ProblemError(f"{p}: column {name!r}, line {i}: not a number: {cell!r}") from None
         data[role] = np.array(vals)
-    unknown = [names[r] for r in ("theta", "tip") if names[r] not in header and names[r] != COLUMNS[COLUMN_ROLES.index(r)]]
-    if unknown:
-        raise ProblemError(f"{p}: unknown column {unknown[0]!r} (from --columns); the log has: {', '.join(header)}")
     return MoveLog(data["time"], data["torque"], data.get("theta"), data.get("tip"), str(p), names)
 
 
@@ -717,7 +737,10 @@ class _Fit:
 
     def solve(self, w0: np.ndarray, noise: dict[str, float]) -> tuple[np.ndarray, str, int]:
         weights = [1.0 / noise.get("theta", 1.0), 1.0 / noise.get("tip", 1.0)]
-        sol = self.solver(x0=w0, p=weights, lbg=0, ubg=0)
+        lbx = np.full(w0.size, -np.inf)
+        ubx = np.full(w0.size, np.inf)
+        lbx[: self.np_], ubx[: self.np_] = -LOG_SCALE_MAX, LOG_SCALE_MAX
+        sol = self.solver(x0=np.clip(w0, lbx, ubx), p=weights, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
         st = self.solver.stats()
         return np.asarray(sol["x"]).ravel(), st["return_status"], int(st["iter_count"])
 
@@ -756,6 +779,23 @@ class _Fit:
             G = np.asarray(G).reshape(1, N, nx + n_p)[0]
             rows.append(np.einsum("kj,kjt->kt", G, S) / noise["tip"])
         return np.vstack(rows)
+
+
+def _covariance(J: np.ndarray, s2: float) -> np.ndarray:
+    """``s2 (J' J)^-1``; a direction the residuals do not see gets infinite variance (not 0)."""
+    n = J.shape[1]
+    c = np.linalg.norm(J, axis=0)
+    seen = c > 1e-12 * max(float(c.max()), 1e-300)
+    cov = np.full((n, n), np.inf)
+    idx = np.flatnonzero(seen)
+    if idx.size:
+        Jn = J[:, idx] / c[idx]
+        lam, V = np.linalg.eigh(Jn.T @ Jn)
+        inv = np.where(lam > 1e-13 * lam.max(), 1.0 / np.maximum(lam, 1e-300), np.inf)
+        with np.errstate(invalid="ignore"):
+            C = (V * inv) @ V.T if np.all(np.isfinite(inv)) else np.full((idx.size, idx.size), np.inf)
+        cov[np.ix_(idx, idx)] = s2 * C / np.outer(c[idx], c[idx])
+    return cov
 
 
 def _mode_frequencies(plant: Plant) -> list[float]:
@@ -846,11 +886,7 @@ def identify(
     r_w = np.concatenate([res[c] / sigma[c] for c in res])
     dof = max(r_w.size - Jred.shape[1], 1)
     s2 = float(r_w @ r_w) / dof
-    JtJ = Jred.T @ Jred
-    try:
-        cov = s2 * np.linalg.pinv(JtJ, rcond=1e-14, hermitian=True)
-    except np.linalg.LinAlgError:  # pragma: no cover
-        cov = np.full(JtJ.shape, np.inf)
+    cov = _covariance(Jred, s2)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))[:n_p]
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov[:n_p, :n_p] / np.outer(sd, sd)
@@ -861,7 +897,10 @@ def identify(
     identifiable = np.ones(n_p, bool)
     warnings = []
     for i, n in enumerate(names):
-        wide = Z95 * sd[i] > math.log(WIDE_FACTOR)
+        wide = not Z95 * sd[i] <= math.log(WIDE_FACTOR)
+        if abs(w[i]) > LOG_SCALE_MAX - 1e-6:
+            warnings.append(f"{n} ran to the fit's bound (a factor 100 from its start value)")
+            wide = True
         others = [j for j in range(n_p) if j != i and abs(corr[i, j]) > CORRELATION_MAX]
         if wide or others:
             identifiable[i] = False

@@ -10,6 +10,7 @@ import itertools
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -350,10 +351,87 @@ def _read_text(p: Path, what: str, error: type[ProblemError]) -> str:
         raise error(f"{p}: cannot read: {exc}") from None
 
 
-def load_problem(path: str | os.PathLike) -> Problem:
-    """Load a TOML problem file (SPEC 7); errors name the key."""
+def load_problem(path: str | os.PathLike, plant_file: str | os.PathLike | None = None) -> Problem:
+    """Load a TOML problem file (SPEC 7); errors name the key.
+
+    ``plant_file``: a TOML file whose ``[plant]`` table replaces the problem's (e.g. the
+    fitted plant of ``wb-ocp identify --out``), see :func:`replace_plant_table`.
+    """
     p = Path(path)
-    return loads_problem(_read_text(p, "problem", ProblemError), str(p))
+    text = _read_text(p, "problem", ProblemError)
+    if plant_file is not None:
+        text = replace_plant_table(text, plant_file, str(p))
+    return loads_problem(text, str(p))
+
+
+_PLANT_HEADER = re.compile(r"^\s*\[\s*plant\s*\]")
+_ANY_HEADER = re.compile(r"^\s*\[")
+
+
+def _plant_section(lines: list[str]) -> tuple[int, int] | None:
+    """Line range ``[a, b)`` of the ``[plant]`` table (its header up to the next table header)."""
+    for a, line in enumerate(lines):
+        if _PLANT_HEADER.match(line):
+            b = a + 1
+            while b < len(lines) and not _ANY_HEADER.match(lines[b]):
+                b += 1
+            return a, b
+    return None
+
+
+def read_plant_file(path: str | os.PathLike) -> Plant:
+    """The plant of a TOML file's ``[plant]`` table (``wb-ocp identify --out``); errors name file and key."""
+    p = Path(path)
+    doc = _plant_file_doc(p)
+    try:
+        return parse_plant(doc["plant"])
+    except ProblemError as exc:
+        raise ProblemError(f"{p}: {exc}") from None
+
+
+def _plant_file_doc(p: Path) -> dict:
+    text = _read_text(p, "plant", ProblemError)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"{p}: malformed TOML: {exc}") from None
+    if not isinstance(doc.get("plant"), dict):
+        raise ProblemError(f"{p}: [plant]: missing table")
+    return doc
+
+
+def replace_plant_table(problem_text: str, plant_file: str | os.PathLike, source: str = "<problem>") -> str:
+    """Problem-file text with its ``[plant]`` table replaced by the one of ``plant_file``.
+
+    Works on the text (so a sweep's workers get one self-contained problem), then checks by
+    parsing that the result holds exactly the plant file's ``[plant]`` and the rest of the problem.
+    """
+    pf = Path(plant_file)
+    pdoc = _plant_file_doc(pf)
+    read_plant_file(pf)  # a bad plant file is reported against its own name
+    try:
+        original = tomllib.loads(problem_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ProblemError(f"{source}: malformed TOML: {exc}") from None
+    plines = _read_text(pf, "plant", ProblemError).splitlines()
+    section = _plant_section(plines)
+    if section is None:
+        raise ProblemError(f"{pf}: [plant]: write it as a [plant] table header with its keys")
+    a, b = section
+    lines = problem_text.splitlines()
+    rng = _plant_section(lines)
+    if rng is not None:
+        lines = lines[: rng[0]] + lines[rng[1]:]
+    text = "\n".join(lines + [""] + plines[a:b]) + "\n"
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        doc = None
+    expected = {**original, "plant": pdoc["plant"]}
+    if doc != expected:
+        raise ProblemError(f"{source}: cannot replace its [plant] table by {pf} (write [plant] as one table, "
+                           "not as dotted keys or inline)")
+    return text
 
 
 def loads_problem(text: str, source: str = "<string>") -> Problem:

@@ -135,3 +135,30 @@ def plot_move_grid(designs: dict[str, list[tuple[str, Any, Any]]], path: Any = N
     if title:
         fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_identification(t: np.ndarray, theta: np.ndarray | None, tip: np.ndarray | None, fitted: np.ndarray,
+                        path: Any = None, title: str = "") -> Any:
+    """Measured against fitted angle and tip acceleration, and the residuals (``wb-ocp identify --plot``).
+
+    ``fitted`` is ``(N, 2)``: the model's angle and tip acceleration at the samples ``t`` (s).
+    """
+    chans = [(name, unit, meas, fitted[:, j]) for j, (name, unit, meas) in
+             enumerate((("angle", "rad", theta), ("tip acceleration", "m/s^2", tip))) if meas is not None]
+    fig, axes = plt.subplots(2, len(chans), figsize=(6.5 * len(chans), 6), sharex=True, squeeze=False)
+    for j, (name, unit, meas, fit) in enumerate(chans):
+        ax = axes[0, j]
+        ax.plot(t * 1e3, meas, ".", ms=2, color="0.5", label="measured")
+        ax.plot(t * 1e3, fit, "-", lw=1, color="C0", label="fitted")
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.legend(loc="best", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax = axes[1, j]
+        ax.plot(t * 1e3, meas - fit, ".", ms=2, color="C3")
+        ax.set_ylabel(f"residual ({unit})")
+        ax.set_xlabel("time (ms)")
+        ax.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)

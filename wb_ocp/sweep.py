@@ -150,6 +150,7 @@ def sweep(
     scheduler: str | None = None,
     progress: bool | Callable[[int, int], None] = False,
     unit: str | None = None,
+    plant_file: str | Path | None = None,
 ) -> dict[str, Any]:
     """Solve ``problem`` (a TOML problem file) for every value of ``param``.
 
@@ -161,6 +162,7 @@ def sweep(
     workers : parallel chains (default: the CPU count, at most one per value); 1 runs in this process
     scheduler : address of a Dask distributed scheduler (``"tcp://host:8786"``) to run the chains on
     progress : ``True`` for a tqdm bar on stderr, or a callable ``(done, total)``
+    plant_file : a TOML file whose ``[plant]`` table replaces the problem's (``wb-ocp identify --out``)
 
     Returns
     -------
@@ -171,8 +173,12 @@ def sweep(
 
     wall = time.perf_counter()
     path = Path(problem)
-    load_problem(path)  # errors name the file and key
+    load_problem(path, plant_file)  # errors name the file and key
     text = path.read_text(encoding="utf-8")
+    if plant_file is not None:
+        from .io import replace_plant_table
+
+        text = replace_plant_table(text, plant_file, str(path))
     prob = loads_problem(text, str(path))
     if values is None:
         param, values = parse_param(param)

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         from ..cycle import cycle_plants
         from ..io import load_problem
 
-        plants = cycle_plants(load_problem(args.problem).plant, prob.cycle, args.plant)
+        plants = cycle_plants(load_problem(args.problem, args.plant_file).plant, prob.cycle, args.plant)
     try:
         result = solve_cycle(prob, plants=plants, warm_start=args.warm_start, progress=on_move)
     finally:

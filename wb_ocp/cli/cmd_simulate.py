@@ -22,6 +22,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gains", default="bandwidth", help="closed-loop PD gains: bandwidth (default) | thesis | "
                    "thesis-7.4 (the thesis's unitless gains, read as N*m/rad and N*m*ms/rad)")
     p.add_argument("--bandwidth", type=float, default=100.0, metavar="HZ", help="PD design bandwidth (default 100 Hz)")
+    g = p.add_argument_group("synthetic log (rehearse 'wb-ocp identify')")
+    g.add_argument("--log", metavar="FILE", help="write a CSV log t_s,torque_Nm,theta_rad,tip_acc_m_s2 of the "
+                   "command played by a drive at --rate on this plant (1 ms at rest before, --log-after after)")
+    g.add_argument("--rate", type=float, default=20000.0, metavar="HZ", help="log sample rate (default 20000)")
+    g.add_argument("--log-after", type=float, default=10.0, metavar="MS",
+                   help="time logged after the move (default 10 ms)")
+    g.add_argument("--encoder-bits", type=int, metavar="N", help="quantise the angle to 2 pi / 2^N (default: exact)")
+    g.add_argument("--tip-noise", type=float, default=0.0, metavar="M_S2", help="accelerometer noise, RMS m/s^2")
+    g.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -48,6 +57,8 @@ def evaluation_plant(sol, args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     sol = load_solution(args.solution)
     plant = evaluation_plant(sol, args)
+    if args.log:
+        return _run_log(sol, plant, args)
     if args.closed_loop:
         return _run_closed_loop(sol, plant, args)
     report = solution_report(sol, plant)
@@ -88,4 +99,26 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
             ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
             ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move"),
         ])
+    return 0
+
+
+def _run_log(sol, plant, args: argparse.Namespace) -> int:
+    from ..identification import synthesize_log, write_log
+    from .common import check_output_paths
+
+    check_output_paths(argparse.Namespace(out=args.log))
+    if args.closed_loop:
+        raise ProblemError("--log: logs the open-loop command; drop --closed-loop")
+    if not 0 <= args.log_after < float("inf"):
+        raise ProblemError(f"--log-after: must be >= 0 ms, got {args.log_after}")
+    log = synthesize_log(sol, plant, args.rate, after_s=args.log_after * 1e-3, encoder_bits=args.encoder_bits,
+                         tip_noise_m_s2=args.tip_noise, seed=args.seed)
+    write_log(log, args.log)
+    out = {"status": "ok", "log": str(args.log), "samples": int(log.t_s.size), "rate_hz": float(args.rate),
+           "plant": plant.spec(), "encoder_bits": args.encoder_bits, "tip_noise_m_s2": args.tip_noise,
+           "seed": args.seed}
+    if args.json:
+        print_json(out)
+    elif not args.quiet:
+        print_table([("log", f"{args.log}: {log.t_s.size} samples at {args.rate:g} Hz"), ("plant", plant.name)])
     return 0

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from .common import add_output, check_output_paths, fmt_ms, print_json, print_table
+from .common import add_output, add_plant_file, check_output_paths, fmt_ms, print_json, print_table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,6 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://127.0.0.1:8786")
     p.add_argument("--out", metavar="FILE", help="write the results (JSON) when the sweep is complete")
     p.add_argument("--plot", metavar="FILE", help="save move time and residual vibration vs the parameter")
+    add_plant_file(p)
     add_output(p)
     p.set_defaults(func=run)
 
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ProblemError(f"--workers: must be an integer >= 1, got {args.workers}")
     result = sweep(args.problem, name, values, workers=args.workers, scheduler=args.scheduler,
-                   progress=not (args.json or args.quiet))
+                   progress=not (args.json or args.quiet), plant_file=args.plant_file)
     if args.out:
         from ..io import write_atomic
 

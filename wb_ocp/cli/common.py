@@ -19,6 +19,12 @@ def add_problem_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robust", type=int, metavar="N", help="robust order: extra copies of the flexible mode (0-4)")
     p.add_argument("--plant", help="design plant: linear | nonlinear (overrides [plant] kind)")
     p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file")
+    add_plant_file(p)
+
+
+def add_plant_file(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant-file", metavar="FILE", help="TOML file whose [plant] table replaces the problem's "
+                   "(e.g. the fitted plant of 'wb-ocp identify --out')")
 
 
 def add_output(p: argparse.ArgumentParser) -> None:
@@ -30,7 +36,7 @@ def problem_with_overrides(args: argparse.Namespace) -> Problem:
     """Load the problem file and apply ``--front-end``, ``--robust``, ``--plant``."""
     from ..plants import convert
 
-    prob = load_problem(args.problem)
+    prob = load_problem(args.problem, getattr(args, "plant_file", None))
     changes: dict[str, Any] = {}
     if getattr(args, "front_end", None):
         from ..front_ends import FRONT_ENDS
