@@ -26,10 +26,15 @@ filter line search is robust from a start 5-30 % off; ``sqpmethod`` needs a QP s
 the Jacobian of the weighted residuals with respect to the free log-scales and the encoder
 offset *through the integrated model* (the reduced, single-shooting Jacobian, by the chain rule
 of the step Jacobians at the optimum) and ``sigma^2 = |r|^2 / (n_residuals - n_free)`` the
-residual variance. 95 % intervals are ``p exp(+-1.96 sd(s))`` (in log space, so positive);
-correlations are the normalised covariance. A parameter is flagged *not identifiable* when its
-interval is wider than a factor 1.5 either way or its correlation with another one exceeds
-0.99 in magnitude.
+residual variance. Quantised encoder counts held over several samples are not white noise, so
+the Newey-West (time-correlation robust, 20-sample Bartlett window) sandwich covariance is
+computed too and each parameter's variance is the larger of the two (over 20 seeds of the
+issue's log the intervals then cover the truth at 95-100 %, ``benchmarks/bench_identify.py``;
+with the white-noise formula alone J was covered 75 % of the time). 95 % intervals are
+``p exp(+-1.96 sd(s))`` (in log space, so positive); correlations are the normalised covariance.
+A parameter is flagged *not identifiable* when its interval is wider than a factor 1.5 either
+way, its correlation with another one exceeds 0.99 in magnitude, or the log does not see it at
+all (a null direction of ``J' J``: infinite variance).
 
 Plants: ``wire-bonder-nonlinear`` (the parameters become SX symbols of a
 :class:`~wb_ocp.params.MachineParams` built without its float validation, and the plant's own
@@ -79,6 +84,15 @@ CORRELATION_MAX = 0.99
 RK4_OMEGA_H = 0.12
 #: the fit keeps every parameter within this log-scale of its start value (a factor 100)
 LOG_SCALE_MAX = math.log(100.0)
+#: an estimated noise level never goes below this fraction of the channel's range: a noise-free
+#: (simulated) channel would get weights so large that IPOPT's dual infeasibility stalls on round-off
+#: (measured: noise-free encoder-only log, 3e-8 rad fails, 1e-6 rad converges). It is below a 17-bit
+#: quantum / sqrt(12) (1.4e-5 rad) for moves under 1.4 rad; give --noise for finer encoders.
+NOISE_FLOOR = 1e-5
+#: Newey-West bandwidth (samples) of the time-correlation allowance in the intervals
+HAC_LAG = 20
+#: added to the Gauss-Newton Hessian's parameter block (in log-scale units)
+HESSIAN_FLOOR = 1e-3
 #: default time logged before (rest) and after the move, s
 LOG_BEFORE_S = 1e-3
 LOG_AFTER_S = 10e-3
@@ -206,15 +220,15 @@ def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> M
     if not rows:
         raise ProblemError(f"{p}: empty log")
     header = [h.strip() for h in rows[0]]
+    for role, default in zip(COLUMN_ROLES, COLUMNS):
+        if role in ("theta", "tip") and names[role] != default and names[role] not in header:
+            raise ProblemError(f"{p}: column {names[role]!r} (from --columns) is not in the log; "
+                               f"it has: {', '.join(header)}")
     known = set(names.values()) | ignore
     for h in header:
         if h not in known:
             raise ProblemError(f"{p}: unknown column {h!r}; expected {', '.join(names.values())} "
                                "(map other names with --columns NAME=LOGGED, skip one with --columns ignore=LOGGED)")
-    for role, default in zip(COLUMN_ROLES, COLUMNS):
-        if role in ("theta", "tip") and names[role] != default and names[role] not in header:
-            raise ProblemError(f"{p}: column {names[role]!r} (from --columns) is not in the log; "
-                               f"it has: {', '.join(header)}")
     data: dict[str, np.ndarray] = {}
     for role in COLUMN_ROLES:
         name = names[role]
@@ -287,7 +301,8 @@ def synthesize_log(
     decay times of the thesis mode: the ringing identifies omega and zeta) under the command's
     ``hold_after``. The truth is simulated by :func:`wb_ocp.analysis.simulate` (scipy DOP853,
     not the fit's RK4). The encoder is quantised to ``2 pi / 2^encoder_bits`` per count
-    (``None``: exact); the accelerometer gets white Gaussian noise of ``tip_noise_m_s2`` RMS.
+    (``None``: exact), with a seeded
+    sub-count phase of the count edges; the accelerometer gets white Gaussian noise of ``tip_noise_m_s2`` RMS.
     """
     from .analysis.simulate import simulate
     from .command import Command
@@ -318,7 +333,8 @@ def synthesize_log(
         if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 4 <= encoder_bits <= 40:
             raise ProblemError(f"--encoder-bits: must be an integer in [4, 40], got {encoder_bits!r}")
         q = 2 * math.pi / 2**encoder_bits
-        theta = np.round(theta / q) * q
+        phase = rng.uniform(0.0, q)  # where the counts fall relative to the start angle (seeded)
+        theta = np.round((theta + phase) / q) * q - phase
     noise = nonnegative("tip_noise", tip_noise_m_s2)
     tip = tip + noise * rng.standard_normal(tip.size)
     return MoveLog(t, u, theta, tip, source="synthetic")
@@ -631,7 +647,7 @@ def _difference_noise(v: np.ndarray) -> float:
     """
     d = np.diff(v, 3)
     mad = float(np.median(np.abs(d - np.median(d)))) / 0.6745
-    return max(mad / math.sqrt(20.0), 1e-12 * max(float(np.max(np.abs(v))), 1.0))
+    return max(mad / math.sqrt(20.0), NOISE_FLOOR * max(float(np.ptp(v)), 1e-300))
 
 
 class _Fit:
@@ -721,9 +737,16 @@ class _Fit:
         Jr = ca.jacobian(r, self.w)
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", g.shape[0])
-        H = ca.Function("nlp_hess_l", [self.w, weights, lam_f, lam_g], [ca.triu(lam_f * ca.mtimes(Jr.T, Jr))],
+        # Levenberg-style floor on the parameter block: a direction the log does not see (a product of two
+        # parameters) keeps a well-posed step instead of drifting; 1e-3 is far below the curvature
+        # 1/sd(s)^2 > 25 of any parameter known to better than a factor 1.2
+        reg = ca.diag(ca.vertcat(ca.DM.ones(n_p) * HESSIAN_FLOOR, ca.DM.zeros(self.w.shape[0] - n_p)))
+        H = ca.Function("nlp_hess_l", [self.w, weights, lam_f, lam_g],
+                        [ca.triu(lam_f * (ca.mtimes(Jr.T, Jr) + reg) / r.shape[0])],
                         ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-        nlp = {"x": self.w, "p": weights, "f": 0.5 * ca.sumsqr(r), "g": g}
+        # the mean square (not the sum): gradients stay O(1) whatever the log length and noise weights
+        n_r = r.shape[0]
+        nlp = {"x": self.w, "p": weights, "f": 0.5 * ca.sumsqr(r) / n_r, "g": g}
         opts = {"hess_lag": H, "print_time": False,
                 "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol,
                           "mu_strategy": "adaptive", "linear_solver": "mumps"}}
@@ -782,19 +805,47 @@ class _Fit:
 
 
 def _covariance(J: np.ndarray, s2: float) -> np.ndarray:
-    """``s2 (J' J)^-1``; a direction the residuals do not see gets infinite variance (not 0)."""
+    """``s2 (J' J)^-1``; a direction the residuals do not see gives infinite variance (not 0) to
+    every parameter with a share in it, the others keep their (pseudo-inverse) variance."""
     n = J.shape[1]
     c = np.linalg.norm(J, axis=0)
-    seen = c > 1e-12 * max(float(c.max()), 1e-300)
-    cov = np.full((n, n), np.inf)
+    c = np.where(c > 1e-12 * max(float(c.max()), 1e-300), c, 0.0)
+    seen = c > 0
+    cov = np.zeros((n, n))
     idx = np.flatnonzero(seen)
     if idx.size:
         Jn = J[:, idx] / c[idx]
         lam, V = np.linalg.eigh(Jn.T @ Jn)
-        inv = np.where(lam > 1e-13 * lam.max(), 1.0 / np.maximum(lam, 1e-300), np.inf)
-        with np.errstate(invalid="ignore"):
-            C = (V * inv) @ V.T if np.all(np.isfinite(inv)) else np.full((idx.size, idx.size), np.inf)
+        ok = lam > 1e-12 * lam.max()
+        C = (V[:, ok] / lam[ok]) @ V[:, ok].T
         cov[np.ix_(idx, idx)] = s2 * C / np.outer(c[idx], c[idx])
+        blind = np.zeros(n, bool)
+        blind[idx] = np.any(np.abs(V[:, ~ok]) > 1e-3, axis=1) if (~ok).any() else False
+        seen &= ~blind
+    cov[~seen, :] = cov[:, ~seen] = 0.0
+    cov[~seen, ~seen] = np.inf
+    return cov
+
+
+def _sandwich(J: np.ndarray, r: np.ndarray, A_inv: np.ndarray, sizes: list[int], lag: int) -> np.ndarray:
+    """Newey-West covariance ``A^-1 S A^-1``: ``S`` sums the score products ``g_k g_l'`` (``g_k = J_k r_k``)
+    of each channel up to ``lag`` samples apart, Bartlett-weighted; it allows for residuals that are
+    correlated in time (an encoder count held over several samples)."""
+    n = J.shape[1]
+    ok = np.isfinite(np.diag(A_inv))
+    Ai = np.where(np.isfinite(A_inv), A_inv, 0.0)
+    S = np.zeros((n, n))
+    start = 0
+    for m in sizes:
+        g = J[start:start + m] * r[start:start + m, None]
+        start += m
+        S += g.T @ g
+        for ell in range(1, min(lag, m - 1) + 1):
+            G = g[ell:].T @ g[:-ell]
+            S += (1.0 - ell / (lag + 1.0)) * (G + G.T)
+    cov = Ai @ S @ Ai
+    cov[~ok, :] = cov[:, ~ok] = 0.0
+    cov[~ok, ~ok] = np.inf
     return cov
 
 
@@ -864,6 +915,8 @@ def identify(
                     sigma["theta"] = max(sigma["theta"], float(steps.min()) / math.sqrt(12))
         if log_.tip_acc_m_s2 is not None:
             sigma["tip"] = _difference_noise(log_.tip_acc_m_s2)
+    floor = {c: NOISE_FLOOR * max(float(np.ptp(v)), 1e-300) for c, v in
+             (("theta", log_.theta_rad), ("tip", log_.tip_acc_m_s2)) if v is not None}
     passes, iterations, status = 0, 0, "unknown"
     while True:
         passes += 1
@@ -876,7 +929,7 @@ def identify(
         rms = {c: float(np.sqrt(np.mean(v**2))) for c, v in res.items()}
         if given is not None or passes >= max_passes:
             break
-        new = {c: max(rms[c], 1e-12) for c in rms}
+        new = {c: max(rms[c], floor[c]) for c in rms}
         change = max(abs(math.log(new[c] / sigma[c])) for c in new)
         sigma = new
         if change < math.log(1.1):
@@ -887,10 +940,18 @@ def identify(
     dof = max(r_w.size - Jred.shape[1], 1)
     s2 = float(r_w @ r_w) / dof
     cov = _covariance(Jred, s2)
+    sizes = [res[c].size for c in res]
+    cov_hac = _sandwich(Jred, r_w, cov / s2, sizes, HAC_LAG)
+    # the larger of the two per parameter: quantisation and model error are not white
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.sqrt(np.maximum(np.diag(cov_hac), np.diag(cov)) / np.where(np.diag(cov) > 0, np.diag(cov), 1.0))
+        scale = np.where(np.isfinite(scale), scale, 1.0)
+        cov = cov * np.outer(scale, scale)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))[:n_p]
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov[:n_p, :n_p] / np.outer(sd, sd)
-    corr = np.nan_to_num(corr, nan=1.0)
+    blind = ~np.isfinite(sd)
+    corr[blind, :] = corr[:, blind] = np.nan  # a parameter the log does not see has no correlation
     np.fill_diagonal(corr, 1.0)
     est = fitter.p0 * np.exp(w[:n_p])
     interval = np.column_stack([est * np.exp(-Z95 * sd), est * np.exp(Z95 * sd)])
@@ -901,7 +962,7 @@ def identify(
         if abs(w[i]) > LOG_SCALE_MAX - 1e-6:
             warnings.append(f"{n} ran to the fit's bound (a factor 100 from its start value)")
             wide = True
-        others = [j for j in range(n_p) if j != i and abs(corr[i, j]) > CORRELATION_MAX]
+        others = [j for j in range(n_p) if j != i and np.isfinite(corr[i, j]) and abs(corr[i, j]) > CORRELATION_MAX]
         if wide or others:
             identifiable[i] = False
             why = [f"95 % interval {interval[i, 0]:.4g} .. {interval[i, 1]:.4g}"] if wide else []
