@@ -91,6 +91,8 @@ LOG_SCALE_MAX = math.log(100.0)
 NOISE_FLOOR = 1e-5
 #: Newey-West bandwidth (samples) of the time-correlation allowance in the intervals
 HAC_LAG = 20
+#: IPOPT's first barrier parameter: the only inequalities are the far bounds on the log-scales
+MU_INIT = 1e-5
 #: added to the Gauss-Newton Hessian's parameter block (in log-scale units)
 HESSIAN_FLOOR = 1e-3
 #: default time logged before (rest) and after the move, s
@@ -496,7 +498,8 @@ class Identification:
     plant : the fitted plant
     fitted : (N, 2) model angle and tip acceleration at the samples (NaN for a missing channel)
     status : ``identified``, or ``not_identifiable`` if any parameter is flagged
-    solver_status, iterations, passes, fit_time_s, warnings
+    solver_status, iterations, passes, warnings
+    fit_time_s : wall time of the whole call (building the NLP included); nlp_time_s : IPOPT's part
     """
 
     names: tuple[str, ...]
@@ -518,6 +521,7 @@ class Identification:
     passes: int
     fit_time_s: float
     warnings: list[str]
+    nlp_time_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary (the CLI's ``--json``)."""
@@ -539,6 +543,7 @@ class Identification:
             "iterations": self.iterations,
             "passes": self.passes,
             "fit_time_s": self.fit_time_s,
+            "nlp_time_s": self.nlp_time_s,
             "warnings": self.warnings,
         }
 
@@ -747,13 +752,18 @@ class _Fit:
         # the mean square (not the sum): gradients stay O(1) whatever the log length and noise weights
         n_r = r.shape[0]
         nlp = {"x": self.w, "p": weights, "f": 0.5 * ca.sumsqr(r) / n_r, "g": g}
+        # MX, not expanded: expanding to SX makes the constraint Jacobian 4x cheaper per iteration but
+        # costs more to build than a whole fit (measured on the thesis descent: 0.8 s -> 1.8 s)
         opts = {"hess_lag": H, "print_time": False,
                 "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": tol,
-                          "mu_strategy": "adaptive", "linear_solver": "mumps"}}
+                          "mu_strategy": "adaptive", "linear_solver": "mumps", "mu_init": MU_INIT,
+                          # the dual infeasibility of the mean-square objective stalls near 1e-9 on round-off
+                          "acceptable_tol": 1e-7, "acceptable_iter": 3}}
         self.solver = ca.nlpsol("identify", "ipopt", nlp, opts)
         self.r_fun = ca.Function("r", [self.w, weights], [r])
         self.X_fun = ca.Function("X", [self.w], [X])
         self.n_off = n_off
+        self.nlp_time_s = 0.0
 
     def initial_guess(self) -> np.ndarray:
         return np.concatenate([np.zeros(self.np_ + self.n_off), (self.X_start[1:] / self.D).ravel()])
@@ -763,7 +773,9 @@ class _Fit:
         lbx = np.full(w0.size, -np.inf)
         ubx = np.full(w0.size, np.inf)
         lbx[: self.np_], ubx[: self.np_] = -LOG_SCALE_MAX, LOG_SCALE_MAX
+        t0 = time.perf_counter()
         sol = self.solver(x0=np.clip(w0, lbx, ubx), p=weights, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
+        self.nlp_time_s += time.perf_counter() - t0
         st = self.solver.stats()
         return np.asarray(sol["x"]).ravel(), st["return_status"], int(st["iter_count"])
 
@@ -865,7 +877,7 @@ def identify(
     theta0: float = 0.0,
     substeps: int | None = None,
     max_iter: int = 100,
-    tol: float = 1e-10,
+    tol: float = 1e-8,
     max_passes: int = 4,
 ) -> Identification:
     """Fit the parameters ``fit`` of ``plant`` to a logged move.
@@ -983,5 +995,5 @@ def identify(
         theta_offset_rad=float(w[n_p]) if fitter.n_off else 0.0,
         plant=fitted_plant(plant, names, est), log=log_, fitted=fitted,
         status="identified" if identifiable.all() else "not_identifiable", solver_status=status, iterations=iterations,
-        passes=passes, fit_time_s=time.perf_counter() - t_start, warnings=warnings,
+        passes=passes, fit_time_s=time.perf_counter() - t_start, warnings=warnings, nlp_time_s=fitter.nlp_time_s,
     )
