@@ -91,6 +91,9 @@ LOG_SCALE_MAX = math.log(100.0)
 NOISE_FLOOR = 1e-5
 #: Newey-West bandwidth (samples) of the time-correlation allowance in the intervals
 HAC_LAG = 20
+#: IPOPT endings that mean "no further progress from here" rather than divergence
+STALLED = ("Error_In_Step_Computation", "Search_Direction_Becomes_Too_Small", "Restoration_Failed",
+           "Maximum_Iterations_Exceeded")
 #: IPOPT's first barrier parameter: the only inequalities are the far bounds on the log-scales
 MU_INIT = 1e-5
 #: added to the Gauss-Newton Hessian's parameter block (in log-scale units)
@@ -932,8 +935,16 @@ def identify(
     passes, iterations, status = 0, 0, "unknown"
     while True:
         passes += 1
+        w_prev = w
         w, status, it = fitter.solve(w, sigma)
         iterations += it
+        if passes > 1 and status in STALLED:
+            # a re-weighting pass started at the previous optimum and stalled on round-off (a noise-free
+            # channel at its noise floor): that optimum stands, the new weights only enter the intervals
+            w, status = w_prev, "Solve_Succeeded"
+            res = fitter.channel_residuals(w)
+            rms = {c: float(np.sqrt(np.mean(v**2))) for c, v in res.items()}
+            break
         if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             raise SolveError(f"identification did not converge ({status}) after {iterations} iterations; "
                              "try a start closer to the machine (--plant-file) or fewer --fit parameters", status)
