@@ -203,7 +203,8 @@ def test_cli_log_identify_plant_file_solve(tmp_path, capsys):
     assert head == "t_s,torque_Nm,theta_rad,tip_acc_m_s2"
     capsys.readouterr()
     assert main(["identify", str(log), "--plant", "wire-bonder-linear", "--inertia-factor", "1.08",
-                 "--amplifier-lag", "--out", str(fitted), "--json"]) == 0
+                 "--amplifier-lag", "--out", str(fitted), "--plot", str(tmp_path / "fit.png"), "--json"]) == 0
+    assert (tmp_path / "fit.png").stat().st_size > 0
     out = json.loads(capsys.readouterr().out)
     assert out["status"] == "identified"
     P = wb_ocp.THESIS_MACHINE
@@ -290,3 +291,20 @@ def test_columns_map_and_encoder_only_log(tmp_path):
     res = identify(enc_only, plant, "J,b")  # the encoder alone sees the rigid body
     np.testing.assert_allclose(res.estimate, [plant.params.J, plant.params.b], rtol=1e-6)
     assert set(res.rms) == {"theta"}
+
+
+def test_sweep_and_api_take_the_plant_file(tmp_path):
+    # one [plant] replacement serves every command: the sweep's workers get the replaced problem text
+    from pathlib import Path
+
+    from wb_ocp.sweep import sweep
+
+    problem = Path(__file__).resolve().parent.parent / "problems" / "thesis" / "ascent_clamp.toml"
+    pf = tmp_path / "fitted.toml"
+    pf.write_text('[plant]\nkind = "wire-bonder-linear"\ninertia_factor = 1.6\nomega = 4324.0\n')
+    out = sweep(problem, "omega_scale", [1.0], workers=1, plant_file=pf)
+    prob = wb_ocp.load_problem(problem, plant_file=pf)
+    assert prob.plant.params.omega == 4324.0
+    direct = wb_ocp.solve(prob.plant, prob.move, prob.front_end, robust=prob.robust, **prob.front_end_options)
+    assert out["results"][0]["move_time_s"] == pytest.approx(direct.move_time_s, rel=1e-9)
+    assert wb_ocp.identify is wb_ocp.identification.identify
