@@ -308,3 +308,21 @@ def test_sweep_and_api_take_the_plant_file(tmp_path):
     direct = wb_ocp.solve(prob.plant, prob.move, prob.front_end, robust=prob.robust, **prob.front_end_options)
     assert out["results"][0]["move_time_s"] == pytest.approx(direct.move_time_s, rel=1e-9)
     assert wb_ocp.identify is wb_ocp.identification.identify
+
+
+def test_lti_plant_entries():
+    # A generic LTI plant (the linear wire bonder's matrices): fit A[1][1] = -b/J_eff and B[1] = 1/J_eff.
+    # Source: eq. 6.22 with b x0.9, J x1.07 -> A[1][1] x 0.9/1.07, B[1] x 1/1.07; the tip row has neither.
+    lin = wb_ocp.LinearWireBonder(inertia_factor=1.08)
+    true_lin = lin.scaled(damping_scale=0.9, inertia_scale=1.07)
+
+    def lti(p):
+        return wb_ocp.LTIPlant(p.A, p.B, p.tip_row, position_index=0, position_unit="rad", input_unit="N*m")
+
+    sol = wb_ocp.solve(lin, DESCENT, "bang-bang")
+    log = synthesize_log(sol, lti(true_lin), 20000.0, encoder_bits=17, tip_noise_m_s2=0.5, seed=6)
+    res = identify(log, lti(lin), "A[1][1],B[1]")
+    np.testing.assert_allclose(res.estimate / res.start, [0.9 / 1.07, 1 / 1.07], rtol=1e-3)
+    truth = [true_lin.A[1, 1], true_lin.B[1]]
+    assert all(lo <= t <= hi for (lo, hi), t in zip(res.interval95, truth))
+    assert res.plant_table()["A"][1][1] == pytest.approx(truth[0], rel=1e-3)

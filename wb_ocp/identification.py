@@ -977,7 +977,7 @@ def identify(
     corr[blind, :] = corr[:, blind] = np.nan  # a parameter the log does not see has no correlation
     np.fill_diagonal(corr, 1.0)
     est = fitter.p0 * np.exp(w[:n_p])
-    interval = np.column_stack([est * np.exp(-Z95 * sd), est * np.exp(Z95 * sd)])
+    interval = np.sort(np.column_stack([est * np.exp(-Z95 * sd), est * np.exp(Z95 * sd)]), axis=1)  # sign kept
     identifiable = np.ones(n_p, bool)
     warnings = []
     for i, n in enumerate(names):
