@@ -196,8 +196,8 @@ def test_cli_log_identify_plant_file_solve(tmp_path, capsys):
     problem = Path(__file__).resolve().parent.parent / "problems" / "thesis" / "descent_first_bond.toml"
     sol, log, fitted = tmp_path / "d.json", tmp_path / "log.csv", tmp_path / "fitted.toml"
     assert main(["solve", str(problem), "--robust", "1", "--out", str(sol), "--quiet"]) == 0
-    assert main(["simulate", str(sol), "--amplifier-lag", "--omega-scale", "1.04", "--zeta-scale", "1.3",
-                 "--inertia-scale", "1.07", "--damping-scale", "0.9", "--log", str(log), "--rate", "20000",
+    machine = problem.parent.parent / "machines" / "rehearsal.toml"  # the off-nominal machine
+    assert main(["simulate", str(sol), "--plant-file", str(machine), "--log", str(log), "--rate", "20000",
                  "--encoder-bits", "17", "--tip-noise", "0.5", "--seed", "7", "--quiet"]) == 0
     head = log.read_text().splitlines()[0]
     assert head == "t_s,torque_Nm,theta_rad,tip_acc_m_s2"
@@ -212,9 +212,16 @@ def test_cli_log_identify_plant_file_solve(tmp_path, capsys):
     assert out["parameters"]["J"]["estimate"] == pytest.approx(P.J * 1.07, rel=0.01)
     assert set(out["residual_rms"]) == {"theta", "tip"}
     # the fitted [plant] replaces the problem's
-    assert main(["solve", str(problem), "--plant-file", str(fitted), "--robust", "1", "--json"]) == 0
-    rep = json.loads(capsys.readouterr().out)
-    assert rep["status"] == "optimal"
+    designed = tmp_path / "fitted.json"
+    assert main(["solve", str(problem), "--plant-file", str(fitted), "--robust", "1", "--out", str(designed),
+                 "--quiet"]) == 0
+    # check: the design on the fitted plant, run on the machine, is within the 10 m/s^2 limit (the command
+    # designed today, on the problem's own plant, rings at hundreds of m/s^2 there)
+    for solution, within in ((designed, True), (sol, False)):
+        capsys.readouterr()
+        assert main(["simulate", str(solution), "--plant-file", str(machine), "--json"]) == 0
+        rep = json.loads(capsys.readouterr().out)
+        assert (rep["residual_vibration_m_s2"] < 10.0) is within, rep["residual_vibration_m_s2"]
     fitted_plant = wb_ocp.io.read_plant_file(fitted)
     assert fitted_plant.amplifier_lag and fitted_plant.params.omega == pytest.approx(P.omega * 1.04, rel=0.002)
 

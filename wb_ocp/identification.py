@@ -992,14 +992,12 @@ def identify(
             why += [f"correlation {corr[i, j]:+.3f} with {names[j]}" for j in others]
             warnings.append(f"{n} is not identifiable from this log ({'; '.join(why)})")
     for msg in warnings:
-        log.warning(msg)
-    X = np.asarray(fitter.X_fun(w))
+        log.info(msg)
     fitted = np.full((fitter.N, 2), np.nan)
     for j, c in enumerate(("theta", "tip")):
         if c in res:
             meas = log_.theta_rad if c == "theta" else log_.tip_acc_m_s2
             fitted[:, j] = meas + res[c]
-    del X
     return Identification(
         names=names, start=fitter.p0, estimate=est, interval95=interval, std_log=sd, correlation=corr,
         identifiable=identifiable, rms=rms, noise=sigma,

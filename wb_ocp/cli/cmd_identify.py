@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 from .common import add_output, check_output_paths, print_json, print_table
 
@@ -91,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
                             title=f"identify {', '.join(result.names)} on {result.plant.name}")
     if args.out:
         write_atomic(args.out, result.to_toml())
+    for w in result.warnings:
+        print(f"wb-ocp: warning: {w}", file=sys.stderr)
     if args.json:
         print_json(result.to_dict())
     elif not args.quiet:
@@ -105,6 +108,4 @@ def run(args: argparse.Namespace) -> int:
             unit = "rad" if c == "theta" else "m/s^2"
             rows.append((f"residual rms {c}", f"{v:.3g} {unit} (noise {result.noise[c]:.3g})"))
         print_table(rows)
-        for w in result.warnings:
-            print(f"warning: {w}")
     return 0

@@ -14,6 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a saved solution on a plant", description=__doc__)
     p.add_argument("solution", help="solution file (JSON)")
     p.add_argument("--plant", help="evaluation plant: design (default) | linear | nonlinear")
+    p.add_argument("--plant-file", metavar="FILE", help="evaluation plant from a TOML [plant] table (e.g. a fitted or "
+                   "rehearsal machine); --plant, --amplifier-lag and the scales then apply to it")
     p.add_argument("--amplifier-lag", action="store_true", help="add the amplifier lag to the evaluation plant")
     for k in ("omega", "zeta", "inertia", "damping"):
         p.add_argument(f"--{k}-scale", type=float, default=1.0, metavar="S", help=f"scale the plant's {k}")
@@ -39,6 +41,10 @@ def evaluation_plant(sol, args: argparse.Namespace):
     from ..plants import convert
 
     plant = nominal_plant(sol)
+    if getattr(args, "plant_file", None):
+        from ..io import read_plant_file
+
+        plant = read_plant_file(args.plant_file)
     if args.plant and args.plant != "design":
         if args.plant not in ("linear", "nonlinear"):
             raise ProblemError(f"--plant: unknown plant {args.plant!r}; valid: design, linear, nonlinear")
