@@ -285,6 +285,24 @@ def test_bad_fit_parameter_exit_2(tmp_path, capsys, fit, message):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("args, message", [(["--noise", "theta=1e-5,accel=0.5"], "--noise: unknown channel 'accel'"),
+                                           (["--noise", "theta=1e-5"], "missing tip"),
+                                           (["--fit", "omega,tau"], "'tau' needs the amplifier lag"),
+                                           (["--columns", "speed=v"], "--columns: unknown column 'speed'")])
+def test_bad_options_exit_2(tmp_path, capsys, args, message):
+    out = tmp_path / "fitted.toml"
+    assert main(["identify", str(_good_log(tmp_path)), "--plant", "linear", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
+    assert not out.exists()
+
+
+def test_given_noise_is_one_pass(tmp_path):
+    log = read_log(_good_log(tmp_path))
+    res = identify(log, wb_ocp.LinearWireBonder(inertia_factor=1.08), "J", noise={"theta": 1e-5, "tip": 0.5})
+    assert res.passes == 1 and res.noise == {"theta": 1e-5, "tip": 0.5}
+
+
 def test_columns_map_and_encoder_only_log(tmp_path):
     path = _edit(_good_log(tmp_path), lambda ls: [ls[0].replace("theta_rad", "enc")] + ls[1:])
     with pytest.raises(ProblemError, match="unknown column 'enc'"):

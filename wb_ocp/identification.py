@@ -613,9 +613,7 @@ def _check_fit(plant: Plant, fit: Any) -> tuple[str, ...]:
             raise ProblemError(f"--fit: {n!r}: {why}; valid: {', '.join(valid)}")
     if len(set(names)) != len(names):
         raise ProblemError(f"--fit: a parameter is listed twice: {', '.join(names)}")
-    if isinstance(plant, NonlinearWireBonder) and "tau" in names and not plant.amplifier_lag:
-        raise ProblemError("--fit: 'tau' needs the amplifier lag in the model (--amplifier-lag)")
-    if isinstance(plant, LinearWireBonder) and "tau" in names and not plant.amplifier_lag:
+    if "tau" in names and not getattr(plant, "amplifier_lag", True):
         raise ProblemError("--fit: 'tau' needs the amplifier lag in the model (--amplifier-lag)")
     return names
 
@@ -890,7 +888,9 @@ def identify(
     log_ : a :class:`MoveLog` or the path of a CSV log (``columns`` maps its column names)
     plant : model structure and start values (default: the thesis machine,
         :class:`~wb_ocp.NonlinearWireBonder` without the lag); robust copies are dropped
-    fit : names of the free parameters (``"omega,zeta,J,b"`` or a list); see :func:`fit_names`
+    fit : names of the free parameters (``"omega,zeta,J,b"`` or a list); see :func:`fit_names`.
+        They are :class:`~wb_ocp.params.MachineParams` fields (``J`` is the motor + cam inertia; the
+        linear model's ``inertia_factor`` and any scales of ``plant`` stay and multiply them)
     noise : ``{"theta": rad, "tip": m/s^2}`` (or ``"theta=..,tip=.."``) RMS noise per channel;
         ``None`` estimates it (repeated fits weighted by the previous residual RMS)
     theta0 : start angle for a log without an encoder, rad
