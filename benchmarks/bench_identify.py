@@ -9,16 +9,18 @@ amplifier lag. Two model structures, each logged on the move it would run:
 
 Each log is synthesised by :func:`wb_ocp.identification.synthesize_log` (scipy DOP853 truth, 20 kHz,
 1 ms at rest before the move) and fitted from the defaults with ``fit = omega, zeta, J, b``. Varied:
-the time logged after the move (log length) and the noise (accelerometer RMS; encoder bits), over
+the time logged after the move (log length), the noise (accelerometer RMS; encoder bits) and, once,
+the start (omega x0.8 and x1.2 of the defaults, i.e. 23 % and 13 % from the truth), over
 several seeds (each seed draws the accelerometer noise and where the encoder counts fall). Reported:
 median fit time (whole ``identify()`` call, NLP build included, and IPOPT's part), the worst relative
 error per parameter over the seeds, and how often the 95 % intervals held the truth.
 
-Peer, in the same run (linear structure): ``scipy.optimize.least_squares`` (trust-region reflective,
-finite-difference Jacobian) on single shooting with the exact zero-order-hold discretisation
-(``scipy.linalg.expm``), the same log-scaled parameters, start, weights (the fit's noise levels) and
-residuals -- the strongest plain-scipy formulation we could write for an LTI plant -- with
-``sigma^2 (J'J)^-1`` intervals.
+Peers, in the same run: ``scipy.optimize.least_squares`` (trust-region reflective, finite-difference
+Jacobian) on single shooting, the same log-scaled parameters, start, weights (the fit's noise levels)
+and residuals, with ``sigma^2 (J'J)^-1`` intervals. Linear: the exact zero-order-hold step
+(``scipy.linalg.expm``) -- the strongest plain-scipy formulation we could write for an LTI plant.
+Nonlinear: the fit's own RK4 step rolled out by a CasADi ``mapaccum`` (so only the formulation differs:
+single shooting + finite differences vs multiple shooting + exact Gauss-Newton).
 
     python benchmarks/bench_identify.py [--seeds 5] [--quick]
 
@@ -49,6 +51,7 @@ from wb_ocp.identification import identify, linear_wire_bonder_ode, synthesize_l
 NAMES = ("omega", "zeta", "J", "b")
 FACTORS = np.array([1.04, 1.3, 1.07, 0.9])
 RATE_HZ = 20000.0
+START_OMEGA = (0.8, 1.2)
 
 
 def cases():
@@ -106,6 +109,38 @@ def scipy_peer(log, plant, noise):
     return est, np.column_stack([est * np.exp(-1.96 * sd), est * np.exp(1.96 * sd)]), wall, int(out.nfev)
 
 
+def scipy_peer_rk4(log, plant, noise):
+    """Nonlinear peer: single shooting with the same RK4 step as the fit (a CasADi ``mapaccum`` over the
+    samples, parameters as inputs), ``least_squares`` (TRF, finite differences) on the same residuals."""
+    import casadi as ca
+
+    from wb_ocp.identification import _Fit
+
+    fit = _Fit(log, plant, NAMES, None, 0.0, 1, 1e-8)  # only for its step Function and start state
+    nx, n_p, N = fit.nx, len(NAMES), log.t_s.size
+    xa, u, h = ca.SX.sym("xa", nx + n_p), ca.SX.sym("u"), ca.SX.sym("h")
+    step = ca.Function("step", [xa, ca.vertcat(u, h)], [fit.F(xa, u, u, h)])
+    sim = step.mapaccum("sim", N - 1)
+    tip = fit.tip_f.map(N)
+    p0 = fit.p0
+    UH = np.vstack([log.torque_Nm[:-1], np.diff(log.t_s)])
+
+    def residuals(s):
+        p = p0 * np.exp(s)
+        X = np.hstack([np.concatenate([fit.r0, p])[:, None], np.asarray(sim(np.concatenate([fit.r0, p]), UH))])
+        a = np.asarray(tip(X[:nx], log.torque_Nm[None, :], X[nx:])).ravel()
+        return np.concatenate([(X[0] - log.theta_rad) / noise["theta"], (a - log.tip_acc_m_s2) / noise["tip"]])
+
+    t0 = time.perf_counter()
+    out = least_squares(residuals, np.zeros(n_p), method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    wall = time.perf_counter() - t0
+    r, J = out.fun, out.jac
+    s2 = float(r @ r) / (r.size - n_p)
+    sd = np.sqrt(np.diag(s2 * np.linalg.pinv(J.T @ J)))
+    est = p0 * np.exp(out.x)
+    return est, np.column_stack([est * np.exp(-1.96 * sd), est * np.exp(1.96 * sd)]), wall, int(out.nfev)
+
+
 def run(seeds: int, quick: bool) -> dict:
     cs = cases()
     after_ms = (2.0, 5.0, 10.0, 20.0) if not quick else (2.0, 10.0)
@@ -113,24 +148,30 @@ def run(seeds: int, quick: bool) -> dict:
     rows = []
     for structure, (plant, truth_plant, sol, truth) in cs.items():
         n_seeds = seeds if structure == "linear" else max(2, seeds // 2)
-        grid = [(a, 17, 0.5) for a in after_ms] + [(10.0, b, t) for b, t in noises if (b, t) != (17, 0.5)]
-        for after, bits, tip_noise in grid:
+        grid = [(a, 17, 0.5, 1.0) for a in after_ms] + [(10.0, b, t, 1.0) for b, t in noises if (b, t) != (17, 0.5)]
+        grid += [(10.0, 17, 0.5, f) for f in START_OMEGA]  # starts further off: omega x0.8, x1.2 of the defaults
+        for after, bits, tip_noise, start_factor in grid:
+            P = plant.params
+            start = plant if start_factor == 1.0 else type(plant)(
+                P.replace(omega=P.omega * start_factor, mP=P.mP),
+                *((plant.inertia_factor,) if structure == "linear" else ()), amplifier_lag=True)
             times, nlps, errs, cover, samples, peer = [], [], [], [], 0, []
             for seed in range(n_seeds):
                 log = synthesize_log(sol, truth_plant, RATE_HZ, after_s=after * 1e-3, encoder_bits=bits,
                                      tip_noise_m_s2=tip_noise, seed=100 + seed)
                 samples = log.t_s.size
-                res = identify(log, plant, NAMES)
+                res = identify(log, start, NAMES)
                 times.append(res.fit_time_s)
                 nlps.append(res.nlp_time_s)
                 errs.append(np.abs(res.estimate / truth - 1))
                 cover.append((res.interval95[:, 0] <= truth) & (truth <= res.interval95[:, 1]))
-                if structure == "linear":
-                    est, ci, wall, nfev = scipy_peer(log, plant, res.noise)
-                    peer.append((wall, np.abs(est / truth - 1), (ci[:, 0] <= truth) & (truth <= ci[:, 1]), nfev))
+                peer_fn = scipy_peer if structure == "linear" else scipy_peer_rk4
+                est, ci, wall, nfev = peer_fn(log, start, res.noise)
+                peer.append((wall, np.abs(est / truth - 1), (ci[:, 0] <= truth) & (truth <= ci[:, 1]), nfev))
             row = {
                 "structure": structure, "after_ms": after, "encoder_bits": bits, "tip_noise_m_s2": tip_noise,
-                "samples": samples, "seeds": n_seeds, "fit_time_median_s": statistics.median(times),
+                "start_omega_factor": start_factor, "samples": samples, "seeds": n_seeds,
+                "fit_time_median_s": statistics.median(times),
                 "nlp_time_median_s": statistics.median(nlps),
                 "max_rel_error": dict(zip(NAMES, np.max(errs, axis=0))),
                 "coverage95": dict(zip(NAMES, np.mean(cover, axis=0))),
@@ -144,7 +185,7 @@ def run(seeds: int, quick: bool) -> dict:
                 }
                 row["speedup_vs_scipy"] = row["scipy_peer"]["fit_time_median_s"] / row["fit_time_median_s"]
             rows.append(row)
-            print(structure, after, bits, tip_noise, f"{row['fit_time_median_s']:.2f} s",
+            print(structure, after, bits, tip_noise, start_factor, f"{row['fit_time_median_s']:.2f} s",
                   {k: f"{v:.2e}" for k, v in row["max_rel_error"].items()}, flush=True)
     return {"environment": environment(), "truth_factors": dict(zip(NAMES, FACTORS)), "rate_hz": RATE_HZ,
             "rows": rows}
@@ -154,7 +195,7 @@ def markdown(data: dict) -> str:
     def pct(v: float) -> str:
         return f"{100 * v:.3g}"
 
-    head = ["model", "after move (ms)", "encoder bits", "tip noise (m/s²)", "samples", "seeds",
+    head = ["model", "start ω / default", "after move (ms)", "encoder bits", "tip noise (m/s²)", "samples", "seeds",
             "fit time (s)", "IPOPT (s)", "max err ω / ζ / J / b (%)", "95 % coverage ω / ζ / J / b",
             "scipy peer time (s)", "scipy max err ω / ζ / J / b (%)", "scipy coverage", "speed-up"]
     body = []
@@ -162,7 +203,8 @@ def markdown(data: dict) -> str:
         e, c = r["max_rel_error"], r["coverage95"]
         peer = r.get("scipy_peer")
         body.append([
-            r["structure"], f"{r['after_ms']:g}", r["encoder_bits"], f"{r['tip_noise_m_s2']:g}", r["samples"],
+            r["structure"], f"{r['start_omega_factor']:g}", f"{r['after_ms']:g}", r["encoder_bits"],
+            f"{r['tip_noise_m_s2']:g}", r["samples"],
             r["seeds"],
             f"{r['fit_time_median_s']:.2f}", f"{r['nlp_time_median_s']:.2f}",
             " / ".join(pct(e[n]) for n in NAMES), " / ".join(f"{c[n]:.2f}" for n in NAMES),
@@ -179,8 +221,9 @@ def markdown(data: dict) -> str:
         "(`wb_ocp.identify`, multiple shooting, IPOPT Gauss-Newton). Linear: thesis descent, robust-1 "
         "design; nonlinear: slider-crank clamp ascent 6.6 -> 30.3 deg. Max error and coverage are over "
         "the seeds. Issue tolerances: omega 0.2 %, J 1 %, zeta and b 10 %.\n\n"
-        "scipy peer: `least_squares` (TRF, finite differences) on single shooting with the exact ZOH "
-        "step, same residuals, weights and start; speed-up = peer time / wb_ocp time (same run).\n\n"
+        "scipy peer: `least_squares` (TRF, finite differences) on single shooting -- linear: the exact ZOH "
+        "step (scipy expm); nonlinear: the fit's own RK4 step by a CasADi mapaccum -- same residuals, "
+        "weights and start; speed-up = peer time / wb_ocp time (same run).\n\n"
         + markdown_table(head, body)
         + f"\n{env['date_utc']}, {env['processor']}, {env['cpu_count']} CPUs, load {env.get('load_average_1_5_15')}, "
         f"CasADi {env['casadi']}.\n\n`python benchmarks/bench_identify.py`\n"
