@@ -107,17 +107,35 @@ def test_linear_fit_recovers_the_machine(linear_case):
     assert log.t_s.size < 400  # a few hundred samples: 1 ms rest, the move, 10 ms after
 
 
-def test_nonlinear_fit_recovers_the_machine():
-    # The bond head itself: slider-crank with the lag, clamp ascent (SPEC 4.2: 6.6 -> 30.3 deg). J x1.07 is the
-    # motor+cam inertia; the slider mass stays (it is seen through gravity and J1, see the mP tests below).
+RESET_TO_FIRST_BOND = wb_ocp.Move(math.radians(30.3), math.radians(0.0))  # SPEC 4.2 cycle, reset -> first bond
+
+
+@pytest.fixture(scope="module")
+def nonlinear_case():
+    # The bond head itself: slider-crank with the lag. J x1.07 is the motor+cam inertia; the slider mass stays
+    # (it is seen through gravity and J1, see the mP tests below).
     plant = wb_ocp.NonlinearWireBonder(amplifier_lag=True)
     P = plant.params
     tp = P.replace(omega=P.omega * 1.04, zeta=P.zeta * 1.3, J=P.J * 1.07, b=P.b * 0.9, mP=P.mP)
     truth = wb_ocp.NonlinearWireBonder(tp, amplifier_lag=True)
-    sol = wb_ocp.solve(plant, wb_ocp.Move(math.radians(6.6), math.radians(30.3)), "bang-bang")
+    sol = wb_ocp.solve(plant, RESET_TO_FIRST_BOND, "bang-bang", robust=1)
     log = synthesize_log(sol, truth, 20000.0, encoder_bits=17, tip_noise_m_s2=0.5, seed=4)
     res = identify(log, plant, ["omega", "zeta", "J", "b"])
+    return plant, truth, tp, sol, res
+
+
+def test_nonlinear_fit_recovers_the_machine(nonlinear_case):
+    _, _, tp, _, res = nonlinear_case
     _assert_recovered(res, {"omega": tp.omega, "zeta": tp.zeta, "J": tp.J, "b": tp.b})
+
+
+def test_nonlinear_design_on_the_fitted_plant_meets_the_limit(nonlinear_case):
+    """The same loop on the slider-crank (reset -> first bond, robust order 1, lag in the design): the design on
+    the defaults leaves 18 m/s^2 on the true machine (when written), the design on the fitted plant 0.03 m/s^2."""
+    _, truth, _, sol_default, res = nonlinear_case
+    sol_fitted = wb_ocp.solve(res.plant, RESET_TO_FIRST_BOND, "bang-bang", robust=1)
+    assert wb_ocp.evaluate(sol_default, truth)[0].residual_vibration_m_s2 > 10.0
+    assert wb_ocp.evaluate(sol_fitted, truth)[0].residual_vibration_m_s2 < 10.0
 
 
 def _pulse_log(truth, encoder: bool, seed: int) -> MoveLog:
