@@ -28,9 +28,10 @@ offset *through the integrated model* (the reduced, single-shooting Jacobian, by
 of the step Jacobians at the optimum) and ``sigma^2 = |r|^2 / (n_residuals - n_free)`` the
 residual variance. Quantised encoder counts held over several samples are not white noise, so
 the Newey-West (time-correlation robust, 20-sample Bartlett window) sandwich covariance is
-computed too and each parameter's variance is the larger of the two (over 20 seeds of the
-issue's log the intervals then cover the truth at 95-100 %, ``benchmarks/bench_identify.py``;
-with the white-noise formula alone J was covered 75 % of the time). 95 % intervals are
+computed too and each parameter's variance is the larger of the two (measured over 20 seeds of
+the issue's log on the linear model: J covered 100 % of the time, 75 % with the white-noise
+formula alone; see also the coverage columns of ``benchmarks/results/identify.md``, whose scipy
+peer uses the white-noise formula). 95 % intervals are
 ``p exp(+-1.96 sd(s))`` (in log space, so positive); correlations are the normalised covariance.
 A parameter is flagged *not identifiable* when its interval is wider than a factor 1.5 either
 way, its correlation with another one exceeds 0.99 in magnitude, or the log does not see it at
