@@ -17,7 +17,8 @@ error per parameter over the seeds, and how often the 95 % intervals held the tr
 
 Peers, in the same run: ``scipy.optimize.least_squares`` (trust-region reflective, finite-difference
 Jacobian) on single shooting, the same log-scaled parameters, start, weights (the fit's noise levels)
-and residuals, with ``sigma^2 (J'J)^-1`` intervals. Linear: the exact zero-order-hold step
+and residuals, the same unknowns (log-scales and the encoder offset at the first sample), with
+``sigma^2 (J'J)^-1`` intervals. Linear: the exact zero-order-hold step
 (``scipy.linalg.expm``) -- the strongest plain-scipy formulation we could write for an LTI plant.
 Nonlinear: the fit's own RK4 step rolled out by a CasADi ``mapaccum`` (so only the formulation differs:
 single shooting + finite differences vs multiple shooting + exact Gauss-Newton).
@@ -85,9 +86,13 @@ def scipy_peer(log, plant, noise):
         A, B, C = (np.array(v) for v in f(np.zeros(nx), 0.0))
         return A, B.ravel(), C.ravel()
 
-    x0 = plant.rest_state(float(log.theta_rad[0]))
+    th0 = float(log.theta_rad[0])
+    dx0 = plant.rest_state(th0 + 1e-6) - plant.rest_state(th0 - 1e-6)
+    dx0 /= 2e-6
 
-    def residuals(s):
+    def residuals(z):  # z = [log-scales, encoder offset at the first sample] (the fit's unknowns)
+        s, d = z[:4], z[4]
+        x0 = plant.rest_state(th0) + dx0 * d
         A, B, C = matrices(p0 * np.exp(s))
         M = np.zeros((nx + 1, nx + 1))
         M[:nx, :nx], M[:nx, nx] = A, B
@@ -100,12 +105,13 @@ def scipy_peer(log, plant, noise):
         return np.concatenate([(X[:, 0] - log.theta_rad) / noise["theta"], (X @ C - log.tip_acc_m_s2) / noise["tip"]])
 
     t0 = time.perf_counter()
-    out = least_squares(residuals, np.zeros(4), method="trf", x_scale=1.0, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    out = least_squares(residuals, np.zeros(5), method="trf", x_scale=np.array([1, 1, 1, 1, 1e-5]), xtol=1e-12,
+                        ftol=1e-12, gtol=1e-12)
     wall = time.perf_counter() - t0
     r, J = out.fun, out.jac
-    s2 = float(r @ r) / (r.size - 4)
-    sd = np.sqrt(np.diag(s2 * np.linalg.pinv(J.T @ J)))
-    est = p0 * np.exp(out.x)
+    s2 = float(r @ r) / (r.size - 5)
+    sd = np.sqrt(np.diag(s2 * np.linalg.pinv(J.T @ J)))[:4]
+    est = p0 * np.exp(out.x[:4])
     return est, np.column_stack([est * np.exp(-1.96 * sd), est * np.exp(1.96 * sd)]), wall, int(out.nfev)
 
 
@@ -125,19 +131,21 @@ def scipy_peer_rk4(log, plant, noise):
     p0 = fit.p0
     UH = np.vstack([log.torque_Nm[:-1], np.diff(log.t_s)])
 
-    def residuals(s):
-        p = p0 * np.exp(s)
-        X = np.hstack([np.concatenate([fit.r0, p])[:, None], np.asarray(sim(np.concatenate([fit.r0, p]), UH))])
+    def residuals(z):  # z = [log-scales, encoder offset at the first sample] (the fit's unknowns)
+        p = p0 * np.exp(z[:n_p])
+        x0 = np.concatenate([fit.r0 + fit.dr0 * z[n_p], p])
+        X = np.hstack([x0[:, None], np.asarray(sim(x0, UH))])
         a = np.asarray(tip(X[:nx], log.torque_Nm[None, :], X[nx:])).ravel()
         return np.concatenate([(X[0] - log.theta_rad) / noise["theta"], (a - log.tip_acc_m_s2) / noise["tip"]])
 
     t0 = time.perf_counter()
-    out = least_squares(residuals, np.zeros(n_p), method="trf", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    out = least_squares(residuals, np.zeros(n_p + 1), method="trf", x_scale=np.append(np.ones(n_p), 1e-5),
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
     wall = time.perf_counter() - t0
     r, J = out.fun, out.jac
-    s2 = float(r @ r) / (r.size - n_p)
-    sd = np.sqrt(np.diag(s2 * np.linalg.pinv(J.T @ J)))
-    est = p0 * np.exp(out.x)
+    s2 = float(r @ r) / (r.size - n_p - 1)
+    sd = np.sqrt(np.diag(s2 * np.linalg.pinv(J.T @ J)))[:n_p]
+    est = p0 * np.exp(out.x[:n_p])
     return est, np.column_stack([est * np.exp(-1.96 * sd), est * np.exp(1.96 * sd)]), wall, int(out.nfev)
 
 
@@ -223,7 +231,8 @@ def markdown(data: dict) -> str:
         "the seeds. Issue tolerances: omega 0.2 %, J 1 %, zeta and b 10 %.\n\n"
         "scipy peer: `least_squares` (TRF, finite differences) on single shooting -- linear: the exact ZOH "
         "step (scipy expm); nonlinear: the fit's own RK4 step by a CasADi mapaccum -- same residuals, "
-        "weights and start; speed-up = peer time / wb_ocp time (same run).\n\n"
+        "weights, unknowns (with the encoder offset) and start; speed-up = peer time / wb_ocp time "
+        "(same run).\n\n"
         + markdown_table(head, body)
         + f"\n{env['date_utc']}, {env['processor']}, {env['cpu_count']} CPUs, load {env.get('load_average_1_5_15')}, "
         f"CasADi {env['casadi']}.\n\n`python benchmarks/bench_identify.py`\n"
