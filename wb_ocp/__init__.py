@@ -39,6 +39,8 @@ _API: dict[str, tuple[str, str | None]] = {
     "sensitivity": ("wb_ocp.analysis.sensitivity", None),
     "closed_loop": ("wb_ocp.analysis.closed_loop", None),
     "sweep": ("wb_ocp.sweep", None),
+    "identify": ("wb_ocp.identification", "identify"),
+    "identification": ("wb_ocp.identification", None),
 }
 
 

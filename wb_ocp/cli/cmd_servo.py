@@ -19,7 +19,8 @@ def add_servo_arguments(p: argparse.ArgumentParser) -> None:
                    help="closed loop in discrete time at this rate: PD (PID with --ki) on the sampled motor angle, "
                         "the drive table as feedforward, saturation at the full torque_limit")
     p.add_argument("--ki", type=float, metavar="KI", help="servo loop: integral gain, N*m/(rad*s) (default 0: PD)")
-    p.add_argument("--encoder-bits", type=int, metavar="N", help="servo loop: encoder with 2^N counts per revolution")
+    p.add_argument("--encoder-bits", type=int, metavar="N",
+                   help="encoder with 2^N counts per revolution (servo loop, and the angle of a --log)")
     p.add_argument("--delay-samples", type=int, metavar="D", help="servo loop: 0 (default) or 1 sample of "
                    "computation delay on the feedback")
 

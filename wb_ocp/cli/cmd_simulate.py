@@ -14,6 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="simulate a saved solution on a plant", description=__doc__)
     p.add_argument("solution", help="solution file (JSON)")
     p.add_argument("--plant", help="evaluation plant: design (default) | linear | nonlinear")
+    p.add_argument("--plant-file", metavar="FILE", help="evaluation plant from a TOML [plant] table (e.g. a fitted or "
+                   "rehearsal machine); --plant, --amplifier-lag and the scales then apply to it")
     p.add_argument("--amplifier-lag", action="store_true", help="add the amplifier lag to the evaluation plant")
     for k in ("omega", "zeta", "inertia", "damping"):
         p.add_argument(f"--{k}-scale", type=float, default=1.0, metavar="S", help=f"scale the plant's {k}")
@@ -26,6 +28,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     from .cmd_servo import add_servo_arguments
 
     add_servo_arguments(p)
+    g = p.add_argument_group("synthetic log (rehearse 'wb-ocp identify')")
+    g.add_argument("--log", metavar="FILE", help="write a CSV log t_s,torque_Nm,theta_rad,tip_acc_m_s2 of the "
+                   "command played by a drive at --rate on this plant (1 ms at rest before, --log-after after)")
+    g.add_argument("--rate", type=float, default=20000.0, metavar="HZ", help="log sample rate (default 20000)")
+    g.add_argument("--log-after", type=float, default=10.0, metavar="MS",
+                   help="time logged after the move (default 10 ms)")
+    g.add_argument("--tip-noise", type=float, default=0.0, metavar="M_S2", help="accelerometer noise, RMS m/s^2")
+    g.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -34,6 +44,10 @@ def evaluation_plant(sol, args: argparse.Namespace):
     from ..plants import convert
 
     plant = nominal_plant(sol)
+    if getattr(args, "plant_file", None):
+        from ..io import read_plant_file
+
+        plant = read_plant_file(args.plant_file)
     if args.plant and args.plant != "design":
         if args.plant not in ("linear", "nonlinear"):
             raise ProblemError(f"--plant: unknown plant {args.plant!r}; valid: design, linear, nonlinear")
@@ -52,6 +66,8 @@ def evaluation_plant(sol, args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     sol = load_solution(args.solution)
     plant = evaluation_plant(sol, args)
+    if args.log:  # --encoder-bits quantises the logged angle here
+        return _run_log(sol, plant, args)
     if not args.closed_loop:
         from .cmd_servo import reject_servo_without_closed_loop
 
@@ -102,4 +118,26 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
             ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move"),
             ("within limit", "yes" if report.within_limit else "NO"),
         ])
+    return 0
+
+
+def _run_log(sol, plant, args: argparse.Namespace) -> int:
+    from ..identification import synthesize_log, write_log
+    from .common import check_output_paths
+
+    check_output_paths(argparse.Namespace(out=args.log))
+    if args.closed_loop:
+        raise ProblemError("--log: logs the open-loop command; drop --closed-loop")
+    if not 0 <= args.log_after < float("inf"):
+        raise ProblemError(f"--log-after: must be >= 0 ms, got {args.log_after}")
+    log = synthesize_log(sol, plant, args.rate, after_s=args.log_after * 1e-3, encoder_bits=args.encoder_bits,
+                         tip_noise_m_s2=args.tip_noise, seed=args.seed)
+    write_log(log, args.log)
+    out = {"status": "ok", "log": str(args.log), "samples": int(log.t_s.size), "rate_hz": float(args.rate),
+           "plant": plant.spec(), "encoder_bits": args.encoder_bits, "tip_noise_m_s2": args.tip_noise,
+           "seed": args.seed}
+    if args.json:
+        print_json(out)
+    elif not args.quiet:
+        print_table([("log", f"{args.log}: {log.t_s.size} samples at {args.rate:g} Hz"), ("plant", plant.name)])
     return 0

@@ -35,6 +35,7 @@ def add_problem_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", help="design plant: linear | nonlinear (overrides [plant] kind)")
     p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file")
     add_drive_rate(p)
+    add_plant_file(p)
 
 
 def add_drive_rate(p: argparse.ArgumentParser) -> None:
@@ -50,6 +51,10 @@ def drive_rate_of(args: argparse.Namespace) -> float | None:
         raise ProblemError(f"--drive-rate: must be a positive number of Hz, got {rate:g}")
     return rate
 
+def add_plant_file(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant-file", metavar="FILE", help="TOML file whose [plant] table replaces the problem's "
+                   "(e.g. the fitted plant of 'wb-ocp identify --out')")
+
 
 def add_output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -60,7 +65,7 @@ def problem_with_overrides(args: argparse.Namespace) -> Problem:
     """Load the problem file and apply ``--front-end``, ``--robust``, ``--plant``, ``--drive-rate``."""
     from ..plants import convert
 
-    prob = load_problem(args.problem)
+    prob = load_problem(args.problem, getattr(args, "plant_file", None))
     changes: dict[str, Any] = {}
     if getattr(args, "front_end", None):
         from ..front_ends import front_end_class
