@@ -268,25 +268,6 @@ def write_log(log_: MoveLog, path: str | Path) -> Path:
     return write_atomic(path, "\n".join(lines) + "\n")
 
 
-def cell_average(command: Any, edges: np.ndarray) -> np.ndarray:
-    """Mean of ``command`` over each cell ``[edges[k], edges[k+1])``: the table a drive plays.
-
-    Exact for zero-order-hold commands (piecewise constant: the integral is piecewise linear
-    between knots); 64-point Gauss-Legendre per cell for first-order hold.
-    """
-    if command.hold == "zoh":
-        knots = np.unique(np.concatenate([command.knots_s, edges]))
-        mids = 0.5 * (knots[:-1] + knots[1:])
-        integral = np.concatenate([[0.0], np.cumsum(command.torque(mids) * np.diff(knots))])
-        cum = np.interp(edges, knots, integral)
-        # outside [knots[0], knots[-1]]: the holds
-        return np.diff(cum) / np.diff(edges)
-    x, w = np.polynomial.legendre.leggauss(64)
-    a, b = edges[:-1, None], edges[1:, None]
-    t = 0.5 * (a + b) + 0.5 * (b - a) * x[None, :]
-    return 0.5 * (command.torque(t) * w[None, :]).sum(axis=1)
-
-
 def synthesize_log(
     command: Any,
     plant: Plant,
@@ -310,6 +291,7 @@ def synthesize_log(
     (``None``: exact), with a seeded
     sub-count phase of the count edges; the accelerometer gets white Gaussian noise of ``tip_noise_m_s2`` RMS.
     """
+    from .analysis.drive import period_means
     from .analysis.simulate import simulate
     from .command import Command
     from .validation import nonnegative, positive
@@ -326,9 +308,8 @@ def synthesize_log(
     n_after = int(round(after * rate))
     k = np.arange(n_before + n_move + n_after + 1)
     t = k * h
-    edges = np.append(t, t[-1] + h) - n_before * h  # command time of each cell
-    u = cell_average(cmd, edges)
-    u[:n_before] = plant.hold_input(start)
+    # the drive plays each sample's mean (wb_ocp.analysis.drive.period_means), after the start hold
+    u = np.concatenate([np.full(n_before, plant.hold_input(start)), period_means(cmd, rate, t.size - n_before)])
     table = Command(np.append(t, t[-1] + h), u, "zoh", hold_after=float(u[-1]), hold_before=float(u[0]))
     traj = simulate(table, plant, after_s=0.0, x0=plant.rest_state(start))
     x = np.array([np.interp(t, traj.t, traj.x[:, i]) for i in range(plant.nx)]).T

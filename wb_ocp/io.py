@@ -547,11 +547,12 @@ def export_csv(sol: Solution, path: str | os.PathLike, rate_hz: float | None = N
     another rate). ``reference=True`` adds ``position_ref_<unit>`` and ``velocity_ref_<unit>_s``:
     the nominal design plant's response to the designed command at ``t_k``.
     """
-    from .analysis.drive import drive_table, nominal_design_plant, reference_at
+    from .analysis.drive import drive_table, reference_at
+    from .analysis.report import nominal_plant
 
     if table is None:
         table = drive_table(sol, rate_hz, resample=resample)
-    plant = nominal_design_plant(sol)
+    plant = nominal_plant(sol)
     t = table.times_s
     cols = ["t_s", "force_N" if plant.input_unit == "N" else "torque_Nm"]
     rows = [t, table.values]

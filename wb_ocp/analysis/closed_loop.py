@@ -55,6 +55,7 @@ from scipy.optimize import brentq
 from ..errors import ProblemError
 from ..plants.base import Plant, RigidBody
 from ..plants.slider_crank import NonlinearWireBonder
+from .report import nominal_plant
 from .simulate import Trajectory, simulate
 from .vibration import peak_tip_acceleration, residual_vibration, settling_time
 
@@ -238,13 +239,6 @@ class ClosedLoopReport:
         return d
 
 
-def reference_model(sol: Any) -> Plant:
-    """The solution's design model without robust copies (the 2-DOF reference)."""
-    from .report import nominal_plant
-
-    return nominal_plant(sol)
-
-
 def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",
                       bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ, reference: Plant | None = None) -> ClosedLoopPlant:
     """Build the 2-DOF closed loop of solution ``sol`` around ``plant``.
@@ -252,7 +246,7 @@ def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", ga
     ``J_eff, b`` of the linear feedforward and the bandwidth gain design come from the
     reference model's rigid body (a linear wire bonder) or the move-averaged inertia (nonlinear).
     """
-    ref = reference if reference is not None else reference_model(sol)
+    ref = reference if reference is not None else nominal_plant(sol)
     move = sol.move
     # the move-averaged inertia on the nonlinear model (its linear model), the rigid body on a linear one
     rb = (ref if ref.is_lti else ref.linear_model(move.start, move.end) or ref).rigid_body()
@@ -311,7 +305,7 @@ def closed_loop_cases(sol: Any, gains: str | PDGains = "bandwidth", bandwidth_hz
     """The four cases of thesis section 7.5 for a wire-bonder solution (reports as dicts, with ``case``)."""
     from ..plants import convert
 
-    nominal = reference_model(sol)
+    nominal = nominal_plant(sol)
     out = []
     for name, kind, ff in CASES:
         plant = convert(nominal, kind, sol.move.start, sol.move.end)

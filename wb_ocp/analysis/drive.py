@@ -29,8 +29,8 @@ import numpy as np
 
 from ..command import Command
 from ..errors import ProblemError
-from ..plants import from_spec
 from ..plants.base import Plant
+from .report import nominal_plant
 from .vibration import evaluate
 
 #: Fewest and most rows a drive table may have.
@@ -182,11 +182,6 @@ def drive_table(sol: Any, rate_hz: float | None = None, *, resample: bool = Fals
                       None if design_rate is None else float(design_rate))
 
 
-def nominal_design_plant(sol: Any) -> Plant:
-    """The solution's design plant without robust copies."""
-    return from_spec({**sol.plant_spec, "robust_order": 0})
-
-
 @dataclass
 class TableVerdict:
     """What a drive table does on a plant (SI units; positions in the plant's units).
@@ -235,7 +230,7 @@ def play_table(table: DriveTable, sol: Any, plant: Plant | None = None, *,
         ``DEFAULT_VELOCITY_TOL * |end - start| / move_time``
     after_s : window simulated after the table (default: :func:`wb_ocp.analysis.simulate`'s)
     """
-    plant = plant if plant is not None else nominal_design_plant(sol)
+    plant = plant if plant is not None else nominal_plant(sol)
     move = sol.move
     amp = max(move.amplitude, 1e-300)
     ptol = DEFAULT_POSITION_TOL * amp if position_tol is None else float(position_tol)
@@ -265,7 +260,7 @@ def reference_at(sol: Any, times_s: np.ndarray, plant: Plant | None = None) -> n
     """
     from .simulate import simulate
 
-    plant = plant if plant is not None else nominal_design_plant(sol)
+    plant = plant if plant is not None else nominal_plant(sol)
     times = np.asarray(times_s, float)
     if times.ndim != 1 or times.size == 0 or times[0] < 0 or np.any(np.diff(times) <= 0):
         raise ProblemError("times_s: expected increasing times >= 0")

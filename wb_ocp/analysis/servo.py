@@ -47,7 +47,8 @@ from ..baselines.pao_lsq import zoh_discretize
 from ..errors import ProblemError
 from ..plants.base import Plant
 from .closed_loop import DEFAULT_BANDWIDTH_HZ, SATURATION_RTOL, PDGains, closed_loop_plant
-from .drive import MAX_ROWS, check_rate, drive_table, nominal_design_plant, reference_at
+from .drive import MAX_ROWS, check_rate, drive_table, reference_at
+from .report import nominal_plant
 from .simulate import SAMPLES_PER_PERIOD, Trajectory, _tip, default_window_s
 from .vibration import peak_tip_acceleration, residual_vibration, settling_time
 
@@ -164,7 +165,7 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
         raise ProblemError(f"ki: must be a finite number >= 0, got {ki!r}")
     if delay_samples not in (0, 1) or isinstance(delay_samples, bool):
         raise ProblemError(f"delay_samples: must be 0 or 1, got {delay_samples!r}")
-    ref_plant = nominal_design_plant(sol)
+    ref_plant = nominal_plant(sol)
     plant = plant if plant is not None else ref_plant
     if encoder_bits is not None:
         if isinstance(encoder_bits, bool) or not isinstance(encoder_bits, int) or not 1 <= encoder_bits <= 48:
