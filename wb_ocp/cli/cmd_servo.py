@@ -67,12 +67,39 @@ def warn_closed_loop(report: dict[str, Any]) -> None:
     print(f"wb-ocp: warning: closed loop outside the limits: {'; '.join(why)}", file=sys.stderr)
 
 
-def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
+def check_gains(args: argparse.Namespace) -> None:
     from ..analysis.closed_loop import GAIN_SETS
-    from ..analysis.servo import simulate_servo
 
     if args.gains not in GAIN_SETS:
         raise ProblemError(f"--gains: unknown {args.gains!r}; valid: {', '.join(GAIN_SETS)}")
+
+
+def print_loop_report(sol: Any, report: Any, args: argparse.Namespace, head: list[tuple[str, str]],
+                      saturated: str) -> int:
+    """Warn, then print a closed-loop report (continuous or servo) as JSON or as a table under ``head``."""
+    cl = report.to_dict()
+    warn_closed_loop(cl)
+    if args.json:
+        print_json({**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"],
+                    "closed_loop": True})
+    elif not args.quiet:
+        print_table([
+            *head,
+            ("residual vibration", f"{report.residual_vibration_m_s2:.4g} m/s^2 ({report.percentage_residual:.3g} %)"),
+            ("settling time", fmt_ms(report.settling_time_s)),
+            ("tracking error", f"max {report.max_tracking_error_rad:.3g} rad, "
+                               f"end {report.end_tracking_error_rad:.3g} rad"),
+            ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
+            ("saturated", saturated),
+            ("within limit", "yes" if report.within_limit else "NO"),
+        ])
+    return 0
+
+
+def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
+    from ..analysis.servo import simulate_servo
+
+    check_gains(args)
     try:
         report, _, _ = simulate_servo(sol, plant, args.servo_rate, gains=args.gains, bandwidth_hz=args.bandwidth,
                                       ki=args.ki or 0.0, encoder_bits=args.encoder_bits,
@@ -82,28 +109,13 @@ def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
         if msg.startswith("servo_rate:"):
             raise ProblemError("--servo-rate:" + msg[len("servo_rate:"):]) from None
         raise
-    cl = report.to_dict()
-    out = {**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"],
-           "closed_loop": True}
-    warn_closed_loop(cl)
-    if args.json:
-        print_json(out)
-    elif not args.quiet:
-        enc = f"{report.encoder_bits}-bit encoder" if report.encoder_bits else "exact angle"
-        print_table([
-            ("plant", f"{plant.name}, servo loop at {report.servo_rate_hz:g} Hz, {report.feedforward} feedforward"
-                      + (" (resampled table)" if report.feedforward_resampled else "")),
-            ("controller", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad, "
-                           f"KI {report.ki_Nm_rad_s:.4g} N*m/(rad*s) ({report.gains}); {enc}, "
-                           f"{report.delay_samples} sample(s) delay"),
-            ("torque", f"limit {report.torque_limit_Nm:.5g} N*m, design {report.design_torque_limit_Nm:.5g} N*m, "
-                       f"peak {report.peak_torque_Nm:.5g} N*m"),
-            ("residual vibration", f"{report.residual_vibration_m_s2:.4g} m/s^2 ({report.percentage_residual:.3g} %)"),
-            ("settling time", fmt_ms(report.settling_time_s)),
-            ("tracking error", f"max {report.max_tracking_error_rad:.3g} rad, "
-                               f"end {report.end_tracking_error_rad:.3g} rad"),
-            ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
-            ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move ({report.saturated_samples} samples)"),
-            ("within limit", "yes" if report.within_limit else "NO"),
-        ])
-    return 0
+    enc = f"{report.encoder_bits}-bit encoder" if report.encoder_bits else "exact angle"
+    return print_loop_report(sol, report, args, [
+        ("plant", f"{plant.name}, servo loop at {report.servo_rate_hz:g} Hz, {report.feedforward} feedforward"
+                  + (" (resampled table)" if report.feedforward_resampled else "")),
+        ("controller", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad, "
+                       f"KI {report.ki_Nm_rad_s:.4g} N*m/(rad*s) ({report.gains}); {enc}, "
+                       f"{report.delay_samples} sample(s) delay"),
+        ("torque", f"limit {report.torque_limit_Nm:.5g} N*m, design {report.design_torque_limit_Nm:.5g} N*m, "
+                   f"peak {report.peak_torque_Nm:.5g} N*m"),
+    ], f"{100 * report.saturated_fraction:.3g} % of the move ({report.saturated_samples} samples)")

@@ -90,35 +90,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
-    from ..analysis.closed_loop import FEEDFORWARDS, GAIN_SETS, simulate_closed_loop
-    from .cmd_servo import check_servo_arguments, run_servo, warn_closed_loop
+    from ..analysis.closed_loop import FEEDFORWARDS, simulate_closed_loop
+    from .cmd_servo import check_gains, check_servo_arguments, print_loop_report, run_servo
 
     if check_servo_arguments(args):
         return run_servo(sol, plant, args)
     args.feedforward = args.feedforward or "nonlinear"
     if args.feedforward not in FEEDFORWARDS:
         raise ProblemError(f"--feedforward: unknown {args.feedforward!r}; valid: {', '.join(FEEDFORWARDS)}")
-    if args.gains not in GAIN_SETS:
-        raise ProblemError(f"--gains: unknown {args.gains!r}; valid: {', '.join(GAIN_SETS)}")
+    check_gains(args)
     report, _, _ = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
-    cl = report.to_dict()
-    out = {**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"], "closed_loop": True}
-    warn_closed_loop(cl)
-    if args.json:
-        print_json(out)
-    elif not args.quiet:
-        print_table([
-            ("plant", f"{plant.name}, closed loop, {args.feedforward} feedforward"),
-            ("PD gains", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad ({report.gains})"),
-            ("residual vibration", f"{report.residual_vibration_m_s2:.4g} m/s^2 ({report.percentage_residual:.3g} %)"),
-            ("settling time", fmt_ms(report.settling_time_s)),
-            ("tracking error", f"max {report.max_tracking_error_rad:.3g} rad, "
-                               f"end {report.end_tracking_error_rad:.3g} rad"),
-            ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
-            ("saturated", f"{100 * report.saturated_fraction:.3g} % of the move"),
-            ("within limit", "yes" if report.within_limit else "NO"),
-        ])
-    return 0
+    return print_loop_report(sol, report, args, [
+        ("plant", f"{plant.name}, closed loop, {args.feedforward} feedforward"),
+        ("PD gains", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad ({report.gains})"),
+    ], f"{100 * report.saturated_fraction:.3g} % of the move")
 
 
 def _run_log(sol, plant, args: argparse.Namespace) -> int:
