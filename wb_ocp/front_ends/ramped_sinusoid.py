@@ -123,6 +123,10 @@ def command_function(plant: Plant) -> ca.Function:
 
 def command_torque(plant: Plant, th: Any, thd: Any, thdd: Any, thddd: Any) -> Any:
     """:func:`command_function` of the motion at M points: numpy ``(M,)`` arrays or SX ``(M, 1)`` columns."""
+    if isinstance(th, np.ndarray) and not plant.input_lag_s:
+        # no lag: the inverse dynamics itself, vectorised by the plant (numpy for the rigid body, a mapped
+        # Function for the computed torque): stage 1 calls this a few hundred times
+        return np.asarray(plant.inverse_dynamics(th, thd, thdd), float).ravel()
     g = command_function(plant)
     if isinstance(th, np.ndarray):
         return np.asarray(g.map(th.size)(th[None], thd[None], thdd[None], thddd[None])).ravel()

@@ -210,8 +210,14 @@ class NonlinearWireBonder(Plant):
         return NonlinearWireBonder(self.params)
 
     def inverse_dynamics(self, position: Any, velocity: Any, acceleration: Any) -> Any:
-        """Computed torque of eq. 4.25 (inertia, velocity terms, damping, gravity) from the Lagrangian."""
-        return self.lagrangian.inverse_dynamics(position, velocity, acceleration)
+        """Computed torque of eq. 4.25 (inertia, velocity terms, damping, gravity) from the Lagrangian
+        (SX or numbers; numpy arrays of any length, through one mapped call)."""
+        f = self.lagrangian.inverse_dynamics
+        if isinstance(position, np.ndarray) and position.size > 1:
+            q, qd, qdd = (np.broadcast_to(np.asarray(v, float), position.shape).ravel()
+                          for v in (position, velocity, acceleration))
+            return np.asarray(f.map(q.size)(q[None], qd[None], qdd[None])).ravel()
+        return f(position, velocity, acceleration)
 
     def rigid_body(self) -> RigidBody:
         """``RigidBody(J, b)`` (scaled): ``J1(theta) >= J`` everywhere, so bounds built on it stay lower bounds.
