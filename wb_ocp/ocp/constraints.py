@@ -67,6 +67,24 @@ class PositionRange(Constraint):
             hi[1:-1, pi] = np.minimum(hi[1:-1, pi], rng[1])
 
 
+def modal_rows(A: np.ndarray, c: np.ndarray, n: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The end-error rows of a vibration budget on the first ``n`` states of ``xdot = A x``, tip row ``c``.
+
+    ``real``: the left-eigenvector row ``w_k`` of each non-oscillatory mode (``w_k d`` must vanish);
+    ``complex``: ``2 (c v_k) w_k`` of each lightly damped mode, whose modulus on ``d`` is the mode's
+    tip-acceleration amplitude (the initial amplitude of the free response, which then decays).
+    """
+    lam, V = np.linalg.eig(A[:n, :n])
+    W = np.linalg.inv(V)
+    real, cplx = [], []
+    for k, lk in enumerate(lam):
+        if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
+            real.append(W[k])
+        elif lk.imag > 0:
+            cplx.append(2.0 * (c[:n] @ V[:, k]) * W[k])
+    return real, cplx
+
+
 @dataclass
 class EndWithinBudget(Constraint):
     """Residual vibration at most the budget; ``targets`` are the numeric end states per scenario
@@ -79,26 +97,19 @@ class EndWithinBudget(Constraint):
         """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
 
         Linearise the plant at the target (``targets[s]``, numeric) and decompose the end-state
-        error ``d = X[:, -1] - x_end`` on its eigenvectors: non-oscillatory modes (the rigid body)
-        must vanish; each lightly damped mode's tip-acceleration amplitude ``2 |c v_k w_k d|``
-        (the initial amplitude of the free response, which then decays) is bounded, summed over
-        modes (conservative for several). Fictitious robust copies are left free: a budget
-        replaces exact rest.
+        error ``d = X[:, -1] - x_end`` on its eigenvectors (:func:`modal_rows`): non-oscillatory
+        modes (the rigid body) must vanish; each lightly damped mode's tip-acceleration amplitude
+        is bounded, summed over modes (conservative for several). Fictitious robust copies are
+        left free: a budget replaces exact rest.
         """
         A, c, n = plant.linearization(self.targets[s])
-        lam, V = np.linalg.eig(A[:n, :n])
-        W = np.linalg.inv(V)
+        real, cplx = modal_rows(A, c, n)
         d = (X[:, -1] - x_end)[:n]
-        g, amp = [], 0
-        for k, lk in enumerate(lam):
-            row = W[k]
-            if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
-                g.append(ca.mtimes(ca.DM(np.real(row) / max(np.abs(row).max(), 1e-300)).T, d))
-            elif lk.imag > 0:
-                coeff = 2.0 * (c[:n] @ V[:, k]) * row
-                re = ca.mtimes(ca.DM(np.real(coeff)).T, d)
-                im = ca.mtimes(ca.DM(np.imag(coeff)).T, d)
-                amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
+        g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
+        amp = 0
+        for co in cplx:
+            re, im = ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)
+            amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
         n_zero = len(g)
         g.append(amp - budget)
         return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)

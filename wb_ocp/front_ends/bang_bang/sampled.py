@@ -8,7 +8,7 @@ terminal velocity and, if the design plant has it, the amplifier lag).
 
 LTI plants (:class:`~wb_ocp.plants.lti.LTIPlant`: the linear wire bonder with or without the lag,
 generic LTI, the two-mass example). With ``(Phi, Gamma)`` of
-:func:`~wb_ocp.plants.expm.zoh_discretize`, the end state is affine in the samples, so each ``N`` is
+:meth:`~wb_ocp.plants.lti.LTIPlant.exact_step`, the end state is affine in the samples, so each ``N`` is
 an LP: minimise the largest scaled end-condition violation ``t`` with ``|u_k| <= limit``; ``N`` is
 feasible when ``t`` is zero (below :data:`LP_FEASIBLE`). Rows are divided by a per-state scale
 (the largest excursion of each state along the seed), since the states differ by orders of
@@ -57,8 +57,7 @@ from scipy.optimize import linprog
 
 from ...command import Command
 from ...errors import InfeasibleMoveError, ProblemError, SolveError
-from ...ocp.constraints import EndWithinBudget
-from ...plants.expm import zoh_discretize
+from ...ocp.constraints import EndWithinBudget, modal_rows
 from ..base import FrontEndResult
 
 log = logging.getLogger(__name__)
@@ -217,7 +216,7 @@ class _LTIGrid:
         self.budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
         self.mats = []
         for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
-            Phi, Gam = zoh_discretize(p.A, p.B, 1.0 / rate)
+            Phi, Gam = p.exact_step(1.0 / rate)
             # per-state scale: largest excursion of the end error along the seed
             e = x0 - xe
             peak = np.abs(e).copy()
@@ -237,21 +236,10 @@ class _LTIGrid:
     def _modal_rows(self, m: dict[str, Any]) -> None:
         """Budget rows of :class:`~wb_ocp.ocp.constraints.EndWithinBudget` on the end error ``d``."""
         p = m["plant"]
-        n = p.base.nx
-        lam, V = np.linalg.eig(p.A[:n, :n])
-        W = np.linalg.inv(V)
-        c = p.tip_row[:n]
-        real, cplx = [], []
-        for k, lk in enumerate(lam):
-            if abs(lk.imag) < 1e-9 * max(1.0, abs(lk)):
-                r = np.zeros(p.nx)
-                r[:n] = np.real(W[k])
-                real.append(r)
-            elif lk.imag > 0:
-                co = np.zeros(p.nx, complex)
-                co[:n] = 2.0 * (c @ V[:, k]) * W[k]
-                cplx.append(co)
-        m["real"], m["complex"] = real, cplx
+        real, cplx = modal_rows(p.A, p.tip_row, p.base.nx)
+        pad = p.nx - p.base.nx  # the robust copies are left free
+        m["real"] = [np.pad(np.real(r), (0, pad)) for r in real]
+        m["complex"] = [np.pad(co, (0, pad)) for co in cplx]
 
     def _grow(self, m: dict[str, Any], N: int) -> None:
         while len(m["cols"]) < N:
@@ -421,11 +409,7 @@ def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
             break
         log.info("sampled N=%d: LP feasible but the exact end conditions fail after polishing (%.3g); N+1", N, residual)
         viol[N] = np.inf
-        N += 1
-        while not feasible(N):
-            N += 1
-            if N > limit_n:
-                raise InfeasibleMoveError(f"move.drive_rate_hz: no sampled command lands within {limit_n} samples")
+        N = _search(N + 1, feasible, limit_n)  # the next feasible N (N itself now counts as infeasible)
     certified = ok and (N - 1 in viol and viol[N - 1] > LP_FEASIBLE)
     u = x[:N] * ctx.limit
     X = [ctx.x_start[0]]
