@@ -49,7 +49,6 @@ from .validation import integer
 
 log = logging.getLogger(__name__)
 
-#: Shooting nodes per segment on non-LTI design plants when no transcription is given.
 #: Sub-pieces per command piece for the gravity feedforward staircase (error < hold / 40).
 GRAVITY_SUBPIECES = 20
 
@@ -269,14 +268,13 @@ def cycle_time_on(result: CycleResult, reports: Sequence[VibrationReport]) -> fl
 
 def _warm_starts(warm_start: Any, n: int) -> list[Any]:
     """One warm start per move from a directory (files ``<index>_*.json``), a list, or one solution/file."""
+    from .design import load_warm_start
     from .io import load_solution
 
-    if warm_start is None:
-        return [None] * n
     if isinstance(warm_start, (list, tuple)):
         if len(warm_start) != n:
             raise ProblemError(f"warm_start: expected {n} solutions (one per move), got {len(warm_start)}")
-        return [load_solution(w) if isinstance(w, (str, Path)) else w for w in warm_start]
+        return [load_warm_start(w) for w in warm_start]
     if isinstance(warm_start, (str, Path)) and Path(warm_start).is_dir():
         d = Path(warm_start)
         out = []
@@ -286,8 +284,7 @@ def _warm_starts(warm_start: Any, n: int) -> list[Any]:
         if not any(out):
             raise ProblemError(f"warm_start: no solution files named '<index>_<name>.json' in {d}")
         return out
-    sol = load_solution(warm_start) if isinstance(warm_start, (str, Path)) else warm_start
-    return [sol] * n
+    return [load_warm_start(warm_start)] * n
 
 
 def _plants_for(plant: Plant | Sequence[Plant], n: int) -> list[Plant]:
@@ -461,11 +458,5 @@ def cycle_plants(plant: Plant, cycle: Cycle, kind: str | None = None) -> list[Pl
     return [convert(plant, kind, m.start, m.end) for m in cycle.moves]
 
 
-def with_amplifier_lag(plant: Plant) -> Plant:
-    """``plant`` with the amplifier lag (wire-bonder plants), for designing against a lagged evaluation plant."""
-    return plant.with_amplifier_lag()
-
-
 __all__ = ["CycleMove", "CycleResult", "solve_cycle", "evaluate_move", "evaluate_cycle", "cycle_time_on",
-           "gravity_compensated", "with_amplifier_lag",
-           "cycle_plants"]
+           "gravity_compensated", "cycle_plants"]

@@ -164,8 +164,9 @@ class MoveLog:
         """Median sample rate, Hz."""
         return float(1.0 / np.median(np.diff(self.t_s)))
 
-    def channels(self) -> list[str]:
-        return [c for c, v in (("theta", self.theta_rad), ("tip", self.tip_acc_m_s2)) if v is not None]
+    def measured(self) -> dict[str, np.ndarray]:
+        """The logged channels: ``{"theta": ..., "tip": ...}``, each only if the log has it."""
+        return {c: v for c, v in (("theta", self.theta_rad), ("tip", self.tip_acc_m_s2)) if v is not None}
 
     def truncated(self, n: int) -> "MoveLog":
         """The first ``n`` samples."""
@@ -258,11 +259,7 @@ def write_log(log_: MoveLog, path: str | Path) -> Path:
     """Write a log as CSV (default column names) atomically."""
     from .io import write_atomic
 
-    cols = [("t_s", log_.t_s), ("torque_Nm", log_.torque_Nm)]
-    if log_.theta_rad is not None:
-        cols.append(("theta_rad", log_.theta_rad))
-    if log_.tip_acc_m_s2 is not None:
-        cols.append(("tip_acc_m_s2", log_.tip_acc_m_s2))
+    cols = [(c, getattr(log_, c)) for c in COLUMNS if getattr(log_, c) is not None]  # the names are the fields
     lines = [",".join(c for c, _ in cols)]
     lines += [",".join(f"{v:.12g}" for v in row) for row in zip(*(v for _, v in cols))]
     return write_atomic(path, "\n".join(lines) + "\n")
@@ -398,8 +395,7 @@ def parametric_model(plant: Plant, names: tuple[str, ...], p: ca.SX, x: ca.SX, u
         model = NonlinearWireBonder(params, plant.amplifier_lag, **plant.scales)
         return model.ode_expr(x, u), model.tip_expr(x, u)
     if isinstance(plant, LinearWireBonder):
-        P = {f.name: getattr(plant.params, f.name) for f in dataclasses.fields(MachineParams)}
-        P.update({n: p[i] for i, n in enumerate(names)})
+        P = {**plant.params.to_dict(), **{n: p[i] for i, n in enumerate(names)}}
         return linear_wire_bonder_ode(plant, P, x, u)
     A, B = ca.SX(ca.DM(plant.A)), ca.SX(ca.DM(plant.B))
     for i, n in enumerate(names):
@@ -445,9 +441,7 @@ def fitted_plant(plant: Plant, names: tuple[str, ...], values: np.ndarray) -> Pl
             params = plant.params.replace(**changes)
         except ProblemError as exc:
             raise SolveError(f"the fitted parameters are not a valid machine: {exc}", "invalid_fit") from None
-        if isinstance(plant, LinearWireBonder):
-            return LinearWireBonder(params, plant.inertia_factor, plant.amplifier_lag, **plant.scales)
-        return NonlinearWireBonder(params, plant.amplifier_lag, **plant.scales)
+        return type(plant).from_spec({**plant.spec(), "params": params.to_dict()})
     A, B = plant.A.copy(), plant.B.copy()
     for n, v in zip(names, values):
         m = _LTI_ENTRY.match(n)
@@ -556,11 +550,8 @@ def plant_table(plant: Plant) -> dict[str, Any]:
                 t[k] = v
         t.update({k: v for k, v in plant.scales.items() if v != 1.0})
         return t
-    if type(plant) is LTIPlant:
-        return {"kind": "lti", "A": plant.A.tolist(), "B": plant.B.tolist(), "tip_acceleration": plant.tip_row.tolist(),
-                "tip_feedthrough": plant.tip_feedthrough, "position_index": plant.position_index,
-                "flexible_output": plant.flexible_output.tolist(), "state_names": list(plant.state_names),
-                "name": plant.name, "position_unit": plant.position_unit}
+    if type(plant) is LTIPlant:  # its spec holds exactly the table's keys, and the robust order
+        return {k: v for k, v in plant.spec().items() if k != "robust_order"}
     raise ProblemError(f"plant kind {plant.kind!r}: no [plant] table writer")
 
 
@@ -652,7 +643,7 @@ class _Fit:
         self.nx, self.np_, self.N = nx, n_p, N
         h = np.diff(log_.t_s)
         self.h = h
-        modes = _mode_frequencies(plant)
+        modes = [m[0] for m in plant.flexible_modes()]
         w_fast = max(modes + [1.0 / getattr(plant.params, "tau", 1.0) if getattr(plant, "amplifier_lag", False)
                               else 0.0] + [1e-9])
         self.substeps = substeps or max(1, int(math.ceil(w_fast * 1.3 * float(h.max()) / RK4_OMEGA_H)))
@@ -743,7 +734,6 @@ class _Fit:
                           # the dual infeasibility of the mean-square objective stalls near 1e-9 on round-off
                           "acceptable_tol": 1e-7, "acceptable_iter": 3}}
         self.solver = ca.nlpsol("identify", "ipopt", nlp, opts)
-        self.r_fun = ca.Function("r", [self.w, weights], [r])
         self.X_fun = ca.Function("X", [self.w], [X])
         self.n_off = n_off
         self.nlp_time_s = 0.0
@@ -844,10 +834,6 @@ def _sandwich(J: np.ndarray, r: np.ndarray, A_inv: np.ndarray, sizes: list[int],
     return cov
 
 
-def _mode_frequencies(plant: Plant) -> list[float]:
-    return [m[0] for m in plant.flexible_modes()]
-
-
 def identify(
     log_: MoveLog | str | Path,
     plant: Plant | None = None,
@@ -890,7 +876,7 @@ def identify(
 
         plant = from_spec({**plant.spec(), "robust_order": 0})
     names = _check_fit(plant, fit)
-    given = _parse_noise(noise, log_.channels())
+    given = _parse_noise(noise, list(log_.measured()))
     from .validation import integer
 
     if substeps is not None:
@@ -910,8 +896,7 @@ def identify(
                     sigma["theta"] = max(sigma["theta"], float(steps.min()) / math.sqrt(12))
         if log_.tip_acc_m_s2 is not None:
             sigma["tip"] = _difference_noise(log_.tip_acc_m_s2)
-    floor = {c: NOISE_FLOOR * max(float(np.ptp(v)), 1e-300) for c, v in
-             (("theta", log_.theta_rad), ("tip", log_.tip_acc_m_s2)) if v is not None}
+    floor = {c: NOISE_FLOOR * max(float(np.ptp(v)), 1e-300) for c, v in log_.measured().items()}
     passes, iterations, status = 0, 0, "unknown"
     while True:
         passes += 1
@@ -976,8 +961,7 @@ def identify(
     fitted = np.full((fitter.N, 2), np.nan)
     for j, c in enumerate(("theta", "tip")):
         if c in res:
-            meas = log_.theta_rad if c == "theta" else log_.tip_acc_m_s2
-            fitted[:, j] = meas + res[c]
+            fitted[:, j] = log_.measured()[c] + res[c]
     return Identification(
         names=names, start=fitter.p0, estimate=est, interval95=interval, std_log=sd, correlation=corr,
         identifiable=identifiable, rms=rms, noise=sigma,
