@@ -179,17 +179,7 @@ class ClosedLoopPlant(Plant):
         u_ref = self.reference.hold_input(position)
         x_probe = np.concatenate([self.plant.rest_state(position), xr])
         u_ff = float(self._control(ca.DM(x_probe), u_ref)[0])
-        kp = self.gains.kp
-
-        def imbalance(th: float) -> float:
-            return kp * (position - th) + u_ff - self.plant.hold_input(th)
-
-        theta = position
-        if kp > 0 and imbalance(position) != 0.0:
-            span = 2 * abs(imbalance(position)) / kp + 1e-12
-            theta = brentq(imbalance, position - span, position + span, xtol=1e-15)
-        elif kp == 0 and abs(u_ff - self.plant.hold_input(position)) > 1e-12:
-            raise ProblemError("gains.kp: zero stiffness cannot hold the plant at rest")
+        theta = pd_rest_angle(self.plant, self.gains.kp, position, u_ff, 1e-12)
         return np.concatenate([self.plant.rest_state(theta), xr])
 
     def hold_input(self, position: float) -> float:
@@ -207,8 +197,42 @@ class ClosedLoopPlant(Plant):
                 "torque_limit": self.torque_limit}
 
 
+def pd_rest_angle(plant: Plant, kp: float, position: float, u_ff: float, tol: float) -> float:
+    """Where ``plant`` rests under the PD holding the reference at ``position`` with feedforward ``u_ff``:
+    ``KP (position - theta) + u_ff = u_hold(theta)`` (``position`` itself if that is within ``tol``)."""
+    def imbalance(th: float) -> float:
+        return kp * (position - th) + u_ff - plant.hold_input(th)
+
+    if abs(imbalance(position)) <= tol:
+        return position
+    if kp <= 0:
+        raise ProblemError("gains.kp: zero stiffness cannot hold the plant at rest")
+    span = 2 * abs(imbalance(position)) / kp + 1e-12
+    return brentq(imbalance, position - span, position + span, xtol=1e-15)
+
+
+def loop_metrics(traj: Trajectory, limit: float, error: np.ndarray, end_error: float,
+                 u_fb_move: np.ndarray) -> dict[str, float]:
+    """The report keys both loops share: vibration, tracking ``error`` (rad) and feedback effort over the move."""
+    res, peak = residual_vibration(traj), peak_tip_acceleration(traj)
+    return {"residual_vibration_m_s2": res, "percentage_residual": 100.0 * res / peak if peak > 0 else 0.0,
+            "settling_time_s": settling_time(traj, limit), "peak_tip_acceleration_m_s2": peak,
+            "max_tracking_error_rad": float(np.max(np.abs(error))), "end_tracking_error_rad": float(end_error),
+            "peak_pd_torque_Nm": float(np.max(np.abs(u_fb_move))),
+            "rms_pd_torque_Nm": float(np.sqrt(np.mean(u_fb_move ** 2))), "vibration_limit_m_s2": float(limit)}
+
+
+class LoopReport:
+    """``to_dict`` of the loop reports: their fields and ``within_limit``."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["within_limit"] = self.within_limit
+        return d
+
+
 @dataclass
-class ClosedLoopReport:
+class ClosedLoopReport(LoopReport):
     """Closed-loop evaluation (SI units; angles rad, torques N*m)."""
 
     feedforward: str
@@ -232,11 +256,6 @@ class ClosedLoopReport:
     def within_limit(self) -> bool:
         """Residual within the limit and the actuator never saturated during the move."""
         return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2 and self.saturated_fraction == 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["within_limit"] = self.within_limit
-        return d
 
 
 def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",
@@ -270,23 +289,16 @@ def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear",
     f = cl.control.map(traj.t.size)
     u_ff, u_fb, u_act, err = (np.asarray(v).ravel() for v in f(traj.x.T, traj.u[None, :]))
     during = traj.t <= traj.move_end_s
-    limit = sol.move.vibration_limit
-    res = residual_vibration(traj)
-    peak = peak_tip_acceleration(traj)
     end = traj.at_end()
     report = ClosedLoopReport(
-        feedforward=feedforward, plant=plant.name, residual_vibration_m_s2=res,
-        percentage_residual=100.0 * res / peak if peak > 0 else 0.0,
-        settling_time_s=settling_time(traj, limit), peak_tip_acceleration_m_s2=peak,
-        max_tracking_error_rad=float(np.max(np.abs(err))),
-        end_tracking_error_rad=float(end[cl.n_plant + cl.reference.position_index] - end[plant.position_index]),
-        peak_pd_torque_Nm=float(np.max(np.abs(u_fb[during]))),
-        rms_pd_torque_Nm=float(np.sqrt(np.mean(u_fb[during] ** 2))),
+        feedforward=feedforward, plant=plant.name,
+        **loop_metrics(traj, sol.move.vibration_limit, err,
+                       end[cl.n_plant + cl.reference.position_index] - end[plant.position_index], u_fb[during]),
         peak_torque_Nm=float(np.max(np.abs(u_act[during]))),
         # saturated = the actuator cannot deliver the demand (not: the command sits at the limit)
         saturated_fraction=float(np.mean(np.abs(u_ff[during] + u_fb[during])
                                          > cl.torque_limit * (1 + SATURATION_RTOL))),
-        kp_Nm_rad=cl.gains.kp, kd_Nm_s_rad=cl.gains.kd, gains=cl.gains.source, vibration_limit_m_s2=limit,
+        kp_Nm_rad=cl.gains.kp, kd_Nm_s_rad=cl.gains.kd, gains=cl.gains.source,
     )
     return report, traj, {"u_ff": u_ff, "u_fb": u_fb, "u_act": u_act, "error": err}
 

@@ -34,29 +34,33 @@ torque above ``SATURATION_RTOL Tm``, so a saturated loop never reports zero feed
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
 
-from ..baselines.pao_lsq import zoh_discretize
 from ..errors import ProblemError
 from ..plants.base import Plant
-from .closed_loop import DEFAULT_BANDWIDTH_HZ, SATURATION_RTOL, PDGains, closed_loop_plant
+from .closed_loop import (
+    DEFAULT_BANDWIDTH_HZ,
+    SATURATION_RTOL,
+    LoopReport,
+    PDGains,
+    closed_loop_plant,
+    loop_metrics,
+    pd_rest_angle,
+)
 from .drive import MAX_ROWS, check_rate, drive_table, reference_at
 from .report import nominal_plant
 from .simulate import SAMPLES_PER_PERIOD, Trajectory, _tip, default_window_s
-from .vibration import peak_tip_acceleration, residual_vibration, settling_time
 
 SERVO_FEEDFORWARDS = ("command", "none")
 
 
 @dataclass
-class ServoReport:
+class ServoReport(LoopReport):
     """Discrete servo-loop evaluation (SI units; angles rad, torques N*m).
 
     ``saturated_fraction`` is over the move's samples, ``saturated_samples`` over the whole run
@@ -97,11 +101,6 @@ class ServoReport:
     def within_limit(self) -> bool:
         return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2 and self.saturated_samples == 0
 
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["within_limit"] = self.within_limit
-        return d
-
 
 class _Stepper:
     """Propagates the plant over one hold ``Ts`` with ``sub`` output points."""
@@ -110,7 +109,7 @@ class _Stepper:
         self.plant, self.Ts, self.sub = plant, Ts, sub
         self.lti = plant.is_lti
         if self.lti:
-            self.Phi, self.Gam = zoh_discretize(plant.A, plant.B, Ts / sub)
+            self.Phi, self.Gam = plant.exact_step(Ts / sub)
         else:
             self.f = plant.ode
 
@@ -199,20 +198,8 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
 
     # start in equilibrium: the integral (if any) or a PD offset holds what the feedforward does not
     pi = plant.position_index
-    imbalance0 = plant.hold_input(move.start) - ff_before
-    u_I = 0.0
-    theta0 = move.start
-    if ki > 0:
-        u_I = imbalance0
-    elif abs(imbalance0) > 1e-12 * Tm:
-        if kp <= 0:
-            raise ProblemError("gains.kp: zero stiffness cannot hold the plant at rest")
-
-        def imbalance(th: float) -> float:
-            return kp * (th_ref[0] - th) + ff_before - plant.hold_input(th)
-
-        span = 2 * abs(imbalance0) / kp + 1e-12
-        theta0 = brentq(imbalance, th_ref[0] - span, th_ref[0] + span, xtol=1e-15)
+    u_I = plant.hold_input(move.start) - ff_before if ki > 0 else 0.0
+    theta0 = move.start if ki > 0 else pd_rest_angle(plant, kp, th_ref[0], ff_before, 1e-12 * Tm)
     x = plant.rest_state(theta0)
 
     modes = plant.flexible_modes()
@@ -250,23 +237,16 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
     t = np.arange(K * sub + 1) * (Ts / sub)
     u_pts = np.append(np.repeat(u_act, sub), u_act[-1])
     traj = Trajectory(t, X, u_pts, _tip(plant, X, u_pts), table.move_time_s, plant)
-    limit = float(move.vibration_limit)
-    res, peak = residual_vibration(traj), peak_tip_acceleration(traj)
-    theta_true = X[::sub, pi]
-    err = th_ref - theta_true
+    err = th_ref - X[::sub, pi]
     during = slice(0, N)
     report = ServoReport(
-        servo_rate_hz=rate, feedforward=feedforward, plant=plant.name, residual_vibration_m_s2=res,
-        percentage_residual=100.0 * res / peak if peak > 0 else 0.0, settling_time_s=settling_time(traj, limit),
-        peak_tip_acceleration_m_s2=peak, max_tracking_error_rad=float(np.max(np.abs(err))),
-        end_tracking_error_rad=float(err[N]),
-        peak_pd_torque_Nm=float(np.max(np.abs(u_fb[during]))),
-        rms_pd_torque_Nm=float(np.sqrt(np.mean(u_fb[during] ** 2))),
+        servo_rate_hz=rate, feedforward=feedforward, plant=plant.name,
+        **loop_metrics(traj, move.vibration_limit, err, err[N], u_fb[during]),
         peak_torque_Nm=float(np.max(np.abs(u_act))), saturated_fraction=float(np.mean(sat[during])),
         saturated_samples=int(np.count_nonzero(sat)), torque_limit_Nm=Tm,
         design_torque_limit_Nm=float(move.design_torque_limit), kp_Nm_rad=kp, kd_Nm_s_rad=kd,
         ki_Nm_rad_s=float(ki), gains=gains_.source, encoder_bits=encoder_bits, delay_samples=int(delay_samples),
-        rows=N, table_move_time_s=table.move_time_s, feedforward_resampled=table.resampled, vibration_limit_m_s2=limit,
+        rows=N, table_move_time_s=table.move_time_s, feedforward_resampled=table.resampled,
     )
     signals = {"t": t_k[:K], "theta_ref": th_ref[:K], "theta_meas": th_meas, "u_ff": ff, "u_fb": u_fb,
                "u_act": u_act, "saturated": sat}
