@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from typing import Any
 
@@ -33,20 +32,12 @@ def reject_servo_without_closed_loop(args: argparse.Namespace) -> None:
 
 def check_servo_arguments(args: argparse.Namespace) -> bool:
     """True if the discrete servo loop was asked for; servo-only options without ``--servo-rate``
-    are refused."""
+    are refused. Their values are checked by :func:`~wb_ocp.analysis.servo.simulate_servo` (see :func:`run_servo`)."""
     if args.servo_rate is None:
         for k in SERVO_OPTIONS[1:]:
             if getattr(args, k) is not None:
                 raise ProblemError(f"--{k.replace('_', '-')}: needs --servo-rate")
         return False
-    if not (args.servo_rate > 0 and math.isfinite(args.servo_rate)):
-        raise ProblemError(f"--servo-rate: must be a positive number of Hz, got {args.servo_rate}")
-    if args.ki is not None and not (args.ki >= 0 and math.isfinite(args.ki)):
-        raise ProblemError(f"--ki: must be a finite number >= 0, got {args.ki}")
-    if args.encoder_bits is not None and not 1 <= args.encoder_bits <= 48:
-        raise ProblemError(f"--encoder-bits: must be an integer in [1, 48], got {args.encoder_bits}")
-    if args.delay_samples is not None and args.delay_samples not in (0, 1):
-        raise ProblemError(f"--delay-samples: must be 0 or 1, got {args.delay_samples}")
     if args.feedforward not in (None, "command", "none"):
         raise ProblemError(f"--feedforward: {args.feedforward!r} is not a servo-loop feedforward; valid with "
                            "--servo-rate: command (the drive table's samples), none")
@@ -104,10 +95,10 @@ def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
         report, _, _ = simulate_servo(sol, plant, args.servo_rate, gains=args.gains, bandwidth_hz=args.bandwidth,
                                       ki=args.ki or 0.0, encoder_bits=args.encoder_bits,
                                       delay_samples=args.delay_samples or 0, feedforward=args.feedforward or "command")
-    except ProblemError as exc:
-        msg = str(exc)
-        if msg.startswith("servo_rate:"):
-            raise ProblemError("--servo-rate:" + msg[len("servo_rate:"):]) from None
+    except ProblemError as exc:  # the servo options' errors name the CLI option
+        key, _, rest = str(exc).partition(":")
+        if key in SERVO_OPTIONS:
+            raise ProblemError(f"--{key.replace('_', '-')}:{rest}") from None
         raise
     enc = f"{report.encoder_bits}-bit encoder" if report.encoder_bits else "exact angle"
     return print_loop_report(sol, report, args, [
