@@ -56,11 +56,7 @@ def thesis_problem_dir() -> Path:
 
 def table_7_3_plants() -> list[LinearWireBonder]:
     """The linear design model of each cycle move with its Table 7.3 inertia factor (from the thesis files)."""
-    plants = []
-    for name in TABLE_7_3_FILES:
-        plant = load_problem(thesis_problem_dir() / f"{name}.toml").plant
-        plants.append(plant)
-    return plants
+    return [load_problem(thesis_problem_dir() / f"{name}.toml").plant for name in TABLE_7_3_FILES]
 
 
 def _omega_worst(res: CycleResult) -> tuple[float, float]:

@@ -216,13 +216,10 @@ def read_log(path: str | Path, columns: str | dict[str, str] | None = None) -> M
     """
     names = parse_columns(columns)
     ignore = set(filter(None, names.pop("ignore").split(";")))
+    from .io import read_text
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ProblemError(f"{p}: no such log file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProblemError(f"{p}: cannot read: {exc}") from None
+    text = read_text(p, "log", ProblemError)
     rows = [r for r in csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))]
     if not rows:
         raise ProblemError(f"{p}: empty log")
@@ -397,14 +394,19 @@ def parametric_model(plant: Plant, names: tuple[str, ...], p: ca.SX, x: ca.SX, u
     if isinstance(plant, LinearWireBonder):
         P = {**plant.params.to_dict(), **{n: p[i] for i, n in enumerate(names)}}
         return linear_wire_bonder_ode(plant, P, x, u)
-    A, B = ca.SX(ca.DM(plant.A)), ca.SX(ca.DM(plant.B))
-    for i, n in enumerate(names):
+    A, B = _with_entries(ca.SX(ca.DM(plant.A)), ca.SX(ca.DM(plant.B)), names, [p[i] for i in range(len(names))])
+    return ca.mtimes(A, x) + B * u, plant.tip_expr(x, u)
+
+
+def _with_entries(A: Any, B: Any, names: tuple[str, ...], values: Any) -> tuple[Any, Any]:
+    """``A``, ``B`` (numpy or SX, changed in place) with the entries ``names`` (``A[i][j]``, ``B[i]``) set."""
+    for n, v in zip(names, values):
         m = _LTI_ENTRY.match(n)
         if m[1]:
-            A[int(m[2]), int(m[3])] = p[i]
+            A[int(m[2]), int(m[3])] = v
         else:
-            B[int(m[5])] = p[i]
-    return ca.mtimes(A, x) + B * u, plant.tip_expr(x, u)
+            B[int(m[5])] = v
+    return A, B
 
 
 class _ParametersAsStates(Plant):
@@ -442,13 +444,7 @@ def fitted_plant(plant: Plant, names: tuple[str, ...], values: np.ndarray) -> Pl
         except ProblemError as exc:
             raise SolveError(f"the fitted parameters are not a valid machine: {exc}", "invalid_fit") from None
         return type(plant).from_spec({**plant.spec(), "params": params.to_dict()})
-    A, B = plant.A.copy(), plant.B.copy()
-    for n, v in zip(names, values):
-        m = _LTI_ENTRY.match(n)
-        if m[1]:
-            A[int(m[2]), int(m[3])] = v
-        else:
-            B[int(m[5])] = v
+    A, B = _with_entries(plant.A.copy(), plant.B.copy(), names, values)
     return LTIPlant(A, B, plant.tip_row, plant.tip_feedthrough, plant.position_index,
                     flexible_output=plant.flexible_output, state_names=plant.state_names, name=plant.name,
                     position_unit=plant.position_unit, input_unit=plant.input_unit)
@@ -903,19 +899,17 @@ def identify(
         w_prev = w
         w, status, it = fitter.solve(w, sigma)
         iterations += it
-        if passes > 1 and status in STALLED:
+        stalled = passes > 1 and status in STALLED
+        if stalled:
             # a re-weighting pass started at the previous optimum and stalled on round-off (a noise-free
             # channel at its noise floor): that optimum stands, the new weights only enter the intervals
             w, status = w_prev, "Solve_Succeeded"
-            res = fitter.channel_residuals(w)
-            rms = {c: float(np.sqrt(np.mean(v**2))) for c, v in res.items()}
-            break
-        if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        elif status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
             raise SolveError(f"identification did not converge ({status}) after {iterations} iterations; "
                              "try a start closer to the machine (--plant-file) or fewer --fit parameters", status)
         res = fitter.channel_residuals(w)
         rms = {c: float(np.sqrt(np.mean(v**2))) for c, v in res.items()}
-        if given is not None or passes >= max_passes:
+        if stalled or given is not None or passes >= max_passes:
             break
         new = {c: max(rms[c], floor[c]) for c in rms}
         change = max(abs(math.log(new[c] / sigma[c])) for c in new)
