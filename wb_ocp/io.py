@@ -129,19 +129,8 @@ def parse_move(t: dict, plant: Plant) -> Move:
     if not isinstance(name, str):
         raise ProblemError(f"move.name: expected a string, got {type(name).__name__} {name!r}")
     for k, v in ends.items():
-        check_position_in(plant, v, f"move.{k}", unit)
+        plant.check_position(v, f"move.{k}", unit == "deg")
     return Move(name=name, **ends, **kw, **states)
-
-
-def check_position_in(plant: Plant, position: float, key: str, unit: str) -> None:
-    """``plant.check_position`` with the message in the file's ``unit`` (deg stays deg)."""
-    if unit != "deg":
-        plant.check_position(position, key)
-        return
-    rng = plant.position_range()
-    if rng is not None and not rng[0] - 1e-12 <= position <= rng[1] + 1e-12:
-        raise ProblemError(f"{key}: {math.degrees(position):g} deg is outside the operating range "
-                           f"[{math.degrees(rng[0]):g}, {math.degrees(rng[1]):g}] deg")
 
 
 def parse_scenarios(t: dict) -> tuple[dict[str, float], ...]:
@@ -182,7 +171,7 @@ def parse_cycle(t: dict, plant: Plant, move_t: dict) -> Cycle:
         raise ProblemError("cycle.waypoints: expected a list of positions")
     wp = [_to_rad(unit, finite(f"cycle.waypoints[{i}]", w)) for i, w in enumerate(wp)]
     for i, w in enumerate(wp):
-        check_position_in(plant, w, f"cycle.waypoints[{i}]", unit)
+        plant.check_position(w, f"cycle.waypoints[{i}]", unit == "deg")
     names = t.get("names")
     if names is not None and (not isinstance(names, list) or not all(isinstance(n, str) for n in names)):
         raise ProblemError("cycle.names: expected a list of strings")
@@ -268,8 +257,8 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
                    evaluation_plant=evaluation_plant, cycle=cycle, source=source)
 
 
-def _read_text(p: Path, what: str, error: type[ProblemError]) -> str:
-    """A problem or solution file's text; a missing or unreadable file is ``error`` in one line."""
+def read_text(p: Path, what: str, error: type[ProblemError]) -> str:
+    """A problem, solution or log file's text; a missing or unreadable file is ``error`` in one line."""
     try:
         return p.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -285,7 +274,7 @@ def load_problem(path: str | os.PathLike, plant_file: str | os.PathLike | None =
     fitted plant of ``wb-ocp identify --out``), see :func:`replace_plant_table`.
     """
     p = Path(path)
-    text = _read_text(p, "problem", ProblemError)
+    text = read_text(p, "problem", ProblemError)
     if plant_file is not None:
         text = replace_plant_table(text, plant_file, str(p))
     return loads_problem(text, str(p))
@@ -317,7 +306,7 @@ def read_plant_file(path: str | os.PathLike) -> Plant:
 
 
 def _plant_file_doc(p: Path) -> dict:
-    text = _read_text(p, "plant", ProblemError)
+    text = read_text(p, "plant", ProblemError)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -340,7 +329,7 @@ def replace_plant_table(problem_text: str, plant_file: str | os.PathLike, source
         original = tomllib.loads(problem_text)
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(f"{source}: malformed TOML: {exc}") from None
-    plines = _read_text(pf, "plant", ProblemError).splitlines()
+    plines = read_text(pf, "plant", ProblemError).splitlines()
     section = _plant_section(plines)
     if section is None:
         raise ProblemError(f"{pf}: [plant]: write it as a [plant] table header with its keys")
@@ -520,7 +509,7 @@ def save_solution(sol: Solution, path: str | os.PathLike) -> Path:
 
 def load_solution(path: str | os.PathLike) -> Solution:
     p = Path(path)
-    text = _read_text(p, "solution", SolutionFileError)
+    text = read_text(p, "solution", SolutionFileError)
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -89,11 +89,9 @@ def apply_value(problem: Problem, name: str, value: float, unit: str = "rad") ->
         return dataclasses.replace(problem, plant=plant, evaluation_plant=ev)
     if name == "torque_limit":
         return dataclasses.replace(problem, move=problem.move.replace(torque_limit=positive(key, value)))
-    from .io import check_position_in
-
     v = finite(key, value)
     v = math.radians(v) if unit == "deg" else v
-    check_position_in(problem.plant, v, key, unit)
+    problem.plant.check_position(v, key, unit == "deg")
     changes: dict[str, Any] = {name: v}
     full = getattr(problem.move, f"{name}_state")
     if full is not None:  # a full state vector given: move its position entry too

@@ -8,6 +8,7 @@ with named inputs/outputs are the contract: they are built once per plant object
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
@@ -171,13 +172,13 @@ class Plant(ABC):
             return self
         raise ProblemError(f"robustness: plant kind {self.kind!r} does not support parameter scales")
 
-    def check_position(self, position: float, key: str = "position") -> None:
+    def check_position(self, position: float, key: str = "position", deg: bool = False) -> None:
+        """Raise unless ``position`` is in the operating range; ``deg``: say it in degrees (as a file gave it)."""
         rng = self.position_range()
         if rng is not None and not rng[0] - 1e-12 <= position <= rng[1] + 1e-12:
-            raise ProblemError(
-                f"{key}: {position:g} {self.position_unit} is outside the operating range "
-                f"[{rng[0]:g}, {rng[1]:g}] {self.position_unit}"
-            )
+            f, unit = (math.degrees, "deg") if deg else (float, self.position_unit)
+            raise ProblemError(f"{key}: {f(position):g} {unit} is outside the operating range "
+                               f"[{f(rng[0]):g}, {f(rng[1]):g}] {unit}")
 
     # --- CasADi Functions (built once per plant object) ---------------------------
     def _xu_function(self, name: str, outputs: Any, names: list[str]) -> ca.Function:
