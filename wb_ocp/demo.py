@@ -29,6 +29,7 @@ from typing import Any
 from .cycle import CycleResult, cycle_time_on, evaluate_cycle, solve_cycle
 from .io import load_problem
 from .ocp.transcription import MultipleShooting
+from .parallel import progress_bar
 from .plants import LinearWireBonder
 
 #: Thesis cycle times, Table 7.6/7.7 (ms).
@@ -87,8 +88,8 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     prob = dataclasses.replace(prob, cycle=dataclasses.replace(
         prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves)))
     ev = prob.evaluation_plant
-    bar = _bar(progress, 2 * len(prob.cycle.moves))
-    tick = (lambda k, n, cm: bar.update(1)) if bar is not None else None
+    bar = progress_bar(2 * len(prob.cycle.moves), "demo: designing moves", disable=not progress)
+    tick = (lambda k, n, cm: bar.update(1)) if progress else None
     designs: dict[str, CycleResult] = {}
     try:
         designs["thesis way: linear model, Table 7.3, robust 1"] = solve_cycle(
@@ -97,8 +98,7 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
         designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, workers=workers,
                                                                                     progress=tick)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     rows = []
     for label, res in designs.items():
         worst_res, worst_cycle = _omega_worst(res)
@@ -123,16 +123,6 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
                                    "drive_rate_hz": rate,
                                    "figures": [str(f) for f in figures],
                                    "wall_time_s": wall, "fast": fast}}
-
-
-def _bar(enabled: bool, total: int) -> Any:
-    if not enabled:
-        return None
-    import sys
-
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc="demo: designing moves", file=sys.stderr, leave=False)
 
 
 def _table(rows: list[dict[str, Any]], plant: str, limit: float, rate: float) -> str:

@@ -1,4 +1,4 @@
-"""The one process-pool policy of wb_ocp (cycle moves, sweep chains).
+"""The one process-pool policy of wb_ocp (cycle moves, sweep chains), and the progress bar of long runs.
 
 * Processes, not threads: CasADi's solvers and Python's GIL make threads no faster here.
 * The ``spawn`` start method, always: a forked child inherits the parent's OpenBLAS and CasADi
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 START_METHOD = "spawn"
 
@@ -25,3 +26,12 @@ def worth_a_pool(jobs: int, workers: int) -> bool:
 def process_pool(workers: int) -> ProcessPoolExecutor:
     """A pool of ``workers`` processes under the policy above."""
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(START_METHOD))
+
+
+def progress_bar(total: int | None, desc: str, disable: bool = False) -> Any:
+    """The tqdm bar of a long run (cycle moves, sweep values, the demo's designs) on stderr, gone when done."""
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=disable, file=sys.stderr, leave=False)

@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import ProblemError, WbOcpError
 from .ocp.problem import SCENARIO_KEYS, Problem
-from .parallel import process_pool
+from .parallel import process_pool, progress_bar
 
 SWEEP_PARAMS = (*SCENARIO_KEYS, "start", "end", "torque_limit")
 MAX_VALUES = 10000
@@ -243,11 +243,7 @@ def _progress(progress: Any, n: int) -> tuple[Any, Callable[[], None]]:
 
         return None, report
     if progress:
-        import sys
-
-        from tqdm import tqdm
-
-        bar = tqdm(total=n, desc="sweep", file=sys.stderr, leave=False)
+        bar = progress_bar(n, "sweep")
         return bar, lambda: bar.update(1)
     return None, lambda: None
 

@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..cycle import solve_cycle
     from ..errors import ProblemError
-    from .common import check_output_paths, progress
+    from ..parallel import progress_bar
+    from .common import check_output_paths
 
     # --out is a folder here: check --plot as the other commands do, and that --out is not a file
     check_output_paths(argparse.Namespace(plot=args.plot))
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     if prob.cycle is None:
         raise ProblemError(f"{args.problem}: [cycle]: missing table (use 'wb-ocp solve' for a single move)")
     n = len(prob.cycle.moves)
-    bar = progress(None, n, "cycle", disable=args.json or args.quiet)
+    bar = progress_bar(n, "cycle", disable=args.json or args.quiet)
 
     def on_move(i: int, total: int, cm) -> None:
         bar.set_postfix_str(f"{cm.name} {cm.move_time_s * 1e3:.3f} ms")

@@ -137,9 +137,3 @@ def print_table(rows: list[tuple[str, str]]) -> None:
 
 def fmt_ms(t: float) -> str:
     return f"{t * 1e3:.4f} ms" if math.isfinite(t) else "not settled"
-
-
-def progress(iterable: Any, total: int | None, desc: str, disable: bool) -> Any:
-    from tqdm import tqdm
-
-    return tqdm(iterable, total=total, desc=desc, disable=disable, file=sys.stderr, leave=False)
