@@ -63,7 +63,7 @@ import numpy as np
 from .errors import ProblemError, SolveError
 from .params import THESIS_MACHINE, MachineParams
 from .plants.base import Plant, RigidBody
-from .plants.linear import LinearWireBonder
+from .plants.linear import LinearWireBonder, wire_bonder_matrices
 from .plants.lti import LTIPlant
 from .plants.slider_crank import NonlinearWireBonder
 
@@ -340,21 +340,15 @@ def symbolic_machine_params(base: MachineParams, values: dict[str, Any]) -> Mach
 def linear_wire_bonder_ode(plant: LinearWireBonder, P: dict[str, Any], x: Any, u: Any) -> tuple[Any, Any]:
     """``(xdot, tip)`` of ``plant`` (eq. 4.1/6.22) with machine parameters ``P`` (symbols or floats).
 
-    The state-space form of :class:`LinearWireBonder` written as an ODE so that its parameters
-    can be symbols (that class builds float matrices); ``tests/test_identify.py`` checks that it
-    equals the plant's ``A``, ``B``, ``tip_row`` at numeric values.
+    The plant's own matrices (:func:`~wb_ocp.plants.linear.wire_bonder_matrices`, which
+    :class:`LinearWireBonder` turns into floats) with symbolic parameters; ``tests/test_identify.py``
+    checks that it equals the plant's ``A``, ``B``, ``tip_row`` at numeric values.
     """
     s = plant.scales
-    w = P["omega"] * s["omega_scale"]
-    z = P["zeta"] * s["zeta_scale"]
-    J = P["J"] * plant.inertia_factor * s["inertia_scale"]
-    b = P["b"] * s["damping_scale"]
-    torque = x[4] if plant.amplifier_lag else u
-    mode = w**2 * (x[0] - x[2]) - 2 * z * w * x[3]
-    rates = [x[1], (torque - b * x[1]) / J, x[3], mode]
-    if plant.amplifier_lag:
-        rates.append((u - x[4]) / P["tau"])
-    return ca.vertcat(*rates), P["gain"] * P["Kk"] * mode
+    A, B, tip = wire_bonder_matrices(P["omega"] * s["omega_scale"], P["zeta"] * s["zeta_scale"],
+                                     P["J"] * plant.inertia_factor * s["inertia_scale"], P["b"] * s["damping_scale"],
+                                     P["gain"] * P["Kk"], P["tau"] if plant.amplifier_lag else None)
+    return ca.mtimes(ca.vertcat(*(ca.horzcat(*r) for r in A)), x) + ca.vertcat(*B) * u, ca.dot(ca.vertcat(*tip), x)
 
 
 _LTI_ENTRY = re.compile(r"^(A)\[(\d+)\]\[(\d+)\]$|^(B)\[(\d+)\]$")

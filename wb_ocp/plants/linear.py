@@ -52,6 +52,19 @@ def scaled_scales(scales: dict[str, float], factors: dict[str, float]) -> dict[s
     return {k: scales[k] * positive(k, factors.get(k, 1.0)) for k in SCALE_KEYS}
 
 
+def wire_bonder_matrices(w: Any, z: Any, J: Any, b: Any, k_tip: Any, tau: Any = None) -> tuple[list, list, list]:
+    """Rows of ``A``, ``B`` and the tip row (eq. 4.1/6.22) for the effective ``omega, zeta, J_eff, b`` and
+    ``k_tip = gain * Kk``: floats, or CasADi symbols (the fit, :func:`wb_ocp.identification.linear_wire_bonder_ode`).
+    With ``tau`` the amplifier lag acts on the torque, the acting torque being a fifth state."""
+    mode = [w**2, 0.0, -w**2, -2 * z * w]
+    A = [[0.0, 1.0, 0.0, 0.0], [0.0, -b / J, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], mode]
+    B, tip = [0.0, 1.0 / J, 0.0, 0.0], [k_tip * m for m in mode]
+    if tau is not None:
+        A = [A[0] + [0.0], A[1] + [1.0 / J], A[2] + [0.0], A[3] + [0.0], [0.0] * 4 + [-1.0 / tau]]
+        B, tip = [0.0] * 4 + [1.0 / tau], tip + [0.0]
+    return A, B, tip
+
+
 class LinearWireBonder(LTIPlant):
     """Linear 4th-order wire-bonder model (5th order with the amplifier lag)."""
 
@@ -88,23 +101,9 @@ class LinearWireBonder(LTIPlant):
         J = params.J * inertia_factor * inertia_scale
         b = params.b * damping_scale
         self.J_eff, self.b_eff, self.omega_eff, self.zeta_eff = J, b, w, z
-        A = np.array([
-            [0.0, 1.0, 0.0, 0.0],
-            [0.0, -b / J, 0.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-            [w**2, 0.0, -w**2, -2 * z * w],
-        ])
-        B = np.array([0.0, 1.0 / J, 0.0, 0.0])
-        k_tip = params.gain * params.Kk
-        tip = k_tip * np.array([w**2, 0.0, -w**2, -2 * z * w])
-        names = ("theta", "theta_dot", "y", "y_dot")
-        if amplifier_lag:
-            A = np.pad(A, ((0, 1), (0, 1)))
-            A[1, 4] = 1.0 / J
-            A[4, 4] = -1.0 / params.tau
-            B = np.array([0.0, 0.0, 0.0, 0.0, 1.0 / params.tau])
-            tip = np.append(tip, 0.0)
-            names = names + ("torque_acting",)
+        A, B, tip = (np.array(m, float) for m in wire_bonder_matrices(
+            w, z, J, b, params.gain * params.Kk, params.tau if amplifier_lag else None))
+        names = ("theta", "theta_dot", "y", "y_dot") + (("torque_acting",) if amplifier_lag else ())
         super().__init__(
             A, B, tip, 0.0, position_index=0, flexible_output=np.eye(len(names))[2],
             state_names=names, name="wire-bonder-linear" + ("+lag" if amplifier_lag else ""),
