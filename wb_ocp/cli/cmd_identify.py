@@ -67,8 +67,6 @@ def start_plant(args: argparse.Namespace):
             raise ProblemError("--inertia-factor: only for the linear model (--plant wire-bonder-linear)")
         plant = LinearWireBonder(plant.params, args.inertia_factor, plant.amplifier_lag, **plant.scales)
     if args.amplifier_lag:
-        if not hasattr(plant, "with_amplifier_lag"):
-            raise ProblemError(f"--amplifier-lag: plant kind {plant.kind!r} has no amplifier lag")
         plant = plant.with_amplifier_lag()
     return plant
 

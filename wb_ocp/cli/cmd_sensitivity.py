@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from ..analysis.report import nominal_plant
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, print_json, print_table
+from .common import add_output, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -40,15 +39,9 @@ def parse_range(text: str | None) -> tuple[float, float] | None:
 
 def run(args: argparse.Namespace) -> int:
     from ..analysis.sensitivity import sensitivity_curve
-    from ..plants import convert
-
     sol = load_solution(args.solution)
     rng = parse_range(args.range)
-    plant = nominal_plant(sol)
-    if args.plant != "design":
-        if args.plant not in ("linear", "nonlinear"):
-            raise ProblemError(f"--plant: unknown plant {args.plant!r}; valid: design, linear, nonlinear")
-        plant = convert(plant, args.plant, sol.move.start, sol.move.end)
+    plant = solution_plant(sol, args.plant)
     t0 = time.perf_counter()
     curve = sensitivity_curve(sol, plant, args.parameter, rng, args.points)
     elapsed = time.perf_counter() - t0

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from ..analysis.report import nominal_plant, solution_report
+from ..analysis.report import solution_report
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, fmt_ms, print_json, print_table
+from .common import add_output, fmt_ms, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,20 +41,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def evaluation_plant(sol, args: argparse.Namespace):
-    from ..plants import convert
-
-    plant = nominal_plant(sol)
-    if getattr(args, "plant_file", None):
-        from ..io import read_plant_file
-
-        plant = read_plant_file(args.plant_file)
-    if args.plant and args.plant != "design":
-        if args.plant not in ("linear", "nonlinear"):
-            raise ProblemError(f"--plant: unknown plant {args.plant!r}; valid: design, linear, nonlinear")
-        plant = convert(plant, args.plant, sol.move.start, sol.move.end)
+    plant = solution_plant(sol, args.plant, getattr(args, "plant_file", None))
     if args.amplifier_lag:
-        if not hasattr(plant, "with_amplifier_lag"):
-            raise ProblemError(f"--amplifier-lag: plant kind {plant.kind!r} has no amplifier lag")
         plant = plant.with_amplifier_lag()
     scales = {f"{k}_scale": getattr(args, f"{k}_scale") for k in ("omega", "zeta", "inertia", "damping")}
     for k, v in scales.items():

@@ -56,6 +56,21 @@ def add_plant_file(p: argparse.ArgumentParser) -> None:
                    "(e.g. the fitted plant of 'wb-ocp identify --out')")
 
 
+def solution_plant(sol: Any, kind: str | None, plant_file: str | None = None) -> Any:
+    """A saved solution's evaluation plant: its nominal design plant (or ``--plant-file``'s), converted by
+    ``--plant design | linear | nonlinear``."""
+    from ..analysis.report import nominal_plant
+    from ..io import read_plant_file
+    from ..plants import convert
+
+    plant = read_plant_file(plant_file) if plant_file else nominal_plant(sol)
+    if kind and kind != "design":
+        if kind not in ("linear", "nonlinear"):
+            raise ProblemError(f"--plant: unknown plant {kind!r}; valid: design, linear, nonlinear")
+        plant = convert(plant, kind, sol.move.start, sol.move.end)
+    return plant
+
+
 def add_output(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or tables")
