@@ -83,6 +83,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--before", default=BEFORE, help="git revision of the code before the refactor")
+    ap.add_argument("--after", help="git revision of the code after it (default: this working tree)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.worker:
@@ -91,15 +92,21 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="wb_ocp_before_"))
     subprocess.run(["git", "worktree", "add", "--detach", str(tmp / "tree"), args.before], cwd=ROOT, check=True,
                    capture_output=True)
+    after = ROOT
+    if args.after:
+        after = tmp / "after"
+        subprocess.run(["git", "worktree", "add", "--detach", str(after), args.after], cwd=ROOT, check=True,
+                       capture_output=True)
     try:
         raw: dict[str, list[dict[str, list[float]]]] = {"before": [], "after": []}
         for r in range(args.rounds):
-            for side, tree in (("before", tmp / "tree"), ("after", ROOT)) if r % 2 == 0 else \
-                    (("after", ROOT), ("before", tmp / "tree")):
+            for side, tree in (("before", tmp / "tree"), ("after", after)) if r % 2 == 0 else \
+                    (("after", after), ("before", tmp / "tree")):
                 raw[side].append(run_side(tree))
             print(f"round {r + 1}/{args.rounds} done", file=sys.stderr)
     finally:
-        subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "tree")], cwd=ROOT, capture_output=True)
+        for tree in {tmp / "tree", after} - {ROOT}:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
     rows, results = [], {}
     for case in CASES:
         med = {side: np.median(np.array([run[case] for run in raw[side]]), axis=0) for side in raw}
@@ -109,7 +116,8 @@ def main() -> None:
         rows.append([case, f"{b[0] * 1e3:.0f}", f"{a[0] * 1e3:.0f}", f"{a[0] / b[0]:.2f}", f"{b[1] * 1e3:.1f}",
                      f"{a[1] * 1e3:.1f}", f"{a[1] / b[1]:.2f}", f"{(a[2] - b[2]) / b[2]:+.1e}"])
     md = ["# Speed of the architecture refactor (issue 9)", "",
-          f"Before = `{args.before}` (main before the refactor), after = this tree; {args.rounds} interleaved rounds "
+          f"Before = `{args.before}` (main before the refactor), after = `{args.after or 'this tree'}`; "
+          f"{args.rounds} interleaved rounds "
           "of one fresh process per side, medians. Cold = first solve in the process (NLP build included, import "
           "excluded), warm = second solve (cached solvers). Ratios after / before: below 1 is faster.", "",
           markdown_table(["case", "cold before ms", "cold after ms", "cold ratio", "warm before ms", "warm after ms",
