@@ -72,3 +72,19 @@ def test_demo_designs_at_the_drive_rate(demo):
                                                      abs=1e-15)
     # thesis way (linear model): every sampled command is a continuous one, so sampling never shortens a move
     assert d["designs"][0]["sampling_cost_s"] >= -1e-12
+
+
+def test_demo_reports_the_designs_in_the_servo_loop(demo):
+    # the servo columns re-run each in-the-loop move in the 20 kHz servo loop (analysis.servo) on the
+    # evaluation plant; recomputed here for the first move with the demo's own settings
+    from wb_ocp import demo as demo_module
+    from wb_ocp.analysis.servo import simulate_servo
+
+    out, d = demo
+    loop = d["designs"][1]
+    sol = load_solution(sorted((out / "in_the_loop").glob("*.json"))[0])
+    rep, _, _ = simulate_servo(sol, NonlinearWireBonder(amplifier_lag=True), 20000.0,
+                               encoder_bits=demo_module.SERVO_ENCODER_BITS, delay_samples=1)
+    assert loop["servo_worst_residual_m_s2"] >= rep.residual_vibration_m_s2 * (1 - 1e-12)
+    assert loop["servo_saturated_fraction"] >= rep.saturated_fraction
+    assert 0.0 <= loop["servo_saturated_fraction"] <= 1.0

@@ -17,6 +17,10 @@ Both designs are made for a drive: on its sample grid at ``drive_rate_hz`` (defa
 :data:`DEFAULT_DRIVE_RATE_HZ`, 20 kHz, unless the problem file's ``[move] drive_rate_hz`` says
 otherwise; :mod:`wb_ocp.front_ends.bang_bang.sampled`). The table gives the cycle time at that rate and the cost of
 sampling: the sum of the sampled move times minus the sum of the continuous optima that seeded them.
+The "servo" columns run each design in the discrete 2-DOF servo loop at the same rate on the
+evaluation plant (:func:`wb_ocp.analysis.servo.simulate_servo`: PD at the default bandwidth, a
+:data:`SERVO_ENCODER_BITS`-bit encoder, one sample of computation delay): the worst residual over the
+moves and the largest share of a move during which the loop saturated.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ FAST_TRANSCRIPTION = MultipleShooting(intervals=60, nodes_per_segment=8, substep
 DEFAULT_DRIVE_RATE_HZ = 20000.0
 #: omega errors the robustness column checks.
 OMEGA_CHECK = (0.95, 1.05)
+#: Encoder of the servo-loop columns (counts per revolution 2^bits).
+SERVO_ENCODER_BITS = 17
 
 
 def problem_dir() -> Path:
@@ -68,6 +74,15 @@ def _omega_worst(res: CycleResult) -> tuple[float, float]:
         worst_res = max(worst_res, max(r.residual_vibration_m_s2 for r in reps))
         worst_cycle = max(worst_cycle, cycle_time_on(res, reps))
     return worst_res, worst_cycle
+
+
+def _servo_worst(res: CycleResult, rate: float) -> tuple[float, float]:
+    """Worst residual (m/s^2) and largest saturated share of a move in the servo loop at ``rate``."""
+    from .analysis.servo import simulate_servo
+
+    reps = [simulate_servo(m.solution, res.evaluation_plant, rate, encoder_bits=SERVO_ENCODER_BITS,
+                           delay_samples=1)[0] for m in res.moves]
+    return max(r.residual_vibration_m_s2 for r in reps), max(r.saturated_fraction for r in reps)
 
 
 def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: bool = False,
@@ -102,6 +117,7 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     rows = []
     for label, res in designs.items():
         worst_res, worst_cycle = _omega_worst(res)
+        servo_res, servo_sat = _servo_worst(res, rate)
         folder = out / ("thesis_way" if label.startswith("thesis") else "in_the_loop")
         res.save(folder)
         continuous = sum(m.solution.decision.get("continuous", {}).get("move_time_s", m.move_time_s)
@@ -110,7 +126,8 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
         rows.append({"design": label, **d, "worst_residual_omega_5pct_m_s2": worst_res,
                      "worst_cycle_time_omega_5pct_s": worst_cycle, "solutions": str(folder), "drive_rate_hz": rate,
                      "continuous_move_time_total_s": continuous,
-                     "sampling_cost_s": d["move_time_total_s"] - continuous})
+                     "sampling_cost_s": d["move_time_total_s"] - continuous,
+                     "servo_worst_residual_m_s2": servo_res, "servo_saturated_fraction": servo_sat})
     limit = prob.cycle.moves[0].vibration_limit
     figures = [out / "torque_and_tip_acceleration.png", out / "cycle_timeline.png"]
     plot_move_grid({k: r.trajectories() for k, r in designs.items()}, figures[0], limit=limit,
@@ -128,14 +145,16 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
 def _table(rows: list[dict[str, Any]], plant: str, limit: float, rate: float) -> str:
     lines = [f"bond cycle (5 moves + 160.8 ms dwell), judged on {plant}; limit {limit:g} m/s^2",
              f"designed at the drive rate {rate / 1e3:g} kHz (each move a whole number of samples; default 20 kHz); "
-             "'sampling' = sum of move times minus the continuous optima's", ""]
+             "'sampling' = sum of move times minus the continuous optima's; 'servo' = the same designs in the "
+             f"discrete servo loop at {rate / 1e3:g} kHz ({SERVO_ENCODER_BITS}-bit encoder, 1 sample delay)", ""]
     head = (f"{'design':<50}{'cycle (ms)':>11}{'moves':>8}{'settle':>8}{'sampling':>9}{'worst res':>11}"
-            f"{'w. omega+-5%':>14}")
+            f"{'w. omega+-5%':>14}{'servo res':>11}{'servo sat':>10}")
     lines += [head, "-" * len(head)]
     for r in rows:
         lines.append(f"{r['design']:<50}{r['cycle_time_s'] * 1e3:>11.2f}{r['move_time_total_s'] * 1e3:>8.2f}"
                      f"{r['settling_time_total_s'] * 1e3:>8.2f}{r['sampling_cost_s'] * 1e3:>+9.3f}"
-                     f"{r['worst_residual_m_s2']:>11.2f}{r['worst_residual_omega_5pct_m_s2']:>14.2f}")
+                     f"{r['worst_residual_m_s2']:>11.2f}{r['worst_residual_omega_5pct_m_s2']:>14.2f}"
+                     f"{r['servo_worst_residual_m_s2']:>11.2f}{100 * r['servo_saturated_fraction']:>9.1f}%")
     lines.append("")
     lines.append("thesis, Table 7.6/7.7 (its linear model):")
     lines += [f"  {k:<48}{v:>11.1f}" for k, v in THESIS_CYCLE_MS.items()]
