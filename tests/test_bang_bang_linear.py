@@ -74,11 +74,14 @@ def test_robust_design_is_less_sensitive_to_omega(designs):
 
 def test_two_mass_just_above_rigid_bound(problems_dir):
     # Source: thesis 6.6 -- rigid bound 0.4000 s, flexible time-optimal just above it.
-    # wb_ocp: 0.40549 s (robust 0); the rigid bound of this plant is 0.40002 s.
+    # 0.401643 s with 3 switches (robust 0): the minimum time of an LP on a 1000-step grid
+    # (tests/test_two_mass_model.py, 0.4016438 s, an upper bound within 4e-7 s); rigid bound 0.40002 s.
+    # (0.40549 s, pinned here before issue 12, was the optimum of a plant with k = m2 omega_n^2.)
     prob = load_problem(problems_dir / "two_mass.toml")
     sol = solve_problem(prob)
     assert 0.4000 < sol.move_time_s < 0.4100
-    assert sol.move_time_s == pytest.approx(0.40549, abs=2e-4)
+    assert sol.move_time_s == pytest.approx(0.401643, abs=2e-6)
+    assert len(sol.switch_times_s) == 3
     assert sol.checks["switching_function"]["sign_agreement"] == 1.0
     rep, _ = evaluate(sol, prob.plant)
     assert abs(rep.end_position_error) < 1e-6

@@ -274,8 +274,10 @@ class TwoMassPlant(LTIPlant):
     """Two-mass example of thesis section 6.6 (force on M1, damper b to ground on M1).
 
     The spring ``k`` and damper ``c`` between the masses are set from the flexible mode's
-    ``omega_n`` and ``zeta`` of the mass-M2 subsystem: ``k = m2 omega_n^2``,
-    ``c = 2 zeta omega_n m2`` (k = 1e4 N/m, c = 10 N*s/m by default, SPEC 3.4).
+    ``omega_n`` and ``zeta``: the relative coordinate ``x2 - x1`` has the reduced mass
+    ``mu = m1 m2 / (m1 + m2)``, so ``omega_n^2 = k (1/m1 + 1/m2)`` gives ``k = mu omega_n^2`` and
+    ``c = 2 zeta omega_n mu`` (k = 1e4 N/m, c = 10 N*s/m by default, thesis 6.6). The damper ``b``
+    to ground adds about ``b (m2/(m1+m2))^2 / (2 mu omega_n)`` to the mode's damping ratio.
     State ``[x1, v1, x2, v2]`` (m, m/s); position = x2; tip acceleration = acceleration of M2.
     """
 
@@ -296,8 +298,9 @@ class TwoMassPlant(LTIPlant):
         m1, m2 = positive("m1", m1), positive("m2", m2)
         b, omega_n, zeta = nonnegative("b", b), positive("omega_n", omega_n), positive("zeta", zeta)
         self.parameters = {"m1": m1, "m2": m2, "b": b, "omega_n": omega_n, "zeta": zeta}
-        k = m2 * omega_n**2
-        c = 2 * zeta * omega_n * m2
+        mu = m1 * m2 / (m1 + m2)  # reduced mass of the relative coordinate
+        k = mu * omega_n**2
+        c = 2 * zeta * omega_n * mu
         A = [
             [0, 1, 0, 0],
             [-k / m1, -(b + c) / m1, k / m1, c / m1],
