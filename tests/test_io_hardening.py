@@ -181,7 +181,7 @@ CLI_CASES = [
     (["export", "{sol}", "--csv", "{d}/x.csv", "--rate", "abc"], "argument --rate: invalid float value"),
     (["export", "{sol}", "--csv", "{d}/x.csv", "--rate", "-1"], "--rate: must be a positive number"),
     (["export", "{sol}", "--csv", "{d}/x.csv", "--rate", "nan"], "--rate: must be a positive number"),
-    (["export", "{sol}", "--csv", "{d}", "--rate", "1000"], "cannot write"),
+    (["export", "{sol}", "--csv", "{d}", "--rate", "1000"], "--csv: "),  # refused before work (issue 12 item 9)
     (["solve", "{prob}", "--robust", "7"], "--robust: must be an integer in [0, 4]"),
     (["solve", "{prob}", "--plant", "quantum"], "--plant: unknown plant 'quantum'; valid: linear, nonlinear"),
     (["solve", "{prob}", "--front-end", "warp"], "--front-end: unknown front end 'warp'; valid: bang-bang"),

@@ -11,8 +11,9 @@ import json
 import math
 import os
 import re
+import secrets
+import stat
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -41,26 +42,93 @@ UNITS = ("deg", "rad", "m")
 # atomic writing
 
 
-def write_atomic(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` to ``path`` atomically; returns the path."""
+def _kind(mode: int) -> str:
+    """What a non-regular file is, in words."""
+    for test, name in ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def write_target(path: str | os.PathLike) -> tuple[Path, os.stat_result | None]:
+    """The file :func:`write_atomic` replaces for ``path``, and its ``stat`` (None if it does not exist).
+
+    A symbolic link is written through: its regular target is replaced, the link stays. Refused with
+    :class:`ProblemError` (one line): a directory, a device, a FIFO, a socket (or a link to one), a
+    dangling link."""
     path = Path(path)
     try:
-        if path.is_dir():
-            raise IsADirectoryError(21, "is a directory")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return path, None
+    except OSError as exc:
+        raise ProblemError(f"{path}: cannot write: {exc.strerror or exc}") from None
+    if stat.S_ISLNK(st.st_mode):
+        target = Path(os.path.realpath(path))
+        try:
+            st = os.stat(target)
+        except OSError:
+            raise ProblemError(f"{path}: cannot write: a symbolic link to a missing file ({target})") from None
+        if not stat.S_ISREG(st.st_mode):
+            raise ProblemError(f"{path}: cannot write: a symbolic link to {_kind(st.st_mode)} ({target}); "
+                               "give a regular file") from None
+        return target, st
+    if not stat.S_ISREG(st.st_mode):
+        raise ProblemError(f"{path}: cannot write: {_kind(st.st_mode)}; give a regular file")
+    return path, st
+
+
+def write_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically; returns the path.
+
+    The text goes to a new temporary file beside the target, is flushed to disk (``fsync``) and
+    renamed over the target (then the folder is synced, where the system allows it): a reader sees
+    the old file or the new one, never half of it. A new file gets the usual ``0666 & ~umask``
+    mode; a replaced file keeps its mode. A symbolic link is written through (its regular target
+    is replaced; the link stays). A directory, device, FIFO or socket (or a link to one) is refused
+    with :class:`ProblemError`, never replaced by a regular file.
+    """
+    path = Path(path)
+    target, st = write_target(path)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(100):
+            tmp = target.parent / f".{target.name}.{secrets.token_hex(4)}.tmp"
+            try:  # the kernel applies the umask to 0o666, as for any new file
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+                break
+            except FileExistsError:
+                continue
+        else:  # pragma: no cover
+            raise FileExistsError(17, "no free temporary file name")
     except OSError as exc:
         raise ProblemError(f"{path}: cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            if st is not None:
+                os.chmod(f.fileno(), stat.S_IMODE(st.st_mode))
             f.write(text)
-        os.replace(tmp, path)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
     except BaseException as exc:
-        if os.path.exists(tmp):
+        if os.path.lexists(tmp):
             os.unlink(tmp)
         if isinstance(exc, OSError):
             raise ProblemError(f"{path}: cannot write: {exc.strerror or exc}") from None
         raise
+    try:
+        dfd = os.open(target.parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # pragma: no cover - e.g. a system without directory handles
+        return path
+    try:
+        os.fsync(dfd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(dfd)
     return path
 
 
@@ -199,32 +267,21 @@ def parse_transcription(t: dict) -> MultipleShooting:
 
 
 def parse_solver(t: dict) -> SolverOptions:
+    """``[solver]``: ``name``, ``tol``, ``max_iter``, ``print_level`` and ``options`` (the solver's
+    own; file options refused), checked by :class:`SolverOptions`."""
     no_unknown_keys("solver", t, {"name", "tol", "max_iter", "print_level", "options"})
     opts = t.get("options", {})
     if not isinstance(opts, dict):
         raise ProblemError("solver.options: expected a table of solver options")
-    if "print_level" in t:
-        integer("solver.print_level", t["print_level"], 0, 12)
-    solver = SolverOptions(**{k: v for k, v in t.items() if k != "options"}, options=opts)
-    check_solver_options(solver.name, opts)
-    return solver
+    return SolverOptions(**{k: v for k, v in t.items() if k != "options"}, options=opts)
 
 
 def check_solver_options(name: str, options: dict[str, Any]) -> None:
-    """Let the NLP solver reject unknown or mistyped options now, one by one, naming the key
-    (on a one-variable problem: nothing of the real NLP is built)."""
-    import casadi as ca
+    """Let the NLP solver reject unknown, mistyped or file options now, one by one, naming the key
+    (:data:`wb_ocp.ocp.solvers.CHECKS`)."""
+    from .ocp.solvers import CHECKS
 
-    x = ca.SX.sym("x")
-    for k, v in options.items():
-        if isinstance(v, (dict, list)) or v is None:
-            raise ProblemError(f"solver.options.{k}: expected a number, string or boolean, got {v!r}")
-        key = k if "." in k or name != "ipopt" else f"ipopt.{k}"
-        try:
-            ca.nlpsol("check", name, {"x": x, "f": x**2}, {key: v, "print_time": 0, f"{name}.print_level": 0})
-        except RuntimeError as exc:
-            detail = str(exc).strip().splitlines()[-1].split(": ", 1)[-1].strip()
-            raise ProblemError(f"solver.options.{k}: {name} rejects {v!r}: {detail}") from None
+    CHECKS[name](options)
 
 
 TOP_KEYS = {"plant", "move", "front_end", "transcription", "solver", "robustness", "evaluation", "cycle", "title"}

@@ -67,3 +67,31 @@ def no_unknown_keys(section: str, table: dict, valid: set[str] | tuple[str, ...]
         raise ProblemError(
             f"{where}unknown key {unknown[0]!r}; valid keys: {', '.join(sorted(valid))}"
         )
+
+
+#: Longest name accepted as a file-name stem (UTF-8 bytes; file systems allow 255 with the suffix).
+MAX_STEM_BYTES = 200
+
+
+def file_stem(key: str, value: Any, allow_empty: bool = False) -> str:
+    """``value`` if it is a plain file-name stem: a string without path separators (``/``, ``\\``),
+    ``..``, NUL or other control characters, not ``.``, at most :data:`MAX_STEM_BYTES` bytes; empty
+    only if ``allow_empty``. Names that become file names (cycle moves) are checked with it, so a
+    problem file cannot write outside the output folder."""
+    if not isinstance(value, str):
+        raise ProblemError(f"{key}: expected a string, got {type(value).__name__} {value!r}")
+    if not value:
+        if allow_empty:
+            return value
+        raise ProblemError(f"{key}: must not be empty")
+    bad = next((c for c in value if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise ProblemError(f"{key}: control character {bad!r} in {value!r}; give a plain file-name stem")
+    for sep in ("/", "\\"):
+        if sep in value:
+            raise ProblemError(f"{key}: path separator {sep!r} in {value!r}; give a plain file-name stem")
+    if ".." in value or value == ".":
+        raise ProblemError(f"{key}: {value!r} contains '..' or is '.'; give a plain file-name stem")
+    if len(value.encode("utf-8", "surrogatepass")) > MAX_STEM_BYTES:
+        raise ProblemError(f"{key}: longer than {MAX_STEM_BYTES} bytes ({value[:20]!r}...)")
+    return value

@@ -6,8 +6,13 @@ Exit codes: 0 success, 1 solver failure, 2 bad input (one line on stderr, no tra
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
+import io
 import logging
+import os
 import sys
+from collections.abc import Iterator
 
 from .. import __version__
 from ..errors import ProblemError, SolveError, WbOcpError
@@ -32,13 +37,58 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _flush_native() -> None:
+    """Flush the C library's stdout buffer (IPOPT and CasADi write through it)."""
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):  # pragma: no cover - no C library handle (e.g. Windows)
+        pass
+
+
+@contextlib.contextmanager
+def solver_output_to_stderr() -> Iterator[None]:
+    """While a command runs, everything but its results goes to stderr: ``sys.stdout`` (CasADi
+    prints IPOPT's log at ``print_level > 0`` through it) and, when stdout is descriptor 1, what
+    native code writes there. The results (tables, ``--json``) go to the real stdout through
+    :func:`wb_ocp.cli.common.stdout`."""
+    from . import common
+
+    real = sys.stdout
+    try:
+        on_fd1 = real.fileno() == 1
+    except (AttributeError, OSError, ValueError, io.UnsupportedOperation):
+        on_fd1 = False  # a replaced sys.stdout (a test capture): Python level only
+    saved = None
+    if on_fd1:
+        real.flush()
+        _flush_native()
+        saved = os.dup(1)
+        os.dup2(2, 1)
+        real = io.TextIOWrapper(os.fdopen(saved, "wb", closefd=False), encoding=sys.stdout.encoding,
+                                errors=sys.stdout.errors, line_buffering=sys.stdout.line_buffering)
+    common.STDOUT.append(real)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        common.STDOUT.pop()
+        try:
+            real.flush()
+        finally:
+            if saved is not None:
+                _flush_native()
+                os.dup2(saved, 1)
+                os.close(saved)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        return int(args.func(args) or 0)
+        with solver_output_to_stderr():
+            return int(args.func(args) or 0)
     except SolveError as exc:
         print(f"wb-ocp: solver failed ({exc.status}): {exc}", file=sys.stderr)
         return EXIT_SOLVE

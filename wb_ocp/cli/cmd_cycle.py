@@ -37,6 +37,11 @@ def run(args: argparse.Namespace) -> int:
     prob = problem_with_overrides(args)
     if prob.cycle is None:
         raise ProblemError(f"{args.problem}: [cycle]: missing table (use 'wb-ocp solve' for a single move)")
+    if args.out:  # each move's file <index>_<name>.json: not an input, not a device (names are plain stems)
+        for i, m in enumerate(prob.cycle.moves, 1):
+            name = f"{i}_{m.name or f'move{i}'}.json"  # CycleMove.file_name
+            check_output_paths(argparse.Namespace(out=str(Path(args.out) / name), problem=args.problem,
+                                                  plant_file=args.plant_file))
     n = len(prob.cycle.moves)
     bar = progress_bar(n, "cycle", disable=args.json or args.quiet)
 

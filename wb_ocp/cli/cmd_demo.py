@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_drive_rate, add_output, drive_rate_of, print_json
+from .common import add_drive_rate, add_output, drive_rate_of, print_json, stdout
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,5 +26,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print_json(result["json"])
     elif not args.quiet:
-        print(result["text"])
+        print(result["text"], file=stdout())
     return 0

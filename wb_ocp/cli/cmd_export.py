@@ -23,7 +23,7 @@ import sys
 from ..analysis.drive import DEFAULT_POSITION_TOL, drive_table, play_table
 from ..errors import ProblemError
 from ..io import export_csv, load_solution
-from .common import print_json
+from .common import check_output_paths, print_json, stdout
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         raise ProblemError(f"--rate: must be a positive number of Hz, got {args.rate}")
     if not (args.end_tol >= 0 and args.end_tol < float("inf")):
         raise ProblemError(f"--end-tol: must be a finite number >= 0, got {args.end_tol}")
+    check_output_paths(args, outputs=("csv",))
     sol = load_solution(args.solution)
     table = drive_table(sol, args.rate, resample=args.resample, key="--rate")
     verdict = play_table(table, sol, position_tol=args.end_tol * sol.move.amplitude)
@@ -66,5 +67,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {table.rows} rows at {table.rate_hz:g} Hz to {path} "
               f"({'resampled' if table.resampled else 'the designed samples'}; {state}: residual "
               f"{verdict.residual_vibration_m_s2:.4g} m/s^2, end error {verdict.end_position_error:.3g}); "
-              f"after the last row hold {table.hold_after:.6g}")
+              f"after the last row hold {table.hold_after:.6g}", file=stdout())
     return 0

@@ -7,7 +7,7 @@ import time
 
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, print_json, print_table, solution_plant
+from .common import add_output, check_output_paths, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +39,8 @@ def parse_range(text: str | None) -> tuple[float, float] | None:
 
 def run(args: argparse.Namespace) -> int:
     from ..analysis.sensitivity import sensitivity_curve
+
+    check_output_paths(args)
     sol = load_solution(args.solution)
     rng = parse_range(args.range)
     plant = solution_plant(sol, args.plant)

@@ -7,7 +7,7 @@ import argparse
 from ..analysis.report import solution_report
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, fmt_ms, print_json, print_table, solution_plant
+from .common import add_output, check_output_paths, fmt_ms, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,6 +52,8 @@ def evaluation_plant(sol, args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.log:  # before any work: not a folder or device, not an input
+        check_output_paths(args, outputs=("log",), inputs=("solution", "plant_file"))
     sol = load_solution(args.solution)
     plant = evaluation_plant(sol, args)
     if args.log:  # --encoder-bits quantises the logged angle here
@@ -96,9 +98,6 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
 
 def _run_log(sol, plant, args: argparse.Namespace) -> int:
     from ..identification import synthesize_log, write_log
-    from .common import check_output_paths
-
-    check_output_paths(argparse.Namespace(out=args.log))
     if args.closed_loop:
         raise ProblemError("--log: logs the open-loop command; drop --closed-loop")
     if not 0 <= args.log_after < float("inf"):

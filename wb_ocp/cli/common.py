@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import sys
 from typing import Any
 
@@ -107,16 +108,54 @@ def problem_with_overrides(args: argparse.Namespace) -> Problem:
     return dataclasses.replace(prob, **changes) if changes else prob
 
 
-def check_output_paths(args: argparse.Namespace) -> None:
-    """Reject unusable ``--out``/``--csv``/``--plot`` paths before any work (a figure format
-    matplotlib cannot write, a folder), so a long solve never ends in a traceback."""
+#: Options naming input files, with how :func:`check_output_paths` names them (positionals bare).
+INPUT_OPTIONS = ("problem", "solution", "log", "warm_start", "plant_file")
+
+
+def _label(opt: str) -> str:
+    return opt if opt in ("problem", "solution", "log") else "--" + opt.replace("_", "-")
+
+
+def same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
+    """Whether two paths name one file: equal once resolved (links, ``..``), or one inode (hard links)."""
     from pathlib import Path
 
-    for opt in ("out", "csv", "plot"):
+    if Path(a).resolve() == Path(b).resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output_paths(args: argparse.Namespace, outputs: tuple[str, ...] = ("out", "csv", "plot"),
+                       inputs: tuple[str, ...] = INPUT_OPTIONS) -> None:
+    """Reject unusable output paths (``outputs``: ``--out``/``--csv``/``--plot`` by default) before any
+    work, so a long solve never ends in a traceback or destroys a file: a folder, a device, FIFO or
+    socket (:func:`wb_ocp.io.write_target`), a figure format matplotlib cannot write, and an output
+    that is also one of the ``inputs`` (``solve p.toml --out p.toml``: compared resolved, hard links
+    included), naming both."""
+    from pathlib import Path
+
+    from ..io import write_target
+
+    for opt in outputs:
         path = getattr(args, opt, None)
-        if path and Path(path).is_dir():
-            raise ProblemError(f"--{opt}: {path} is a folder; give a file name")
-    plot = getattr(args, "plot", None)
+        if not path:
+            continue
+        label = "--" + opt.replace("_", "-")
+        if Path(path).is_dir():
+            raise ProblemError(f"{label}: {path} is a folder; give a file name")
+        try:
+            write_target(path)
+        except ProblemError as exc:
+            raise ProblemError(f"{label}: {exc}") from None
+        for inp in inputs:
+            src = getattr(args, inp, None)
+            if inp != opt and isinstance(src, (str, os.PathLike)) and src and same_file(path, src):
+                raise ProblemError(f"{label}: {path} is also the input {_label(inp)} ({src}); "
+                                   "write the output to another file")
+    plot = getattr(args, "plot", None) if "plot" in outputs else None
     if plot:
         from matplotlib.figure import Figure
 
@@ -140,14 +179,23 @@ def _clean(o: Any) -> Any:
     return o
 
 
+#: The real stdout while :func:`wb_ocp.cli.main` sends everything else (solver logs) to stderr.
+STDOUT: list[Any] = []
+
+
+def stdout() -> Any:
+    """Where a command's results go: the real stdout (``sys.stdout`` is stderr while a command runs)."""
+    return STDOUT[-1] if STDOUT else sys.stdout
+
+
 def print_json(obj: dict[str, Any]) -> None:
-    sys.stdout.write(json.dumps(_clean(obj), default=float) + "\n")
+    stdout().write(json.dumps(_clean(obj), default=float) + "\n")
 
 
 def print_table(rows: list[tuple[str, str]]) -> None:
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
-        print(f"{k:<{w}}  {v}")
+        print(f"{k:<{w}}  {v}", file=stdout())
 
 
 def fmt_ms(t: float) -> str:

@@ -10,8 +10,8 @@ import numpy as np
 
 from ..errors import ProblemError
 from ..params import THESIS_MACHINE
-from ..validation import finite, nonnegative, positive
-from .solvers import SOLVERS
+from ..validation import file_stem, finite, integer, nonnegative, positive
+from .solvers import CHECKS, SOLVERS
 
 SCENARIO_KEYS = ("omega_scale", "zeta_scale", "inertia_scale", "damping_scale")
 
@@ -51,6 +51,7 @@ class Move:
     torque_reserve: float = 0.0
 
     def __post_init__(self) -> None:
+        file_stem("move.name", self.name, allow_empty=True)  # it names a cycle's solution file
         finite("move.start", self.start)
         finite("move.end", self.end)
         positive("move.torque_limit", self.torque_limit)
@@ -115,7 +116,10 @@ def validate_scenarios(scenarios: Any) -> tuple[dict[str, float], ...]:
 @dataclass(frozen=True)
 class SolverOptions:
     """NLP solver settings: ``name`` from the solver registry (:mod:`wb_ocp.ocp.solvers`; IPOPT),
-    ``tol`` its tolerance, ``max_iter`` its iteration cap, ``options`` extra solver options."""
+    ``tol`` its tolerance, ``max_iter`` its iteration cap, ``print_level`` the solver's log (0-12;
+    the CLI prints it on stderr), ``options`` extra solver options. Checked at construction
+    (:data:`~wb_ocp.ocp.solvers.CHECKS`): IPOPT's file options (``output_file``,
+    ``option_file_name``, ...) are refused, the others tried on IPOPT; errors name the key."""
 
     name: str = "ipopt"
     tol: float = 1e-10
@@ -127,9 +131,10 @@ class SolverOptions:
         if not isinstance(self.name, str) or self.name not in SOLVERS:
             raise ProblemError(f"solver.name: unknown solver {self.name!r}; valid: {', '.join(SOLVERS)}")
         positive("solver.tol", self.tol)
-        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ProblemError(f"solver.max_iter: must be an integer >= 1, got {self.max_iter!r}")
-        nonnegative("solver.print_level", self.print_level)
+        integer("solver.print_level", self.print_level, 0, 12)
+        CHECKS[self.name](self.options)  # file options refused, the rest tried on the solver now
 
 
 def boundary_states(plant: Any, move: Move) -> tuple[np.ndarray, np.ndarray]:
@@ -218,6 +223,8 @@ class Cycle:
         nm = tuple(str(x) for x in names) if names is not None else tuple(f"move{i + 1}" for i in range(n))
         if len(nm) != n:
             raise ProblemError(f"cycle.names: expected {n} names (one per move), got {len(nm)}")
+        for i, x in enumerate(nm):  # each becomes the file name <index>_<name>.json under --out
+            file_stem(f"cycle.names[{i}]", x)
         nonnegative("cycle.dwell_total", dwell_total_s)
         tmpl = template or Move(0.0, 1.0)
         moves = []
