@@ -23,6 +23,12 @@ RTOL = 1e-10
 ATOL = 1e-12
 #: Output samples per period of the fastest flexible mode (peak error of |a| < 0.2 %).
 SAMPLES_PER_PERIOD = 64
+#: The window after the move is at most this many periods of its slowest-decaying mode (an undamped
+#: mode never decays below 1 %: its residual is the same in every period).
+MAX_WINDOW_PERIODS = 200
+#: At most this many output samples per simulation: a plant whose fastest mode rings a million times
+#: in the window is sampled more coarsely instead of exhausting memory.
+MAX_SAMPLES = 200_000
 
 
 @dataclass
@@ -58,12 +64,15 @@ class Trajectory:
 
 def default_window_s(plant: Plant, move_time_s: float) -> float:
     """Time after the move to simulate: long enough for a mode ringing at 800 m/s^2 to decay
-    below 1 % (``ln(100)/(zeta omega)``), at least 10 periods and one move time."""
-    modes = plant.flexible_modes()
+    below 1 % (``ln(100)/(zeta omega)``), but at most ``MAX_WINDOW_PERIODS`` of its periods (an
+    undamped mode, ``zeta = 0``, never decays); at least 10 periods and one move time."""
+    modes = [(w, z) for w, z in plant.flexible_modes() if w > 0]
     if not modes:
         return 2.0 * move_time_s
     w, z = min(modes, key=lambda m: m[0] * m[1])
-    return max(math.log(100.0) / (z * w), 20 * math.pi / w, move_time_s)
+    period = 2 * math.pi / w
+    decay = math.log(100.0) / (z * w) if z * w > 0 else math.inf
+    return max(min(decay, MAX_WINDOW_PERIODS * period), 10 * period, move_time_s)
 
 
 def simulate(
@@ -94,10 +103,12 @@ def simulate(
     if not isinstance(cmd, Command):
         raise ProblemError(f"command: expected a Command or a solution, got {type(command).__name__}")
     if x0 is None:
+        move = getattr(command, "move", None)
         if start is None:
-            move = getattr(command, "move", None)
             start = move.start if move is not None else 0.0
-        x0 = plant.rest_state(start)
+            x0 = _given_start_state(plant, move, start)
+        if x0 is None:
+            x0 = plant.rest_state(start)
     x0 = np.asarray(x0, float)
     if x0.shape != (plant.nx,):
         raise ProblemError(f"x0: expected {plant.nx} states, got {x0.shape}")
@@ -105,7 +116,7 @@ def simulate(
     after = default_window_s(plant, T) if after_s is None else float(after_s)
     modes = plant.flexible_modes()
     w_max = max((m[0] for m in modes), default=2 * math.pi / max(T, 1e-9) * 20)
-    dt_out = 2 * math.pi / w_max / SAMPLES_PER_PERIOD
+    dt_out = max(2 * math.pi / w_max / SAMPLES_PER_PERIOD, (T + after) / MAX_SAMPLES)
 
     if plant.is_lti:
         A, B = plant.A, plant.B
@@ -154,6 +165,18 @@ def simulate(
     u = cmd.torque(t)
     tip = _tip(plant, X, u)
     return Trajectory(t, X, u, tip, T, plant)
+
+
+def _given_start_state(plant: Plant, move: Any, start: float) -> np.ndarray | None:
+    """The move's own ``start_state`` (a move that starts in motion), padded with the rest state's robust
+    copies; None when the move starts at rest."""
+    given = getattr(move, "start_state", None)
+    if given is None:
+        return None
+    g = np.asarray(given, float)
+    if g.size > plant.nx:
+        raise ProblemError(f"move.start_state: {g.size} values for a plant of {plant.nx} states")
+    return np.concatenate([g, plant.rest_state(start)[g.size:]]) if g.size < plant.nx else g
 
 
 def _tip(plant: Plant, X: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -40,6 +40,9 @@ class RigidBangBang:
 
     def command(self, direction: float = 1.0) -> Command:
         s = 1.0 if direction >= 0 else -1.0
+        if self.switch_fraction >= 1.0:  # first-order body: one arc
+            return Command(np.array([0.0, self.move_time_s]), np.array([s * self.torque_limit]),
+                           label="rigid bang-bang")
         return Command(
             np.array([0.0, self.switch_time_s, self.move_time_s]),
             np.array([s * self.torque_limit, -s * self.torque_limit]),
@@ -80,8 +83,14 @@ def amplitude_from_time(move_time_s: float, torque_limit: float, inertia: float,
 
 
 def time_from_amplitude(amplitude: float, torque_limit: float, inertia: float, damping: float) -> RigidBangBang:
-    """Minimum rigid-body move time for a rest-to-rest move of ``|amplitude|``."""
+    """Minimum rigid-body move time for a rest-to-rest move of ``|amplitude|``.
+
+    ``inertia = 0`` is a first-order body ``b qd = u`` (an integrator): one arc of ``b d / Tm``.
+    """
     d = positive("amplitude", abs(finite("amplitude", amplitude)))
+    if inertia == 0:
+        Tm, b = positive("torque_limit", torque_limit), positive("damping", damping)
+        return RigidBangBang(b * d / Tm, 1.0, d, Tm, 0.0, b)
     Tm, J, b = positive("torque_limit", torque_limit), positive("inertia", inertia), nonnegative("damping", damping)
     t0 = 2.0 * math.sqrt(d * J / Tm)  # b = 0 answer, a lower bound
     hi = t0
@@ -91,3 +100,52 @@ def time_from_amplitude(amplitude: float, torque_limit: float, inertia: float, d
             raise ProblemError("amplitude: not reachable with this torque and damping")
     t = brentq(lambda s: amplitude_from_time(s, Tm, J, b).amplitude - d, t0 * (1 - 1e-12), hi, xtol=1e-15, rtol=1e-14)
     return amplitude_from_time(t, Tm, J, b)
+
+
+def _brake(v: float, Tm: float, J: float, b: float) -> tuple[float, float]:
+    """Time and distance to stop from speed ``v >= 0`` at full reverse torque: ``t = (J/b) ln(1 + b v/Tm)``,
+    ``d = (J v - Tm t)/b`` (``J v/Tm``, ``J v^2/(2 Tm)`` for ``b = 0``)."""
+    if v == 0.0:
+        return 0.0, 0.0
+    r = b * v / Tm
+    if r < 1e-6:
+        return J * v / Tm * (1 - r / 2), J * v * v / (2 * Tm) * (1 - 2 * r / 3)
+    t = J / b * math.log1p(r)
+    return t, (J * v - Tm * t) / b
+
+
+def _speed_up(v: float, Tm: float, J: float, b: float) -> tuple[float, float]:
+    """Time and distance to reach speed ``v >= 0`` from rest at full torque (``inf`` if ``b v >= Tm``):
+    ``t = -(J/b) ln(1 - b v/Tm)``, ``d = (Tm t - J v)/b``."""
+    if v == 0.0:
+        return 0.0, 0.0
+    r = b * v / Tm
+    if r >= 1.0:
+        return math.inf, math.inf
+    if r < 1e-6:
+        return J * v / Tm * (1 + r / 2), J * v * v / (2 * Tm) * (1 + 2 * r / 3)
+    t = -J / b * math.log1p(-r)
+    return t, (Tm * t - J * v) / b
+
+
+def time_between_states(start: float, end: float, v_start: float, v_end: float, torque_limit: float,
+                        inertia: float, damping: float) -> float:
+    """Time of a feasible rigid-body bang-bang from ``(start, v_start)`` to ``(end, v_end)``: brake to rest,
+    the rest-to-rest optimum (eq. 6.13, 6.14), speed up to ``v_end`` (``inf`` if ``v_end`` is out of reach).
+
+    An upper bound of the rigid body's minimum time, and the time scale of a move that does not start or
+    end at rest; it is the minimum when the start moves away from the target and the end is at rest
+    (``b = 0``, ``J = Tm = 1``: ``|v0| + 2 sqrt(|d| + v0^2 / 2)``, 12.35 s for the double integrator from
+    (1, 5) to rest). Rest to rest it is :func:`time_from_amplitude`.
+    """
+    Tm, J, b = positive("torque_limit", torque_limit), nonnegative("inertia", inertia), nonnegative("damping", damping)
+    if J == 0:  # first-order body: the velocity follows the torque, only the distance counts
+        d = abs(end - start)
+        return b * d / Tm if d > 0 else 0.0
+    t0, d0 = _brake(abs(v_start), Tm, J, b)
+    t1, d1 = _speed_up(abs(v_end), Tm, J, b)
+    if not math.isfinite(t1):
+        return math.inf
+    a = (end - math.copysign(d1, v_end)) - (start + math.copysign(d0, v_start))
+    tm = time_from_amplitude(a, Tm, J, b).move_time_s if a != 0 else 0.0
+    return t0 + tm + t1

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..baselines.rigid_body import RigidBangBang, time_from_amplitude
+from ..baselines.rigid_body import RigidBangBang, time_between_states, time_from_amplitude
 from ..errors import InfeasibleMoveError, ProblemError, SolveError
 from ..plants.base import Plant
 from .cache import CACHE, structure_key
@@ -33,9 +33,13 @@ from .transcription import (
 
 log = logging.getLogger(__name__)
 
-#: Move-time search box relative to the rigid-body bound.
+#: Move-time search box: from ``T_MIN_FACTOR`` times the rigid-body bound to ``T_MAX_FACTOR`` times the
+#: plant's slowest own time scale for the move (:func:`move_time_scales`).
 T_MIN_FACTOR = 0.5
 T_MAX_FACTOR = 20.0
+#: A move that starts or ends in motion can be much shorter than the rest-to-rest rigid bound: its
+#: lower end of the box is this much lower still.
+MOVING_T_MIN_FACTOR = 1e-3
 #: Residual-vibration budget of a multi-scenario design without an explicit ``vibration_budget``,
 #: as a fraction of the move's ``vibration_limit``.
 SCENARIO_BUDGET_FRACTION = 0.8
@@ -83,6 +87,11 @@ class DesignContext:
     seed: Any = None
     robust: int = 0
     scenario_scales: tuple[dict[str, float], ...] = ()
+    #: guess of the move time (the rigid body between the boundary states) and the slowest time scale of
+    #: the plant for this move (that guess, the rigid bound, the flexible modes' periods): :func:`move_time_scales`
+    guess_time_s: float = 0.0
+    time_scale_s: float = 0.0
+    at_rest: bool = True
     build_time_s: float = 0.0
     solve_log: list[dict[str, Any]] = field(default_factory=list)
 
@@ -96,7 +105,14 @@ class DesignContext:
 
     @property
     def t_bounds(self) -> tuple[float, float]:
-        return T_MIN_FACTOR * self.rigid.move_time_s, T_MAX_FACTOR * self.rigid.move_time_s
+        t_rigid = self.rigid.move_time_s
+        lo = T_MIN_FACTOR * t_rigid * (1.0 if self.at_rest else MOVING_T_MIN_FACTOR)
+        return lo, T_MAX_FACTOR * max(t_rigid, self.time_scale_s)
+
+    @property
+    def t_guess(self) -> float:
+        """First guess of the move time: the rigid body between the boundary states (rest to rest: the bound)."""
+        return self.guess_time_s if self.guess_time_s > 0 else self.rigid.move_time_s
 
     def constraints(self) -> list[Constraint]:
         """Path and terminal constraints of this design (:func:`~wb_ocp.ocp.constraints.end_constraints`)."""
@@ -231,8 +247,33 @@ def make_context(
     if move.amplitude == 0.0:
         raise InfeasibleMoveError("move: zero amplitude")
     rigid = time_from_amplitude(move.amplitude, move.design_torque_limit, rb.inertia, rb.damping)
+    guess, scale, at_rest = move_time_scales(design, move, x_start[0], x_end[0], rigid)
     return DesignContext(
         plant=design, scenarios=plants, move=move, x_start=x_start, x_end=x_end, rigid=rigid,
         transcription=default_transcription(plant, transcription), solver=solver or SolverOptions(),
-        robust=robust, scenario_scales=scales,
+        robust=robust, scenario_scales=scales, guess_time_s=guess, time_scale_s=scale, at_rest=at_rest,
     )
+
+
+def move_time_scales(plant: Plant, move: Move, x_start: np.ndarray, x_end: np.ndarray,
+                     rigid: RigidBangBang) -> tuple[float, float, bool]:
+    """``(guess, scale, at_rest)`` of a move's time from the plant's own time scales.
+
+    ``guess``: the rigid body between the boundary states' positions and velocities
+    (:func:`~wb_ocp.baselines.rigid_body.time_between_states`; the rigid bound when both are at rest);
+    ``scale``: the largest of the guess, the rigid bound and the flexible modes' periods (a mode of
+    seconds on a move the rigid body makes in milliseconds); ``at_rest``: both ends at rest.
+    """
+    t_rigid = rigid.move_time_s
+    pi = plant.position_index
+    v_unit = move.amplitude / t_rigid  # velocities below 1e-9 of the move's mean speed are rest
+    v = [float(np.asarray(plant.ode(x, 0.0)).ravel()[pi]) for x in (x_start, x_end)]
+    v = [vi if abs(vi) > 1e-9 * v_unit else 0.0 for vi in v]
+    at_rest = v[0] == 0.0 and v[1] == 0.0
+    guess = t_rigid
+    if not at_rest:
+        t = time_between_states(float(x_start[pi]), float(x_end[pi]), v[0], v[1], rigid.torque_limit,
+                                rigid.inertia, rigid.damping)
+        guess = t if np.isfinite(t) and t > 0 else t_rigid
+    periods = [2 * np.pi / w for w, _ in plant.flexible_modes() if w > 0]
+    return guess, float(max([t_rigid, guess, *periods])), at_rest

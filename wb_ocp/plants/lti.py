@@ -6,6 +6,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy.linalg import matrix_balance
 
 from ..errors import ProblemError
 from ..validation import choice, finite, integer, no_unknown_keys, nonnegative, positive
@@ -27,6 +28,59 @@ def _matrix(key: str, value: Any, rows: int | None = None, cols: int | None = No
     if not np.all(np.isfinite(a)):
         raise ProblemError(f"{key}: entries must be finite")
     return a
+
+
+#: Relative tolerance of the modal tests: an eigenvalue's imaginary part below it (times the largest
+#: eigenvalue) is real, a damping ratio below it is zero.
+MODE_TOL = 1e-6
+#: PBH: a mode is uncontrollable when ``sigma_min([A - lam I, B])`` is below this, relative (balanced).
+PBH_TOL = 1e-9
+
+
+def _balanced(A: np.ndarray, B: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(T^-1 A T, T^-1 B)`` with the diagonal ``T`` of LAPACK's balancing of ``[[A, B], [0, 0]]``."""
+    n = A.shape[0]
+    M = np.zeros((n + 1, n + 1))
+    M[:n, :n] = A
+    if B is not None:
+        M[:n, n] = B
+    Mb = matrix_balance(M, permute=False, separate=False)[0]
+    return Mb[:n, :n], Mb[:n, n]
+
+
+def balanced_eigvals(A: np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``A`` after balancing (omega^2 entries otherwise cost digits)."""
+    return np.linalg.eigvals(_balanced(np.asarray(A, float))[0])
+
+
+def lam_max(A: np.ndarray) -> float:
+    """Largest eigenvalue magnitude of ``A`` (1 if all vanish)."""
+    m = float(np.abs(balanced_eigvals(A)).max(initial=0.0))
+    return m if m > 0 else 1.0
+
+
+def pbh_uncontrollable(A: np.ndarray, B: np.ndarray) -> complex | None:
+    """An eigenvalue of ``A`` that ``B`` cannot reach (Popov-Belevitch-Hautus), or None.
+
+    Scale-free: on the balanced pair, with the input column scaled to ``||A||``, the mode ``lam`` is
+    uncontrollable when ``sigma_min([A - lam I, B]) < PBH_TOL * max(||A||, |lam|)``; a controllable mode
+    of a plant with ``omega_n`` from 0.01 to 1e8 rad/s stays above 1e-3 of it, an uncontrollable one is at
+    round-off (1e-16).
+    """
+    n = A.shape[0]
+    Ab, Bb = _balanced(A, B)
+    nb = np.linalg.norm(Bb)
+    lams = np.linalg.eigvals(Ab)
+    if nb == 0:
+        return complex(lams[0])
+    scale = np.linalg.norm(Ab, 2)
+    scale = scale if scale > 0 else 1.0
+    Bs = (Bb / nb * scale)[:, None]
+    for lam in lams:
+        sv = np.linalg.svd(np.hstack([Ab - lam * np.eye(n), Bs]), compute_uv=False)[-1]
+        if sv < PBH_TOL * max(scale, abs(lam)):
+            return complex(lam)
+    return None
 
 
 class LTIPlant(Plant):
@@ -100,12 +154,9 @@ class LTIPlant(Plant):
         self._rigid = rigid
         self._functions: dict[Any, ca.Function] = {}
         self.base: LTIPlant = self
-        # PBH test, row-scaled (omega^2 entries make the Kalman matrix useless numerically)
-        for lam in np.linalg.eigvals(self.A):
-            M = np.hstack([self.A - lam * np.eye(n), self.B[:, None]])
-            M = M / np.maximum(np.abs(M).max(axis=1, keepdims=True), 1e-300)
-            if np.linalg.svd(M, compute_uv=False)[-1] < 1e-10:
-                raise ProblemError(f"A, B: the mode at eigenvalue {lam:.4g} is not controllable from the input")
+        lam = pbh_uncontrollable(self.A, self.B)
+        if lam is not None:
+            raise ProblemError(f"A, B: the mode at eigenvalue {lam:.4g} is not controllable from the input")
 
     # --- Plant interface ---------------------------------------------------------
     def ode_expr(self, x: ca.SX, u: ca.SX) -> ca.SX:
@@ -162,7 +213,9 @@ class LTIPlant(Plant):
         s1, s2 = 1e-4 * scale, 2e-4 * scale
         inertia = (inv_vel(s2) - inv_vel(s1)) / (s2 - s1)
         damping = max(inv_vel(s1) - inertia * s1, 0.0)
-        if not inertia > 0:
+        if damping > 0 and abs(inertia) * scale <= 1e-9 * damping:
+            inertia = 0.0  # a first-order rigid body, damping * qd = u (an integrator)
+        if not (inertia > 0 or (inertia == 0 and damping > 0)):
             raise ProblemError("A, B: no rigid-body mode found at the position state")
         return RigidBody(float(inertia), float(damping))
 
@@ -186,10 +239,12 @@ class LTIPlant(Plant):
     def flexible_modes(self) -> list[tuple[float, float]]:
         """``(omega_n rad/s, zeta)`` of the lightly damped complex modes of the base plant."""
         modes = []
-        for lam in np.linalg.eigvals(self.base.A):
-            if lam.imag > 1e-9:
+        for lam in balanced_eigvals(self.base.A):
+            if lam.imag > MODE_TOL * lam_max(self.base.A):  # a double zero splits into +-1e-8 j
                 wn = abs(lam)
                 z = -lam.real / wn
+                if abs(z) < MODE_TOL:  # round-off of an undamped mode (it gave zeta = +-1e-17)
+                    z = 0.0
                 if z < FLEXIBLE_DAMPING_MAX:
                     modes.append((float(wn), float(z)))
         return sorted(modes)

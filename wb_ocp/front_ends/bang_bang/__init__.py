@@ -188,7 +188,7 @@ class BangBang(FrontEnd):
             structure_key=f"bang-bang-grid-{N}")
         tr = ctx.transcription_for(fe, N, nodes_per_segment=1)
         t_min, t_max = ctx.t_bounds
-        tf0 = GUESS_STRETCH * ctx.rigid.move_time_s
+        tf0 = GUESS_STRETCH * ctx.t_guess
         tc = (np.arange(N) + 0.5) / N * tf0
         u0 = np.where(tc < ctx.rigid.switch_fraction * tf0, 1.0, -1.0) * ctx.move.direction * ctx.limit
         data = ctx.nlp_data(tr, (np.full(N, tf0 / N), u0, u0), p0=np.concatenate([[tf0], u0]),
