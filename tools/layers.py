@@ -39,7 +39,9 @@ def layer_of(module: str) -> int:
     best, best_len = -1, -1
     for i, (_, prefixes) in enumerate(LAYERS):
         for p in prefixes:
-            if (module == p or module.startswith(p + ".")) and len(p) > best_len and not (p == "wb_ocp" and module != p):
+            # the top-level package "wb_ocp" names only itself, not everything below it
+            inside = module == p or (p != "wb_ocp" and module.startswith(p + "."))
+            if inside and len(p) > best_len:
                 best, best_len = i, len(p)
     if best < 0 and module.startswith("wb_ocp."):
         raise SystemExit(f"layers.py: module {module} is in no layer; add it to LAYERS")
