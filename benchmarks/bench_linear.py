@@ -503,7 +503,7 @@ SUGGESTIONS = [
     "five thesis moves share one grid solver and one arc solver per arc count; passing the arc signs as "
     "parameters would let moves of opposite direction share it; CasADi's Function serialisation could persist "
     "built solvers across processes.",
-    "**Guess propagation** (`ocp/solve.py: propagate_nodes`): one CasADi call per node in a Python loop; "
+    "**Guess propagation** (`ocp/context.py: propagate_nodes`): one CasADi call per node in a Python loop; "
     "`F.mapaccum(n_nodes)` evaluates the whole chain in one call.",
     "**Iterations**: the robust ascent_loop / descent_second_bond solves take 64 / 159 IPOPT iterations "
     "against 17-36 for the others: their grid solution reads as 8 arcs (two grid artefacts), and the 8-arc "
