@@ -103,3 +103,22 @@ def test_csv_rows_at_rate(saved, tmp_path, capsys, rate):
     assert rows.shape == (n, 4)
     np.testing.assert_allclose(rows[:, 0], np.arange(n) / rate, rtol=1e-11, atol=0)  # times k / rate
     assert np.all(np.abs(rows[:, 1]) <= MOVE.torque_limit * (1 + 1e-12))
+
+
+def test_warm_start_from_another_plant_kind_is_ignored_and_said():
+    # issue 12 item 4: a linear-model solution seeding the nonlinear plant ended "optimal" at a longer
+    # time with fewer switches; now it is ignored (the design is solved cold, with every check) and
+    # the stats say why. Source of the expected answer: the cold solve of the same move.
+    import math
+
+    from wb_ocp import NonlinearWireBonder
+
+    move = Move(math.radians(6.6), math.radians(30.3))
+    linear = solve(LinearWireBonder(inertia_factor=1.3), move, "bang-bang")
+    cold = solve(NonlinearWireBonder(), move, "bang-bang")
+    seeded = solve(NonlinearWireBonder(), move, "bang-bang", warm_start=linear)
+    assert seeded.stats["warm_start"].startswith("ignored: designed on plant kind 'wire-bonder-linear'")
+    assert seeded.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)
+    assert seeded.switch_times_s == pytest.approx(cold.switch_times_s, rel=1e-6)
+    again = solve(NonlinearWireBonder(), move, "bang-bang", warm_start=cold)
+    assert again.stats["warm_start"] == "used"

@@ -72,6 +72,24 @@ def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
                                checks=checks)
 
 
+def _warm_start_fits(warm: Solution, front_end: str, ctx: DesignContext) -> str | None:
+    """``None`` if ``warm`` may seed this design, else why it is ignored (the design is then solved cold,
+    with every check of a cold solve). A seed from another front end, plant kind, robust order or state
+    layout would start the design from another problem's extremal and could end on a wrong one (a
+    linear-model solution seeding the nonlinear plant ended "optimal" at a longer time, fewer switches)."""
+    spec, mine = warm.plant_spec, ctx.plant.spec()
+    if warm.front_end != front_end:
+        return f"ignored: designed by front end {warm.front_end!r}, not {front_end!r}; solved cold"
+    if spec.get("kind") != mine.get("kind"):
+        return f"ignored: designed on plant kind {spec.get('kind')!r}, not {mine.get('kind')!r}; solved cold"
+    if int(spec.get("robust_order", 0)) != ctx.plant.robust_order:
+        return (f"ignored: designed at robust order {spec.get('robust_order', 0)}, not {ctx.plant.robust_order}; "
+                "solved cold")
+    if bool(spec.get("amplifier_lag", False)) != bool(mine.get("amplifier_lag", False)):
+        return "ignored: designed with another amplifier-lag model; solved cold"
+    return None
+
+
 def solve(
     plant: Plant,
     move: Move,
@@ -121,12 +139,19 @@ def solve(
         raise ProblemError(f"move.drive_rate_hz: front end {fe.name!r} has no design on a drive's sample grid; "
                            "use front_end kind = \"bang-bang\" (the time-optimal problem on the grid), or drop "
                            "drive_rate_hz")
-    if warm is not None and warm.front_end == fe.name:
-        ctx.seed = fe.seed(ctx, warm)
+    warm_note = None
+    if warm is not None:
+        warm_note = _warm_start_fits(warm, fe.name, ctx)
+        if warm_note is None:
+            ctx.seed = fe.seed(ctx, warm)
+            warm_note = "used" if ctx.seed is not None else "not usable by the front end: solved cold"
     res = fe.design(ctx)
     if ctx.move.drive_rate_hz is not None:
         res = _verify_on_grid(res, ctx)
-    return _solution(fe, res, ctx.move, ctx.scenarios, ctx.stats(wall),
+    stats = ctx.stats(wall)
+    if warm_note is not None:
+        stats["warm_start"] = warm_note
+    return _solution(fe, res, ctx.move, ctx.scenarios, stats,
                      {"robust": ctx.robust, "scenarios": [dict(s) for s in ctx.scenario_scales],
                       "transcription": dataclasses.asdict(ctx.transcription),
                       "solver": {"name": ctx.solver.name, "tol": ctx.solver.tol}})

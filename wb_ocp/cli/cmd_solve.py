@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from ..analysis.report import solution_report
 from ..io import save_solution
@@ -34,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_paths(args)
     prob = problem_with_overrides(args)
     sol = solve_problem(prob, warm_start=warm_start_of(args))
+    if str(sol.stats.get("warm_start", "")).startswith("ignored"):
+        print(f"wb-ocp: warning: --warm-start {sol.stats['warm_start']}", file=sys.stderr)
     report = solution_report(sol, prob.evaluation_plant)
     if args.out:
         save_solution(sol, args.out)
