@@ -31,17 +31,13 @@ from ..command import Command
 from ..errors import ProblemError
 from ..plants.base import Plant
 from .report import nominal_plant
-from .vibration import evaluate
+from .vibration import DEFAULT_POSITION_TOL, DEFAULT_VELOCITY_TOL, end_tolerances, end_verdict, evaluate  # noqa: F401
 
 #: Fewest and most rows a drive table may have.
 MIN_ROWS = 3
 MAX_ROWS = 10_000_000
 #: Two rates closer than this (relative) are the same rate.
 RATE_RTOL = 1e-9
-#: Default end-position tolerance, as a fraction of the move's amplitude.
-DEFAULT_POSITION_TOL = 1e-4
-#: Default end-velocity tolerance of ``at_rest``, as a fraction of amplitude / move time.
-DEFAULT_VELOCITY_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -232,20 +228,16 @@ def play_table(table: DriveTable, sol: Any, plant: Plant | None = None, *,
     """
     plant = plant if plant is not None else nominal_plant(sol)
     move = sol.move
-    amp = max(move.amplitude, 1e-300)
-    ptol = DEFAULT_POSITION_TOL * amp if position_tol is None else float(position_tol)
-    vtol = DEFAULT_VELOCITY_TOL * amp / table.move_time_s if velocity_tol is None else float(velocity_tol)
-    for k, v in (("position_tol", ptol), ("velocity_tol", vtol)):
-        if not (v >= 0 and math.isfinite(v)):
-            raise ProblemError(f"{k}: must be a finite number >= 0, got {v!r}")
+    ptol, vtol = end_tolerances(move, table.move_time_s, position_tol, velocity_tol)
     rep, _ = evaluate(table.command(), plant, target=move.end, limit=move.vibration_limit, start=move.start,
                       after_s=after_s)
-    within = bool(rep.residual_vibration_m_s2 <= move.vibration_limit and abs(rep.end_position_error) <= ptol)
+    within, at_rest = end_verdict(rep.residual_vibration_m_s2, rep.end_position_error, rep.end_velocity,
+                                  move.vibration_limit, ptol, vtol)
     return TableVerdict(
         rows=table.rows, rate_hz=table.rate_hz, hold_after=table.hold_after, move_time_s=table.move_time_s,
         residual_vibration_m_s2=rep.residual_vibration_m_s2, end_position_error=rep.end_position_error,
         end_velocity=rep.end_velocity, settling_time_s=rep.settling_time_s,
-        at_rest=bool(within and abs(rep.end_velocity) <= vtol), within_limit=within,
+        at_rest=at_rest, within_limit=within,
         vibration_limit_m_s2=float(move.vibration_limit), position_tol=ptol, velocity_tol=vtol,
         resampled=table.resampled, design_rate_hz=table.design_rate_hz, plant=rep.plant,
     )

@@ -55,6 +55,10 @@ def warn_closed_loop(report: dict[str, Any]) -> None:
         n = report.get("saturated_samples")
         why.append(f"the actuator saturates ({100 * report['saturated_fraction']:.3g} % of the move"
                    + (f", {n} servo samples in all)" if n is not None else ")"))
+    if report.get("feedforward_saturated_fraction", 0) > 0:
+        why.append(f"the feedforward alone exceeds the torque limit during "
+                   f"{100 * report['feedforward_saturated_fraction']:.3g} % of the move (peak "
+                   f"{report['peak_feedforward_torque_Nm']:.4g} N*m)")
     print(f"wb-ocp: warning: closed loop outside the limits: {'; '.join(why)}", file=sys.stderr)
 
 
@@ -66,9 +70,10 @@ def check_gains(args: argparse.Namespace) -> None:
 
 
 def print_loop_report(sol: Any, report: Any, args: argparse.Namespace, head: list[tuple[str, str]],
-                      saturated: str) -> int:
-    """Warn, then print a closed-loop report (continuous or servo) as JSON or as a table under ``head``."""
-    cl = report.to_dict()
+                      saturated: str, extra: dict[str, Any] | None = None) -> int:
+    """Warn, then print a closed-loop report (continuous or servo) as JSON or as a table under ``head``;
+    ``extra`` keys join the report's."""
+    cl = {**report.to_dict(), **(extra or {})}
     warn_closed_loop(cl)
     if args.json:
         print_json({**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"],

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from ..analysis.report import solution_report
+from ..analysis.report import nominal_plant, solution_report
+from ..analysis.vibration import DEFAULT_POSITION_TOL, check_evaluation_plant
 from ..errors import ProblemError
 from ..io import load_solution
 from .common import add_output, check_output_paths, fmt_ms, print_json, print_table, solution_plant
@@ -19,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--amplifier-lag", action="store_true", help="add the amplifier lag to the evaluation plant")
     for k in ("omega", "zeta", "inertia", "damping"):
         p.add_argument(f"--{k}-scale", type=float, default=1.0, metavar="S", help=f"scale the plant's {k}")
+    p.add_argument("--end-tol", type=float, default=DEFAULT_POSITION_TOL, metavar="FRAC",
+                   help="end-position tolerance of the verdict (within_limit, at_rest), fraction of the move "
+                        f"amplitude (default {DEFAULT_POSITION_TOL:g}, as export)")
     p.add_argument("--closed-loop", action="store_true", help="2-DOF closed loop: feedforward + PD on motor angle")
     p.add_argument("--feedforward", default=None, help="closed loop: linear | nonlinear (default) | none; with "
                    "--servo-rate: command (default, the drive table's samples) | none")
@@ -48,7 +53,9 @@ def evaluation_plant(sol, args: argparse.Namespace):
     for k, v in scales.items():
         if not (v > 0 and v < float("inf")):
             raise ProblemError(f"--{k.replace('_', '-')}: must be a positive number, got {v}")
-    return plant.scaled(**{k: v for k, v in scales.items() if v != 1.0})
+    plant = plant.scaled(**{k: v for k, v in scales.items() if v != 1.0})
+    # rad and m, or another state layout, would mix in every position, error and tolerance
+    return check_evaluation_plant(nominal_plant(sol), plant, "--plant-file" if args.plant_file else "--plant")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -64,7 +71,14 @@ def run(args: argparse.Namespace) -> int:
         reject_servo_without_closed_loop(args)
     if args.closed_loop:
         return _run_closed_loop(sol, plant, args)
-    report = solution_report(sol, plant)
+    if not (args.end_tol >= 0 and args.end_tol < float("inf")):
+        raise ProblemError(f"--end-tol: must be a finite number >= 0, got {args.end_tol}")
+    report = solution_report(sol, plant, position_tol=args.end_tol * sol.move.amplitude)
+    if not report["within_limit"]:
+        print(f"wb-ocp: warning: the command is outside the limits on {plant.name}: residual "
+              f"{report['residual_vibration_m_s2']:.4g} m/s^2 (limit {report['vibration_limit_m_s2']:g}), end error "
+              f"{report['end_position_error']:.3g} {plant.position_unit} (tolerance {report['position_tol']:.3g}); "
+              f"the design's status ({report['design_status']}) is on its design plant", file=sys.stderr)
     if args.json:
         print_json(report)
     elif not args.quiet:
@@ -74,13 +88,19 @@ def run(args: argparse.Namespace) -> int:
             ("residual vibration",
              f"{report['residual_vibration_m_s2']:.4g} m/s^2 ({report['percentage_residual']:.3g} %)"),
             ("settling time", fmt_ms(report["settling_time_s"])),
-            ("end error", f"{report['end_position_error']:.3g} {plant.position_unit}"),
+            ("end error", f"{report['end_position_error']:.3g} {plant.position_unit} "
+                          f"(tolerance {report['position_tol']:.3g})"),
+            ("at rest", "yes" if report["at_rest"] else "NO"),
+            ("within limit", "yes" if report["within_limit"] else "NO"),
+            ("design status", str(report["design_status"])),
         ])
     return 0
 
 
 def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
-    from ..analysis.closed_loop import FEEDFORWARDS, simulate_closed_loop
+    import numpy as np
+
+    from ..analysis.closed_loop import FEEDFORWARDS, SATURATION_RTOL, simulate_closed_loop
     from .cmd_servo import check_gains, check_servo_arguments, print_loop_report, run_servo
 
     if check_servo_arguments(args):
@@ -89,11 +109,19 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
     if args.feedforward not in FEEDFORWARDS:
         raise ProblemError(f"--feedforward: unknown {args.feedforward!r}; valid: {', '.join(FEEDFORWARDS)}")
     check_gains(args)
-    report, _, _ = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
+    report, traj, signals = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
+    # a demand beyond the limit needs either feedback effort or a feedforward that is itself beyond it:
+    # say which, so that a small PD effort next to a large saturated share is explained
+    during = traj.t <= traj.move_end_s
+    u_ff = np.abs(signals["u_ff"][during])
+    ff = {"peak_feedforward_torque_Nm": float(np.max(u_ff)),
+          "feedforward_saturated_fraction": float(np.mean(u_ff > sol.move.torque_limit * (1 + SATURATION_RTOL)))}
     return print_loop_report(sol, report, args, [
         ("plant", f"{plant.name}, closed loop, {args.feedforward} feedforward"),
         ("PD gains", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad ({report.gains})"),
-    ], f"{100 * report.saturated_fraction:.3g} % of the move")
+        ("feedforward", f"peak {ff['peak_feedforward_torque_Nm']:.4g} N*m (limit {sol.move.torque_limit:.5g} N*m)"),
+    ], f"{100 * report.saturated_fraction:.3g} % of the move (the feedforward alone beyond the limit: "
+       f"{100 * ff['feedforward_saturated_fraction']:.3g} %)", extra=ff)
 
 
 def _run_log(sol, plant, args: argparse.Namespace) -> int:
