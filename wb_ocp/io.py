@@ -292,6 +292,8 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
     if not isinstance(doc, dict):
         raise ProblemError("problem: expected a TOML table")
     no_unknown_keys("", doc, TOP_KEYS)
+    if "title" in doc and not isinstance(doc["title"], str):
+        raise ProblemError(f"title: expected a string, got {type(doc['title']).__name__} {doc['title']!r}")
     plant = from_table(_table(doc, "plant"))
     cycle_t = _table(doc, "cycle")
     cycle = None
@@ -364,10 +366,7 @@ def read_plant_file(path: str | os.PathLike) -> Plant:
 
 def _plant_file_doc(p: Path) -> dict:
     text = read_text(p, "plant", ProblemError)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ProblemError(f"{p}: malformed TOML: {exc}") from None
+    doc = _toml_loads(text, str(p))
     if not isinstance(doc.get("plant"), dict):
         raise ProblemError(f"{p}: [plant]: missing table")
     return doc
@@ -407,12 +406,22 @@ def replace_plant_table(problem_text: str, plant_file: str | os.PathLike, source
     return text
 
 
-def loads_problem(text: str, source: str = "<string>") -> Problem:
+def _toml_loads(text: str, source: str) -> dict:
+    """``tomllib.loads``; malformed or too deeply nested TOML is a one-line :class:`ProblemError`."""
     try:
-        doc = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ProblemError(f"{source}: malformed TOML: {exc}") from None
-    return parse_problem(doc, source)
+    except RecursionError:
+        raise ProblemError(f"{source}: malformed TOML: nested too deeply") from None
+
+
+def loads_problem(text: str, source: str = "<string>") -> Problem:
+    """Parse a TOML problem (the text of a problem file); errors name the key."""
+    if not isinstance(text, str):
+        raise ProblemError(f"{source}: expected the TOML text as a string, got {type(text).__name__} "
+                           "(use load_problem for a path)")
+    return parse_problem(_toml_loads(text, source), source)
 
 
 # ---------------------------------------------------------------------------------------
@@ -571,7 +580,12 @@ def load_solution(path: str | os.PathLike) -> Solution:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
         raise SolutionFileError(f"{p}: corrupt JSON: {exc}") from None
-    return solution_from_dict(d, str(p))
+    except RecursionError:
+        raise SolutionFileError(f"{p}: corrupt JSON: nested too deeply") from None
+    try:
+        return solution_from_dict(d, str(p))
+    except RecursionError:
+        raise SolutionFileError(f"{p}: malformed solution: nested too deeply") from None
 
 
 # ---------------------------------------------------------------------------------------

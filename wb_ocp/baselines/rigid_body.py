@@ -66,7 +66,9 @@ def switch_fraction(move_time_s: float, inertia: float, damping: float) -> float
     a = damping * move_time_s / inertia
     if a < 1e-8:
         return 0.5 + a / 8.0  # series of eq. 6.13 about a = 0
-    # exp(-a) + 1 = 2 exp(-a (1 - x))  =>  x = 1 + ln((1 + exp(-a)) / 2) / a
+    # exp(-a) + 1 = 2 exp(-a (1 - x))  =>  x = 1 + ln((1 + exp(-a)) / 2) / a = 1/2 + ln(cosh(a/2)) / a
+    if a < 1.0:  # ln(cosh(a/2)) = log1p(2 sinh^2(a/4)): no cancellation for small a (moves of 1e-7 rad)
+        return 0.5 + math.log1p(2.0 * math.sinh(a / 4.0) ** 2) / a
     return 1.0 + math.log((1.0 + math.exp(-a)) / 2.0) / a
 
 
@@ -75,8 +77,11 @@ def amplitude_from_time(move_time_s: float, torque_limit: float, inertia: float,
     t = positive("move_time_s", move_time_s)
     Tm, J, b = positive("torque_limit", torque_limit), positive("inertia", inertia), nonnegative("damping", damping)
     x = switch_fraction(t, J, b)
-    if b * t / J < 1e-8:
+    a = b * t / J
+    if a < 1e-8:
         theta = Tm * t**2 / (4 * J)
+    elif a < 1.0:  # 2 x - 1 = 2 ln(cosh(a/2)) / a, as log1p(2 sinh^2(a/4)): no cancellation for small a
+        theta = Tm * t**2 * 2.0 * math.log1p(2.0 * math.sinh(a / 4.0) ** 2) / (a * a * J)
     else:
         theta = Tm * t * (2 * x - 1) / b
     return RigidBangBang(t, x, theta, Tm, J, b)
@@ -98,7 +103,8 @@ def time_from_amplitude(amplitude: float, torque_limit: float, inertia: float, d
         hi *= 2.0
         if hi > 1e6 * t0:
             raise ProblemError("amplitude: not reachable with this torque and damping")
-    t = brentq(lambda s: amplitude_from_time(s, Tm, J, b).amplitude - d, t0 * (1 - 1e-12), hi, xtol=1e-15, rtol=1e-14)
+    t = brentq(lambda s: amplitude_from_time(s, Tm, J, b).amplitude - d, t0 * (1 - 1e-12), hi,
+               xtol=1e-15 * t0, rtol=1e-14)  # relative: a 1e-7 rad move lasts microseconds
     return amplitude_from_time(t, Tm, J, b)
 
 

@@ -14,6 +14,11 @@ from ..validation import file_stem, finite, integer, nonnegative, positive
 from .solvers import CHECKS, SOLVERS
 
 SCENARIO_KEYS = ("omega_scale", "zeta_scale", "inertia_scale", "damping_scale")
+#: Smallest move amplitude ``|end - start|`` (plant position units, rad or m; 0 is allowed for a move between
+#: states). The NLP meets the end state to IPOPT's default tolerance ``solver.tol = 1e-10`` in these units,
+#: so a move 100 times that is hit to 1 %; below it the NLP fails (measured on the wire bonder: 1e-9 rad
+#: solves, 1e-10 rad exceeds the iteration limit, 1e-13 rad is "infeasible").
+MIN_AMPLITUDE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -67,10 +72,16 @@ class Move:
             raise ProblemError(f"move.torque_reserve: must be in [0, 1), got {self.torque_reserve!r}")
         for key in ("start_state", "end_state"):
             v = getattr(self, key)
+            if v is not None and (isinstance(v, (str, bytes, dict)) or not hasattr(v, "__iter__")):
+                raise ProblemError(f"move.{key}: expected a list of numbers (one per state), got "
+                                   f"{type(v).__name__} {v!r}")
             if v is not None:
                 object.__setattr__(self, key, tuple(finite(f"move.{key}[{i}]", x) for i, x in enumerate(v)))
         if self.start == self.end and not self.terminal_velocity and self.start_state == self.end_state:
             raise ProblemError(f"move.end: must differ from move.start (both {self.start:g})")
+        if 0.0 < self.amplitude < MIN_AMPLITUDE:
+            raise ProblemError(f"move.end: the move |end - start| = {self.amplitude:.3g} is below the smallest valid "
+                               f"amplitude {MIN_AMPLITUDE:g} (rad or m; 100 x the solver's end-state tolerance)")
 
     @property
     def design_torque_limit(self) -> float:

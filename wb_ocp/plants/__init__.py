@@ -8,10 +8,11 @@ from __future__ import annotations
 from typing import Any
 
 from ..errors import ProblemError
+from ..validation import integer
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
 from .linear import LinearWireBonder
-from .lti import LTIPlant, TwoMassPlant
+from .lti import MAX_ROBUST_ORDER, LTIPlant, TwoMassPlant
 from .slider_crank import NonlinearWireBonder
 
 #: The plant registry ``{kind: class}``: problem files (``[plant] kind``) and solution files (plant
@@ -42,7 +43,7 @@ def from_spec(spec: dict[str, Any]) -> Plant:
     cls = plant_class(spec["kind"], what="kind")
     try:
         plant = cls.from_spec(spec)
-        robust = int(spec.get("robust_order", 0))
+        robust = integer("robust_order", spec.get("robust_order", 0), 0, MAX_ROBUST_ORDER)
     except KeyError as exc:
         raise ProblemError(f"plant spec ({cls.kind}): missing key {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:

@@ -26,8 +26,9 @@ PARAM_KEYS = tuple(MachineParams.__dataclass_fields__)
 
 def wire_bonder_spec_args(spec: dict[str, Any]) -> tuple[MachineParams, bool, dict[str, float]]:
     """``(params, amplifier_lag, scales)`` of a wire-bonder plant spec (both models share them)."""
-    scales = {k: float(spec.get(k, 1.0)) for k in SCALE_KEYS}
-    return MachineParams(**spec.get("params", {})), bool(spec.get("amplifier_lag", False)), scales
+    scales = {k: positive(k, spec.get(k, 1.0)) for k in SCALE_KEYS}
+    lag = boolean("amplifier_lag", spec.get("amplifier_lag", False))
+    return MachineParams(**spec.get("params", {})), lag, scales
 
 
 def wire_bonder_table_args(t: dict[str, Any], section: str,
@@ -93,7 +94,7 @@ class LinearWireBonder(LTIPlant):
     ) -> None:
         self.params = params
         self.inertia_factor = positive("inertia_factor", inertia_factor)
-        self.amplifier_lag = bool(amplifier_lag)
+        self.amplifier_lag = boolean("amplifier_lag", amplifier_lag)
         values = (omega_scale, zeta_scale, inertia_scale, damping_scale)
         self.scales = {k: positive(k, v) for k, v in zip(SCALE_KEYS, values)}
         w = params.omega * omega_scale

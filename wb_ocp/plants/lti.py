@@ -30,6 +30,13 @@ def _matrix(key: str, value: Any, rows: int | None = None, cols: int | None = No
     return a
 
 
+def _names(key: str, value: Any) -> tuple[str, ...]:
+    """``value`` as a tuple of names: a list of strings (a string is not split into its letters)."""
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ProblemError(f"{key}: expected a list of strings (one name per state), got {value!r}")
+    return tuple(value)
+
+
 #: Relative tolerance of the modal tests: an eigenvalue's imaginary part below it (times the largest
 #: eigenvalue) is real, a damping ratio below it is zero.
 MODE_TOL = 1e-6
@@ -107,7 +114,7 @@ class LTIPlant(Plant):
     def from_spec(cls, spec: dict[str, Any]) -> "LTIPlant":
         return cls(spec["A"], spec["B"], spec["tip_acceleration"], spec.get("tip_feedthrough", 0.0),
                    spec.get("position_index", 0), flexible_output=spec.get("flexible_output"),
-                   state_names=tuple(spec["state_names"]) if spec.get("state_names") else None,
+                   state_names=spec.get("state_names") or None,
                    name=spec.get("name", "lti"), position_unit=spec.get("position_unit", "m"))
 
     @classmethod
@@ -118,6 +125,8 @@ class LTIPlant(Plant):
                 raise ProblemError(f"{section}.{k}: required for kind = \"lti\"")
         finite(f"{section}.tip_feedthrough", t.get("tip_feedthrough", 0.0))
         choice(f"{section}.position_unit", t.get("position_unit", "m"), ("m", "rad"))
+        if "state_names" in t:
+            _names(f"{section}.state_names", t["state_names"])
         return cls.from_spec(t)
 
     def __init__(
@@ -145,7 +154,7 @@ class LTIPlant(Plant):
         self.position_index = integer("position_index", position_index, 0, n - 1)
         fo = np.eye(n)[self.position_index] if flexible_output is None else flexible_output
         self.flexible_output = _matrix("flexible_output", np.atleast_2d(fo), 1, n)[0]
-        self.state_names = tuple(state_names) if state_names else tuple(f"x{i}" for i in range(n))
+        self.state_names = _names("state_names", state_names) if state_names else tuple(f"x{i}" for i in range(n))
         if len(self.state_names) != n:
             raise ProblemError(f"state_names: expected {n} names, got {len(self.state_names)}")
         self.name = name

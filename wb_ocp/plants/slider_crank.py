@@ -29,7 +29,7 @@ import numpy as np
 from .. import kinematics
 from ..errors import ProblemError
 from ..params import THESIS_MACHINE, MachineParams
-from ..validation import finite, integer, positive
+from ..validation import boolean, finite, integer, positive
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
 from .linear import SCALE_KEYS, LinearWireBonder, scaled_scales, wire_bonder_spec_args, wire_bonder_table_args
@@ -80,7 +80,7 @@ class NonlinearWireBonder(Plant):
         if not isinstance(params, MachineParams):
             raise ProblemError(f"params: expected a MachineParams, got {type(params).__name__}")
         self.params = params
-        self.amplifier_lag = bool(amplifier_lag)
+        self.amplifier_lag = boolean("amplifier_lag", amplifier_lag)
         values = (omega_scale, zeta_scale, inertia_scale, damping_scale)
         self.scales = {k: positive(k, v) for k, v in zip(SCALE_KEYS, values, strict=True)}
         self.omega_eff = params.omega * self.scales["omega_scale"]
