@@ -311,6 +311,9 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
     if ev:
         no_unknown_keys("evaluation", ev, {"plant"})
         evaluation_plant = from_table(_table(ev, "plant"), "evaluation.plant")
+        from .analysis.vibration import check_evaluation_plant
+
+        check_evaluation_plant(plant, evaluation_plant, "evaluation.plant")  # refused at load, before solving
     return Problem(plant=plant, move=move, front_end=kind, front_end_options=options, robust=robust,
                    scenarios=scenarios, transcription=transcription, solver=solver,
                    evaluation_plant=evaluation_plant, cycle=cycle, source=source)
