@@ -102,9 +102,3 @@ class Command:
             np.asarray(d["knots_s"], float), np.asarray(d["values"], float), d.get("hold", "zoh"),
             float(d.get("hold_after", 0.0)), float(d.get("hold_before", 0.0)), d.get("label", ""),
         )
-
-    def sampled(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-        """Zero-order-hold samples ``(t, u)`` at ``rate_hz`` from 0 to the end of the move."""
-        n = int(np.floor(self.duration_s * rate_hz + 1e-9))
-        t = np.arange(n + 1) / rate_hz
-        return t, self.torque(t)

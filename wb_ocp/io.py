@@ -276,14 +276,6 @@ def parse_solver(t: dict) -> SolverOptions:
     return SolverOptions(**{k: v for k, v in t.items() if k != "options"}, options=opts)
 
 
-def check_solver_options(name: str, options: dict[str, Any]) -> None:
-    """Let the NLP solver reject unknown, mistyped or file options now, one by one, naming the key
-    (:data:`wb_ocp.ocp.solvers.CHECKS`)."""
-    from .ocp.solvers import CHECKS
-
-    CHECKS[name](options)
-
-
 TOP_KEYS = {"plant", "move", "front_end", "transcription", "solver", "robustness", "evaluation", "cycle", "title"}
 
 

@@ -251,6 +251,10 @@ class ClosedLoopReport(LoopReport):
     kd_Nm_s_rad: float
     gains: str
     vibration_limit_m_s2: float
+    #: the feedforward alone: its peak, and the share of the move it exceeds the torque limit (so that a
+    #: small PD effort next to a large saturated share is explained)
+    peak_feedforward_torque_Nm: float
+    feedforward_saturated_fraction: float
 
     @property
     def within_limit(self) -> bool:
@@ -299,6 +303,8 @@ def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear",
         saturated_fraction=float(np.mean(np.abs(u_ff[during] + u_fb[during])
                                          > cl.torque_limit * (1 + SATURATION_RTOL))),
         kp_Nm_rad=cl.gains.kp, kd_Nm_s_rad=cl.gains.kd, gains=cl.gains.source,
+        peak_feedforward_torque_Nm=float(np.max(np.abs(u_ff[during]))),
+        feedforward_saturated_fraction=float(np.mean(np.abs(u_ff[during]) > cl.torque_limit * (1 + SATURATION_RTOL))),
     )
     return report, traj, {"u_ff": u_ff, "u_fb": u_fb, "u_act": u_act, "error": err}
 

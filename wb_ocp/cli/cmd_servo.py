@@ -70,10 +70,9 @@ def check_gains(args: argparse.Namespace) -> None:
 
 
 def print_loop_report(sol: Any, report: Any, args: argparse.Namespace, head: list[tuple[str, str]],
-                      saturated: str, extra: dict[str, Any] | None = None) -> int:
-    """Warn, then print a closed-loop report (continuous or servo) as JSON or as a table under ``head``;
-    ``extra`` keys join the report's."""
-    cl = {**report.to_dict(), **(extra or {})}
+                      saturated: str) -> int:
+    """Warn, then print a closed-loop report (continuous or servo) as JSON or as a table under ``head``."""
+    cl = report.to_dict()
     warn_closed_loop(cl)
     if args.json:
         print_json({**sol.summary(), **cl, "plant": sol.summary()["plant"], "evaluation_plant": cl["plant"],

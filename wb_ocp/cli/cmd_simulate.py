@@ -98,9 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from ..analysis.closed_loop import FEEDFORWARDS, SATURATION_RTOL, simulate_closed_loop
+    from ..analysis.closed_loop import FEEDFORWARDS, simulate_closed_loop
     from .cmd_servo import check_gains, check_servo_arguments, print_loop_report, run_servo
 
     if check_servo_arguments(args):
@@ -110,18 +108,12 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
         raise ProblemError(f"--feedforward: unknown {args.feedforward!r}; valid: {', '.join(FEEDFORWARDS)}")
     check_gains(args)
     report, traj, signals = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
-    # a demand beyond the limit needs either feedback effort or a feedforward that is itself beyond it:
-    # say which, so that a small PD effort next to a large saturated share is explained
-    during = traj.t <= traj.move_end_s
-    u_ff = np.abs(signals["u_ff"][during])
-    ff = {"peak_feedforward_torque_Nm": float(np.max(u_ff)),
-          "feedforward_saturated_fraction": float(np.mean(u_ff > sol.move.torque_limit * (1 + SATURATION_RTOL)))}
     return print_loop_report(sol, report, args, [
         ("plant", f"{plant.name}, closed loop, {args.feedforward} feedforward"),
         ("PD gains", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad ({report.gains})"),
-        ("feedforward", f"peak {ff['peak_feedforward_torque_Nm']:.4g} N*m (limit {sol.move.torque_limit:.5g} N*m)"),
+        ("feedforward", f"peak {report.peak_feedforward_torque_Nm:.4g} N*m (limit {sol.move.torque_limit:.5g} N*m)"),
     ], f"{100 * report.saturated_fraction:.3g} % of the move (the feedforward alone beyond the limit: "
-       f"{100 * ff['feedforward_saturated_fraction']:.3g} %)", extra=ff)
+       f"{100 * report.feedforward_saturated_fraction:.3g} %)")
 
 
 def _run_log(sol, plant, args: argparse.Namespace) -> int:

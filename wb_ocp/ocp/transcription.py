@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
@@ -123,8 +123,6 @@ class FrontEndNLP:
     build: Callable[[ca.SX, ca.SX], Schedule]
     structure_key: str
     extra_constraints: Callable[[ca.SX, ca.SX], tuple[ca.SX, list[float], list[float]]] | None = None
-    #: node-state dependent input bounds are not needed by any front end so far
-    notes: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
