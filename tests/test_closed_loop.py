@@ -97,6 +97,33 @@ def test_cli_simulate_closed_loop(thesis_solution, tmp_path, capsys):
     for k in ("residual_vibration_m_s2", "max_tracking_error_rad", "peak_pd_torque_Nm", "kp_Nm_rad", "move_time_s"):
         assert k in out
     assert out["feedforward"] == "linear" and out["closed_loop"] is True
+    assert out["position_tol"] == pytest.approx(1e-4 * thesis_solution.move.amplitude)
+    # --end-tol reaches the closed loop's verdict: 0 fails a loop that does not end exactly on target
+    rc = main(["simulate", str(path), "--closed-loop", "--plant", "nonlinear", "--end-tol", "0", "--json"])
+    out0 = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out0["position_tol"] == 0.0 and out0["end_position_error"] != 0
+    assert out0["within_limit"] is False and out0["at_rest"] is False
     rc = main(["simulate", str(path), "--closed-loop", "--feedforward", "cheat", "--json"])
     assert rc == 2
     assert "--feedforward" in capsys.readouterr().err
+
+
+def test_closed_loop_verdict_includes_the_end_state(thesis_solution):
+    # issue 12 item 3: a loop's verdict is residual AND end state (the rule of analysis.vibration.end_verdict),
+    # not the residual alone. The end error is recomputed here from the returned trajectory.
+    plant = NonlinearWireBonder()
+    rep, traj, _ = simulate_closed_loop(thesis_solution, plant, "nonlinear")
+    xe = traj.at_end()
+    pi = plant.position_index
+    assert rep.end_position_error == pytest.approx(xe[pi] - thesis_solution.move.end, abs=1e-15)
+    assert rep.end_velocity == pytest.approx(xe[pi + 1], abs=1e-15)
+    amp = thesis_solution.move.amplitude
+    assert rep.position_tol == pytest.approx(1e-4 * amp)  # DEFAULT_POSITION_TOL of the open-loop verdict
+    d = rep.to_dict()
+    assert d["within_limit"] == (rep.residual_vibration_m_s2 <= 10.0 and abs(rep.end_position_error) <= 1e-4 * amp
+                                 and rep.saturated_fraction == 0.0)
+    assert d["at_rest"] == (d["within_limit"] and abs(rep.end_velocity) <= rep.velocity_tol)
+    # an end tolerance tighter than the end error the PD leaves makes the same run fail its verdict
+    tight, _, _ = simulate_closed_loop(thesis_solution, plant, "nonlinear",
+                                       position_tol=abs(rep.end_position_error) / 2)
+    assert abs(tight.end_position_error) > 0 and not tight.within_limit and not tight.at_rest

@@ -57,7 +57,7 @@ from ..plants.base import Plant, RigidBody
 from ..plants.slider_crank import NonlinearWireBonder
 from .report import nominal_plant
 from .simulate import Trajectory, simulate
-from .vibration import peak_tip_acceleration, residual_vibration, settling_time
+from .vibration import end_tolerances, end_verdict, peak_tip_acceleration, residual_vibration, settling_time
 
 FEEDFORWARDS = ("linear", "nonlinear", "none")
 GAIN_SETS = ("bandwidth", "thesis", "thesis-7.4")
@@ -212,28 +212,34 @@ def pd_rest_angle(plant: Plant, kp: float, position: float, u_ff: float, tol: fl
 
 
 def loop_metrics(traj: Trajectory, limit: float, error: np.ndarray, end_error: float,
-                 u_fb_move: np.ndarray) -> dict[str, float]:
-    """The report keys both loops share: vibration, tracking ``error`` (rad) and feedback effort over the move."""
+                 u_fb_move: np.ndarray, move: Any, position_tol: float | None = None,
+                 velocity_tol: float | None = None) -> dict[str, float]:
+    """The report keys both loops share: vibration, tracking ``error`` (rad), feedback effort over the move,
+    and the end state (the plant's position and velocity at the end of the window, against ``move.end``,
+    with the tolerances of :func:`~wb_ocp.analysis.vibration.end_tolerances`)."""
     res, peak = residual_vibration(traj), peak_tip_acceleration(traj)
+    plant, xe = traj.plant, traj.at_end()
+    pi = plant.position_index
+    ptol, vtol = end_tolerances(move, traj.move_end_s, position_tol, velocity_tol)
     return {"residual_vibration_m_s2": res, "percentage_residual": 100.0 * res / peak if peak > 0 else 0.0,
             "settling_time_s": settling_time(traj, limit), "peak_tip_acceleration_m_s2": peak,
             "max_tracking_error_rad": float(np.max(np.abs(error))), "end_tracking_error_rad": float(end_error),
             "peak_pd_torque_Nm": float(np.max(np.abs(u_fb_move))),
-            "rms_pd_torque_Nm": float(np.sqrt(np.mean(u_fb_move ** 2))), "vibration_limit_m_s2": float(limit)}
-
-
-class LoopReport:
-    """``to_dict`` of the loop reports: their fields and ``within_limit``."""
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["within_limit"] = self.within_limit
-        return d
+            "rms_pd_torque_Nm": float(np.sqrt(np.mean(u_fb_move ** 2))), "vibration_limit_m_s2": float(limit),
+            "end_position_error": float(xe[pi] - move.end), "end_velocity": float(xe[pi + 1]),
+            "position_tol": ptol, "velocity_tol": vtol}
 
 
 @dataclass
-class ClosedLoopReport(LoopReport):
-    """Closed-loop evaluation (SI units; angles rad, torques N*m)."""
+class LoopReport:
+    """The fields both loop reports share (SI units; angles rad, torques N*m) and their verdict.
+
+    ``end_position_error``/``end_velocity``: the plant's motor position minus the move's end, and its
+    velocity, at the end of the simulated window. ``within_limit``: residual <= limit,
+    ``|end_position_error| <= position_tol`` and the actuator never saturated (:meth:`never_saturated`);
+    ``at_rest``: that, and ``|end_velocity| <= velocity_tol`` (the rule of
+    :func:`~wb_ocp.analysis.vibration.end_verdict`, which open-loop simulations and drive tables use too).
+    """
 
     feedforward: str
     plant: str
@@ -251,15 +257,43 @@ class ClosedLoopReport(LoopReport):
     kd_Nm_s_rad: float
     gains: str
     vibration_limit_m_s2: float
-    #: the feedforward alone: its peak, and the share of the move it exceeds the torque limit (so that a
-    #: small PD effort next to a large saturated share is explained)
-    peak_feedforward_torque_Nm: float
-    feedforward_saturated_fraction: float
+    end_position_error: float
+    end_velocity: float
+    position_tol: float
+    velocity_tol: float
+
+    def never_saturated(self) -> bool:
+        """The actuator delivered every demand during the move."""
+        return self.saturated_fraction == 0.0
+
+    def _verdict(self) -> tuple[bool, bool]:
+        within, at_rest = end_verdict(self.residual_vibration_m_s2, self.end_position_error, self.end_velocity,
+                                      self.vibration_limit_m_s2, self.position_tol, self.velocity_tol)
+        ok = self.never_saturated()
+        return within and ok, at_rest and ok
 
     @property
     def within_limit(self) -> bool:
-        """Residual within the limit and the actuator never saturated during the move."""
-        return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2 and self.saturated_fraction == 0.0
+        return self._verdict()[0]
+
+    @property
+    def at_rest(self) -> bool:
+        return self._verdict()[1]
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["within_limit"], d["at_rest"] = self._verdict()
+        return d
+
+
+@dataclass
+class ClosedLoopReport(LoopReport):
+    """Closed-loop evaluation (the fields of :class:`LoopReport`, and the feedforward alone: its peak, and
+    the share of the move it exceeds the torque limit, so that a small PD effort next to a large
+    saturated share is explained)."""
+
+    peak_feedforward_torque_Nm: float
+    feedforward_saturated_fraction: float
 
 
 def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",
@@ -281,8 +315,13 @@ def closed_loop_plant(sol: Any, plant: Plant, feedforward: str = "nonlinear", ga
 
 def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear", gains: str | PDGains = "bandwidth",
                          bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ, after_s: float | None = None,
-                         reference: Plant | None = None) -> tuple[ClosedLoopReport, Trajectory, dict[str, np.ndarray]]:
+                         reference: Plant | None = None, *, position_tol: float | None = None,
+                         velocity_tol: float | None = None
+                         ) -> tuple[ClosedLoopReport, Trajectory, dict[str, np.ndarray]]:
     """Simulate ``sol``'s command through the 2-DOF loop on ``plant``.
+
+    ``position_tol``/``velocity_tol`` are the end-state tolerances of the verdict (plant position units;
+    defaults of :func:`~wb_ocp.analysis.vibration.end_tolerances`).
 
     Returns the report, the trajectory (of the closed loop; ``traj.x[:, :plant.nx]`` are the
     plant states) and the controller signals ``{"u_ff", "u_fb", "u_act", "error"}`` sampled on
@@ -297,7 +336,8 @@ def simulate_closed_loop(sol: Any, plant: Plant, feedforward: str = "nonlinear",
     report = ClosedLoopReport(
         feedforward=feedforward, plant=plant.name,
         **loop_metrics(traj, sol.move.vibration_limit, err,
-                       end[cl.n_plant + cl.reference.position_index] - end[plant.position_index], u_fb[during]),
+                       end[cl.n_plant + cl.reference.position_index] - end[plant.position_index], u_fb[during],
+                       sol.move, position_tol, velocity_tol),
         peak_torque_Nm=float(np.max(np.abs(u_act[during]))),
         # saturated = the actuator cannot deliver the demand (not: the command sits at the limit)
         saturated_fraction=float(np.mean(np.abs(u_ff[during] + u_fb[during])

@@ -67,39 +67,24 @@ class ServoReport(LoopReport):
     (move and window after it); ``rows``/``table_move_time_s`` are the drive table's
     (``feedforward_resampled``: not the designed samples but their impulse-preserving resample);
     ``peak_pd_torque_Nm``/``rms_pd_torque_Nm`` are of the feedback torque ``u_fb`` (PD plus
-    integral) over the move. ``within_limit``: residual <= limit and no sample saturated.
+    integral) over the move. ``within_limit``/``at_rest``: as :class:`LoopReport`, with "never
+    saturated" meaning no sample of the run saturated.
     """
 
     servo_rate_hz: float
-    feedforward: str
-    plant: str
-    residual_vibration_m_s2: float
-    percentage_residual: float
-    settling_time_s: float
-    peak_tip_acceleration_m_s2: float
-    max_tracking_error_rad: float
-    end_tracking_error_rad: float
-    peak_pd_torque_Nm: float
-    rms_pd_torque_Nm: float
-    peak_torque_Nm: float
-    saturated_fraction: float
     saturated_samples: int
     torque_limit_Nm: float
     design_torque_limit_Nm: float
-    kp_Nm_rad: float
-    kd_Nm_s_rad: float
     ki_Nm_rad_s: float
-    gains: str
     encoder_bits: int | None
     delay_samples: int
     rows: int
     table_move_time_s: float
     feedforward_resampled: bool
-    vibration_limit_m_s2: float
 
-    @property
-    def within_limit(self) -> bool:
-        return self.residual_vibration_m_s2 <= self.vibration_limit_m_s2 and self.saturated_samples == 0
+    def never_saturated(self) -> bool:
+        """No sample of the whole run saturated."""
+        return self.saturated_samples == 0
 
 
 class _Stepper:
@@ -134,7 +119,8 @@ class _Stepper:
 def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.0, *,
                    gains: str | PDGains = "bandwidth", bandwidth_hz: float = DEFAULT_BANDWIDTH_HZ,
                    ki: float = 0.0, encoder_bits: int | None = None, delay_samples: int = 0,
-                   feedforward: str = "command", after_s: float | None = None
+                   feedforward: str = "command", after_s: float | None = None,
+                   position_tol: float | None = None, velocity_tol: float | None = None,
                    ) -> tuple[ServoReport, Trajectory, dict[str, np.ndarray]]:
     """Run ``sol``'s command through the discrete 2-DOF servo loop at ``rate_hz`` on ``plant``.
 
@@ -149,6 +135,8 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
     delay_samples : 0 or 1 sample of computation delay on the feedback
     feedforward : ``"command"`` (the drive table) or ``"none"``
     after_s : time simulated after the move (default :func:`wb_ocp.analysis.simulate.default_window_s`)
+    position_tol, velocity_tol : end-state tolerances of the verdict (plant position units; defaults of
+        :func:`~wb_ocp.analysis.vibration.end_tolerances`)
 
     Returns
     -------
@@ -241,7 +229,7 @@ def simulate_servo(sol: Any, plant: Plant | None = None, rate_hz: float = 20000.
     during = slice(0, N)
     report = ServoReport(
         servo_rate_hz=rate, feedforward=feedforward, plant=plant.name,
-        **loop_metrics(traj, move.vibration_limit, err, err[N], u_fb[during]),
+        **loop_metrics(traj, move.vibration_limit, err, err[N], u_fb[during], move, position_tol, velocity_tol),
         peak_torque_Nm=float(np.max(np.abs(u_act))), saturated_fraction=float(np.mean(sat[during])),
         saturated_samples=int(np.count_nonzero(sat)), torque_limit_Nm=Tm,
         design_torque_limit_Nm=float(move.design_torque_limit), kp_Nm_rad=kp, kd_Nm_s_rad=kd,

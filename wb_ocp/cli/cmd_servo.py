@@ -51,6 +51,8 @@ def warn_closed_loop(report: dict[str, Any]) -> None:
     why = []
     if report["residual_vibration_m_s2"] > report["vibration_limit_m_s2"]:
         why.append(f"residual {report['residual_vibration_m_s2']:.4g} m/s^2 > limit {report['vibration_limit_m_s2']:g}")
+    if abs(report["end_position_error"]) > report["position_tol"]:
+        why.append(f"end error {report['end_position_error']:.3g} > tolerance {report['position_tol']:.3g}")
     if report["saturated_fraction"] > 0 or report.get("saturated_samples", 0) > 0:
         n = report.get("saturated_samples")
         why.append(f"the actuator saturates ({100 * report['saturated_fraction']:.3g} % of the move"
@@ -86,6 +88,9 @@ def print_loop_report(sol: Any, report: Any, args: argparse.Namespace, head: lis
                                f"end {report.end_tracking_error_rad:.3g} rad"),
             ("PD effort", f"peak {report.peak_pd_torque_Nm:.4g} N*m, rms {report.rms_pd_torque_Nm:.4g} N*m"),
             ("saturated", saturated),
+            ("end error", f"{report.end_position_error:.3g} (tolerance {report.position_tol:.3g}), end velocity "
+                          f"{report.end_velocity:.3g}/s (tolerance {report.velocity_tol:.3g}/s)"),
+            ("at rest", "yes" if report.at_rest else "NO"),
             ("within limit", "yes" if report.within_limit else "NO"),
         ])
     return 0
@@ -98,7 +103,8 @@ def run_servo(sol: Any, plant: Any, args: argparse.Namespace) -> int:
     try:
         report, _, _ = simulate_servo(sol, plant, args.servo_rate, gains=args.gains, bandwidth_hz=args.bandwidth,
                                       ki=args.ki or 0.0, encoder_bits=args.encoder_bits,
-                                      delay_samples=args.delay_samples or 0, feedforward=args.feedforward or "command")
+                                      delay_samples=args.delay_samples or 0, feedforward=args.feedforward or "command",
+                                      position_tol=args.end_tol * sol.move.amplitude)
     except ProblemError as exc:  # the servo options' errors name the CLI option
         key, _, rest = str(exc).partition(":")
         if key in SERVO_OPTIONS:

@@ -69,10 +69,10 @@ def run(args: argparse.Namespace) -> int:
         from .cmd_servo import reject_servo_without_closed_loop
 
         reject_servo_without_closed_loop(args)
-    if args.closed_loop:
-        return _run_closed_loop(sol, plant, args)
     if not (args.end_tol >= 0 and args.end_tol < float("inf")):
         raise ProblemError(f"--end-tol: must be a finite number >= 0, got {args.end_tol}")
+    if args.closed_loop:
+        return _run_closed_loop(sol, plant, args)
     report = solution_report(sol, plant, position_tol=args.end_tol * sol.move.amplitude)
     if not report["within_limit"]:
         print(f"wb-ocp: warning: the command is outside the limits on {plant.name}: residual "
@@ -107,7 +107,8 @@ def _run_closed_loop(sol, plant, args: argparse.Namespace) -> int:
     if args.feedforward not in FEEDFORWARDS:
         raise ProblemError(f"--feedforward: unknown {args.feedforward!r}; valid: {', '.join(FEEDFORWARDS)}")
     check_gains(args)
-    report, traj, signals = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth)
+    report, traj, signals = simulate_closed_loop(sol, plant, args.feedforward, args.gains, args.bandwidth,
+                                                 position_tol=args.end_tol * sol.move.amplitude)
     return print_loop_report(sol, report, args, [
         ("plant", f"{plant.name}, closed loop, {args.feedforward} feedforward"),
         ("PD gains", f"KP {report.kp_Nm_rad:.4g} N*m/rad, KD {report.kd_Nm_s_rad:.4g} N*m*s/rad ({report.gains})"),
