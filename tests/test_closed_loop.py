@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import PROBLEMS
+from wb_ocp.analysis import evaluate
 from wb_ocp.analysis.closed_loop import (
     THESIS_GAINS,
     closed_loop_cases,
@@ -127,3 +128,22 @@ def test_closed_loop_verdict_includes_the_end_state(thesis_solution):
     tight, _, _ = simulate_closed_loop(thesis_solution, plant, "nonlinear",
                                        position_tol=abs(rep.end_position_error) / 2)
     assert abs(tight.end_position_error) > 0 and not tight.within_limit and not tight.at_rest
+
+
+def test_nonlinear_feedforward_through_the_amplifier_lag_is_the_open_loop_design():
+    # A command designed through the amplifier lag, run in the loop on the same lagged machine with the
+    # computed-torque feedforward: the feedforward inverts the lag (tau + T dtau/dt), so the plant follows
+    # the reference exactly and rings as the open-loop command does (analysis.evaluate, an independent
+    # simulation without the loop). Sending the acting torque through the lag again rang at 438 m/s^2.
+    prob = load_problem(PROBLEMS / "nonlinear" / "descent_first_bond.toml")
+    plant = prob.plant.with_amplifier_lag()
+    sol = solve_problem(prob, plant=plant)
+    open_loop, _ = evaluate(sol, plant)
+    rep, _, _ = simulate_closed_loop(sol, plant, "nonlinear")
+    assert rep.max_tracking_error_rad < 1e-9 and rep.peak_pd_torque_Nm < 1e-9
+    assert rep.residual_vibration_m_s2 == pytest.approx(open_loop.residual_vibration_m_s2, rel=1e-5, abs=1e-6)
+    assert rep.within_limit and rep.at_rest
+    # the lag is inverted only when the design model has it too: a lag-free reference sends the torque as is
+    cl = closed_loop_plant(sol, plant, "nonlinear")
+    assert cl.ff_lead_s == pytest.approx(plant.input_lag_s, rel=1e-12)
+    assert closed_loop_plant(sol, prob.plant, "nonlinear").ff_lead_s == 0.0

@@ -16,6 +16,11 @@ with the feedforward ``u_ff``
   from the nominal slider-crank Lagrangian (:meth:`LagrangianSystem.inverse_dynamics`);
 * ``"none"``: PD feedback alone.
 
+On a machine with the amplifier lag, a command designed through the lag (its reference model has the
+lag state) gets a feedforward that inverts the lag, ``tau + T_lag dtau/dt`` (:attr:`ClosedLoopPlant.ff_lead_s`):
+the torque above is the *acting* torque the reference motion needs, and the design already compensated
+the lag once.
+
 The closed loop is itself a :class:`~wb_ocp.plants.base.Plant` (state = plant states followed
 by reference-model states, input = the shaped command), so it is simulated by the one
 integrator helper, :func:`wb_ocp.analysis.simulate`, and judged by the one set of vibration
@@ -134,18 +139,40 @@ class ClosedLoopPlant(Plant):
         self.name = f"closed-loop({plant.name}, ff={feedforward})"
 
     # --- the controller ----------------------------------------------------------------
+    @property
+    def ff_lead_s(self) -> float:
+        """Time constant of the amplifier lag the feedforward inverts: the reference model's, when both the
+        reference (the design model) and the machine have one (0 otherwise)."""
+        lag = self.reference.input_lag_s
+        return float(lag) if lag > 0 and self.plant.input_lag_s > 0 else 0.0
+
+    @cached_property
+    def _feedforward(self) -> ca.Function:
+        """``(x_ref, u) -> u_ff``: the model torque of the reference motion; through a lag ``T`` (see
+        :attr:`ff_lead_s`) the amplifier input whose lagged response is that torque, ``tau + T dtau/dt``
+        along the reference's own motion (``dtau/dt`` by AD; the command is constant between its knots).
+        Sending the acting torque itself through the lag would lag it twice: the design already did."""
+        xr, u = ca.SX.sym("xr", self.reference.nx), ca.SX.sym("u")
+        ri = self.reference.position_index
+        th_r, thd_r = xr[ri], xr[ri + 1]
+        xdot_r = self.reference.ode_expr(xr, u)
+        thdd_r = xdot_r[ri + 1]
+        if self.feedforward == "linear":
+            tau = self.ff_inertia * thdd_r + self.ff_damping * thd_r
+        elif self.feedforward == "nonlinear":
+            tau = self.ff_model.lagrangian.inverse_dynamics(th_r, thd_r, thdd_r)
+        else:
+            tau = 0.0 * u
+        if self.ff_lead_s > 0 and self.feedforward != "none":
+            tau = tau + self.ff_lead_s * ca.jtimes(tau, xr, xdot_r)
+        return ca.Function("feedforward", [xr, u], [tau])
+
     def _control(self, x: Any, u: Any) -> tuple[Any, Any, Any]:
         """``(u_ff, u_fb, u_act)`` for closed-loop state ``x`` and shaped command ``u``."""
         xp, xr = x[: self.n_plant], x[self.n_plant:]
         pi, ri = self.plant.position_index, self.reference.position_index
         th_r, thd_r = xr[ri], xr[ri + 1]
-        thdd_r = self.reference.ode_expr(xr, u)[ri + 1]
-        if self.feedforward == "linear":
-            u_ff = self.ff_inertia * thdd_r + self.ff_damping * thd_r
-        elif self.feedforward == "nonlinear":
-            u_ff = self.ff_model.lagrangian.inverse_dynamics(th_r, thd_r, thdd_r)
-        else:
-            u_ff = 0.0 * u
+        u_ff = self._feedforward(xr, u)
         u_fb = self.gains.kp * (th_r - xp[pi]) + self.gains.kd * (thd_r - xp[pi + 1])
         lim = self.torque_limit
         u_act = ca.fmin(ca.fmax(u_ff + u_fb, -lim), lim)
