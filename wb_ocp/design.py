@@ -32,6 +32,7 @@ from .ocp.transcription import MultipleShooting
 from .plants import from_spec
 from .plants.base import Plant
 from .solution import Solution
+from .threads import limit_blas_threads
 
 __all__ = ["solve", "solve_problem", "resolve", "load_warm_start"]
 
@@ -90,6 +91,7 @@ def _warm_start_fits(warm: Solution, front_end: str, ctx: DesignContext) -> str 
     return None
 
 
+@limit_blas_threads  # one BLAS thread around the solve unless the user chose (wb_ocp.threads)
 def solve(
     plant: Plant,
     move: Move,

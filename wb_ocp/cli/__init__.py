@@ -16,9 +16,15 @@ from collections.abc import Iterator
 
 from .. import __version__
 from ..errors import ProblemError, SolveError, WbOcpError
+from ..threads import blas_threads
 from . import commands
 
 EXIT_OK, EXIT_SOLVE, EXIT_INPUT = 0, 1, 2
+
+EPILOG = """exit codes: 0 success, 1 solver failure, 2 bad input (one line on stderr).
+results (tables, --json) go to stdout; progress bars (only on a terminal), warnings and solver logs to stderr.
+BLAS runs on one thread (wb-ocp's matrices are tiny): set WB_OCP_BLAS_THREADS=N (or off), or
+OPENBLAS_NUM_THREADS / OMP_NUM_THREADS yourself, to choose otherwise."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,7 +33,14 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="wb-ocp", description="Time-optimal, low-vibration motion commands for flexible servo axes.")
+    from .common import HelpFormatter, examples
+
+    parser = _Parser(prog="wb-ocp", description="Time-optimal, low-vibration motion commands for flexible servo axes.",
+                     formatter_class=HelpFormatter, epilog=examples(
+                         "wb-ocp demo",
+                         "wb-ocp solve problems/thesis/descent_first_bond.toml --out descent.json --plot descent.png",
+                         "wb-ocp simulate descent.json --plant nonlinear --json",
+                         "wb-ocp COMMAND --help") + "\n\n" + EPILOG)
     parser.add_argument("--version", action="version", version=f"wb-ocp {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log solver stages to stderr")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -87,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
-        with solver_output_to_stderr():
+        with solver_output_to_stderr(), blas_threads():  # the BLAS-thread policy of wb_ocp.threads
             return int(args.func(args) or 0)
     except SolveError as exc:
         print(f"wb-ocp: solver failed ({exc.status}): {exc}", file=sys.stderr)
