@@ -71,7 +71,8 @@ def test_cli_sensitivity_json(tmp_path, capsys, clamp_bb):
     path = tmp_path / "clamp.json"
     save_solution(sol, path)
     png = tmp_path / "curve.png"
-    assert main(["sensitivity", str(path), "--range", "0.8:1.2", "--points", "400", "--plot", str(png), "--json"]) == 0
+    assert main(["sensitivity", str(path), "--range", "0.8:1.2", "--points", "400", "--plot", str(png), "--json",
+                 "--curve"]) == 0  # the arrays are opt-in (issue 12 item 14)
     out = json.loads(capsys.readouterr().out)
     assert set(out["insensitivity_by_level"]) == {f"{lv:g}" for lv in LEVELS}
     assert out["insensitivity_1pct"] == out["insensitivity_by_level"]["1"] > 0

@@ -1,7 +1,7 @@
 """``wb-ocp demo``: the user's main job on the built-in thesis machine.
 
-Designs the bond cycle of ``problems/bond_cycle.toml`` (SPEC 4.2) two ways and judges both on
-the nonlinear plant with the amplifier lag:
+Designs the bond cycle of ``problems/bond_cycle.toml`` (thesis section 3.1.1, Tables 7.6, 7.7) two
+ways and judges both on the nonlinear plant with the amplifier lag:
 
 1. **the thesis's way**: robust (order 1) bang-bang on the linear model, one Table 7.3 inertia
    factor per move (1.08, 1.15, 1.15, 1.6, 1.5), no amplifier lag, no gravity (evaluated with
@@ -43,7 +43,8 @@ THESIS_CYCLE_MS = {"current command": 285.6, "torque-optimised": 216.6, "bang-ba
 TABLE_7_3_FILES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
 #: Coarser transcription of ``fast`` mode.
 FAST_TRANSCRIPTION = MultipleShooting(intervals=60, nodes_per_segment=8, substeps=3)
-#: Drive sample rate of the demo's designs when the problem file has none (Hz; SPEC 8: 10-20 kHz is typical).
+#: Drive sample rate of the demo's designs when the problem file has none (Hz; 10-20 kHz is typical:
+#: README, "From a design to a drive").
 DEFAULT_DRIVE_RATE_HZ = 20000.0
 #: omega errors the robustness column checks.
 OMEGA_CHECK = (0.95, 1.05)
@@ -144,20 +145,28 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
 
 def _table(rows: list[dict[str, Any]], plant: str, limit: float, rate: float) -> str:
     lines = [f"bond cycle (5 moves + 160.8 ms dwell), judged on {plant}; limit {limit:g} m/s^2",
-             f"designed at the drive rate {rate / 1e3:g} kHz (each move a whole number of samples; default 20 kHz); "
-             "'sampling' = sum of move times minus the continuous optima's; 'servo' = the same designs in the "
-             f"discrete servo loop at {rate / 1e3:g} kHz ({SERVO_ENCODER_BITS}-bit encoder, 1 sample delay)", ""]
-    head = (f"{'design':<50}{'cycle (ms)':>11}{'moves':>8}{'settle':>8}{'sampling':>9}{'worst res':>11}"
-            f"{'w. omega+-5%':>14}{'servo res':>11}{'servo sat':>10}")
-    lines += [head, "-" * len(head)]
+             f"designed at the drive rate {rate / 1e3:g} kHz (each move a whole number of samples; default 20 kHz)",
+             "cycle = moves + settle (time above the limit after each move) + dwell; sampling = sum of move times "
+             "minus the continuous optima's;",
+             "worst res = largest residual tip acceleration over the moves (w. omega+-5%: also at omega x 0.95, "
+             "x 1.05); servo = the same designs",
+             f"in the discrete servo loop at {rate / 1e3:g} kHz ({SERVO_ENCODER_BITS}-bit encoder, 1 sample delay): "
+             "its worst residual, and the largest share of a move it saturated", ""]
+    # (title, unit, width) of the columns after the design's name; the unit line sits under the titles
+    cols = (("cycle", "(ms)", 9), ("moves", "(ms)", 8), ("settle", "(ms)", 8), ("sampling", "(ms)", 9),
+            ("worst res", "(m/s^2)", 11), ("w. omega+-5%", "(m/s^2)", 14), ("servo res", "(m/s^2)", 11),
+            ("servo sat", "(%)", 10))
+    head = f"{'design':<50}" + "".join(f"{t:>{w}}" for t, _, w in cols)
+    units = f"{'':<50}" + "".join(f"{u:>{w}}" for _, u, w in cols)
+    lines += [head, units, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['design']:<50}{r['cycle_time_s'] * 1e3:>11.2f}{r['move_time_total_s'] * 1e3:>8.2f}"
+        lines.append(f"{r['design']:<50}{r['cycle_time_s'] * 1e3:>9.2f}{r['move_time_total_s'] * 1e3:>8.2f}"
                      f"{r['settling_time_total_s'] * 1e3:>8.2f}{r['sampling_cost_s'] * 1e3:>+9.3f}"
                      f"{r['worst_residual_m_s2']:>11.2f}{r['worst_residual_omega_5pct_m_s2']:>14.2f}"
-                     f"{r['servo_worst_residual_m_s2']:>11.2f}{100 * r['servo_saturated_fraction']:>9.1f}%")
+                     f"{r['servo_worst_residual_m_s2']:>11.2f}{100 * r['servo_saturated_fraction']:>10.1f}")
     lines.append("")
     lines.append("thesis, Table 7.6/7.7 (its linear model):")
-    lines += [f"  {k:<48}{v:>11.1f}" for k, v in THESIS_CYCLE_MS.items()]
+    lines += [f"  {k:<48}{v:>9.1f}" for k, v in THESIS_CYCLE_MS.items()]
     lines.append("")
     for r in rows:
         lines.append(f"{r['design'].split(':')[0]} move times (ms): "

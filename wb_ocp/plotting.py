@@ -24,8 +24,71 @@ def _save(fig: Any, path: Any) -> Any:
     return fig
 
 
+#: Time shown after the end of a move, as a fraction of its duration (the residual vibration is there).
+AFTER_MOVE_FRACTION = 0.35
+#: Half-height of the zoomed tip-acceleration panel, in vibration limits (at least; more if it rings more).
+ZOOM_LIMITS = 4.0
+
+_UNIT_NAMES = {"N*m": "N·m", "N": "N"}
+
+
+def input_label(unit: str) -> str:
+    """The input axis label of a plant's input unit: ``torque (N·m)`` or ``force (N)``."""
+    return f"{'force' if unit == 'N' else 'torque'} ({_UNIT_NAMES.get(unit, unit)})"
+
+
+def _time_scale(duration_s: float) -> tuple[float, str]:
+    return (1e3, "ms") if duration_s < 2.0 else (1.0, "s")
+
+
+def _limit_lines(ax: Any, limit: float, band: bool) -> None:
+    """The +-limit band and its edges as dashed lines: visible at any y scale."""
+    if band:
+        ax.axhspan(-limit, limit, color="tab:green", alpha=0.25, lw=0, label=f"±{limit:g} m/s² limit")
+    for y in (-limit, limit):
+        ax.axhline(y, color="tab:green", lw=0.9, ls="--")
+
+
+def _draw_moves(axes: Any, items: list[tuple[str, Any, Any]], limit: float | None, legend: bool) -> None:
+    """Input, tip acceleration and the zoomed tip acceleration of ``items`` on three axes."""
+    ax_u, ax_tip, ax_zoom = axes
+    dur = max(float(cmd.duration_s) for _, cmd, _ in items)
+    k, unit = _time_scale(dur)
+    t_end = dur * (1 + AFTER_MOVE_FRACTION)
+    after_peak = 0.0
+    for label, cmd, traj in items:
+        t = traj.t * k
+        ax_u.plot(t, traj.u, lw=1.0, label=label, drawstyle="steps-post" if cmd.hold == "zoh" else "default")
+        ax_tip.plot(t, traj.tip, lw=0.8, label=label)
+        ax_zoom.plot(t, traj.tip, lw=0.8, label=label)
+        after = (traj.t >= cmd.duration_s) & (traj.t <= t_end)
+        if after.any():
+            after_peak = max(after_peak, float(abs(traj.tip[after]).max()))
+        for ax in axes:
+            ax.axvline(cmd.duration_s * k, color="0.5", lw=0.7, ls=":", label="_end")
+    if limit is not None:
+        _limit_lines(ax_tip, limit, band=False)
+        _limit_lines(ax_zoom, limit, band=True)
+        half = max(ZOOM_LIMITS * limit, 1.15 * after_peak)
+        ax_zoom.set_ylim(-half, half)
+    ax_u.set_xlim(0.0, t_end * k)
+    ax_u.set_ylabel(input_label(items[0][2].plant.input_unit))
+    ax_tip.set_ylabel("tip acceleration (m/s²)")
+    ax_zoom.set_ylabel("tip acc., zoomed (m/s²)")
+    ax_zoom.set_xlabel(f"time from move start ({unit})")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    if legend:
+        handles, labels = ax_u.get_legend_handles_labels()
+        end = plt.Line2D([], [], color="0.5", lw=0.7, ls=":")
+        ax_u.legend(handles + [end], labels + ["end of move"], fontsize=8)
+        if limit is not None:
+            ax_zoom.legend(handles=[ax_zoom.patches[0]], fontsize=8, loc="upper right")
+
+
 def plot_solution(sol: Any, path: Any = None, plant: Any = None, traj: Any = None) -> Any:
-    """Torque and tip acceleration of a solution, with the vibration-limit band.
+    """Input, tip acceleration and the zoomed tip acceleration with the vibration-limit band of a
+    solution, from its start to :data:`AFTER_MOVE_FRACTION` of its duration after its end.
 
     ``traj`` is a :class:`~wb_ocp.analysis.Trajectory`; if omitted it is simulated on ``plant``
     (default: the nominal design plant) by :mod:`wb_ocp.analysis`.
@@ -36,27 +99,39 @@ def plot_solution(sol: Any, path: Any = None, plant: Any = None, traj: Any = Non
 
         traj = simulate(sol, plant or nominal_plant(sol))
     return plot_trajectories([(sol.move.name or sol.front_end, sol.command, traj)], path,
-                             limit=sol.move.vibration_limit, title=f"{sol.front_end}: {sol.move_time_s * 1e3:.3f} ms")
+                             limit=sol.move.vibration_limit,
+                             title=f"{sol.front_end}: {sol.move_time_s * 1e3:.3f} ms on {traj.plant.name}")
 
 
 def plot_trajectories(items: list[tuple[str, Any, Any]], path: Any = None, limit: float | None = None,
-                      title: str = "") -> Any:
-    """Torque (top) and tip acceleration (bottom) of several ``(label, command, trajectory)``."""
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for label, cmd, traj in items:
-        t_ms = traj.t * 1e3
-        ax1.plot(t_ms, traj.u, label=label, drawstyle="steps-post" if cmd.hold == "zoh" else "default")
-        ax2.plot(t_ms, traj.tip, lw=0.8, label=label)
-        ax2.axvline(cmd.duration_s * 1e3, color="0.6", lw=0.6, ls=":")
-    if limit is not None:
-        ax2.axhspan(-limit, limit, color="tab:green", alpha=0.15, label=f"+-{limit:g} m/s^2")
-    ax1.set_ylabel("input")
-    ax2.set_ylabel("tip acceleration (m/s^2)")
-    ax2.set_xlabel("time (ms)")
-    ax1.legend(fontsize=8)
-    ax1.set_title(title)
-    ax1.grid(alpha=0.3)
-    ax2.grid(alpha=0.3)
+                      title: str = "", layout: str = "overlay") -> Any:
+    """Input (top, in the plant's unit), tip acceleration (middle) and the tip acceleration zoomed to
+    the +-``limit`` band (bottom) of ``(label, command, trajectory)`` items.
+
+    ``layout="overlay"``: all items on one time axis from their start (variants of one move);
+    ``"columns"``: one column per item, each on its own time axis (the moves of a cycle). Every
+    axis ends :data:`AFTER_MOVE_FRACTION` of the (longest) move after its end.
+    """
+    if layout not in ("overlay", "columns"):
+        raise ValueError(f"layout: unknown {layout!r}; valid: overlay, columns")
+    groups = [[it] for it in items] if layout == "columns" else [list(items)]
+    n = len(groups)
+    fig, axes = plt.subplots(3, n, figsize=(8 if n == 1 else 3.3 * n, 7.5), sharex="col", squeeze=False,
+                             sharey="row" if layout == "columns" else False)
+    for col, group in enumerate(groups):
+        _draw_moves(axes[:, col], group, limit, legend=(layout == "overlay"))
+        if layout == "columns":
+            label, cmd, _ = group[0]
+            axes[0, col].set_title(f"{label}\n{cmd.duration_s * 1e3:.3f} ms", fontsize=9)
+            if col:
+                for ax in axes[:, col]:
+                    ax.set_ylabel("")
+    if layout == "columns":
+        if title:
+            fig.suptitle(title)
+    else:
+        axes[0, 0].set_title(title)
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -123,11 +198,11 @@ def plot_move_grid(designs: dict[str, list[tuple[str, Any, Any]]], path: Any = N
             ax1.plot(t_ms, traj.u, lw=0.9, label=name, drawstyle="steps-post" if cmd.hold == "zoh" else "default")
             ax2.plot(t_ms, traj.tip, lw=0.7, label=name)
         if limit is not None:
-            ax2.axhspan(-limit, limit, color="tab:green", alpha=0.2, label=f"+-{limit:g} m/s^2")
+            _limit_lines(ax2, limit, band=True)
             ax2.set_ylim(-8 * limit, 8 * limit)
         ax1.set_title(label, fontsize=9)
-        ax1.set_ylabel("torque (N*m)")
-        ax2.set_ylabel("tip acceleration (m/s^2), zoomed")
+        ax1.set_ylabel(input_label(items[0][2].plant.input_unit) if items else "input")
+        ax2.set_ylabel("tip acceleration (m/s²), zoomed")
         ax2.set_xlabel("time from move start (ms)")
         ax1.grid(alpha=0.3)
         ax2.grid(alpha=0.3)

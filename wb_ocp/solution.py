@@ -120,7 +120,7 @@ class Decision:
                                f"{command.duration_s:.12g} s")
 
     def summary(self, command: Command) -> dict[str, Any]:
-        """Front-end keys of a solution's summary (SPEC 7: ``switch_times_s`` for bang-bang)."""
+        """Front-end keys of a solution's summary (the README's ``--json`` keys: ``switch_times_s`` for bang-bang)."""
         return {"switch_times_s": []}
 
     def __getitem__(self, key: str) -> Any:
@@ -272,7 +272,7 @@ class Solution:
         return Sample(t, u, X, X[:, plant.position_index], tip)
 
     def summary(self) -> dict[str, Any]:
-        """The SPEC 7 keys that need no simulation."""
+        """The report keys (README, Tutorial: CLI, ``--json``) that need no simulation."""
         return {
             "status": self.status,
             "move": self.move.name,

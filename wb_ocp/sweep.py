@@ -169,7 +169,7 @@ def sweep(
 
     Returns
     -------
-    dict with ``param``, ``values``, ``results`` (one SPEC 7 report per value, in order, plus
+    dict with ``param``, ``values``, ``results`` (one ``solve --json`` report per value, in order, plus
     ``param``, ``value``, ``warm_started``), ``failed`` (count), ``workers``, ``scheduler``, ``wall_time_s``.
     """
     from .io import load_problem, loads_problem

@@ -1,4 +1,4 @@
-"""Two-degree-of-freedom closed loop (thesis section 6.5, Fig. 6.5; SPEC 5.5).
+"""Two-degree-of-freedom closed loop (thesis section 6.5, Fig. 6.5; section 7.4).
 
 The shaped command ``u(t)`` drives a *reference model* (the design model of the solution:
 the linear design model for the thesis's designs, the nonlinear plant for in-the-loop

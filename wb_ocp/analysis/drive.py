@@ -1,4 +1,4 @@
-"""The drive table of a solution and its own verdict (SPEC 8; issue 10). Numerics only.
+"""The drive table of a solution and its own verdict (README "From a design to a drive"). Numerics only.
 
 A drive plays a table of ``N`` rows at a fixed rate ``r`` (period ``Ts = 1/r``): row ``k`` is
 held on ``[k Ts, (k+1) Ts)``; from ``N Ts`` on the drive holds ``hold_after`` (the gravity hold

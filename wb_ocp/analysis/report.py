@@ -1,4 +1,4 @@
-"""The report of a designed move: SPEC 7 keys plus evaluation on a plant (CLI ``--json``)."""
+"""The report of a designed move: the README's ``--json`` keys plus its evaluation on a plant (CLI ``--json``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Sensitivity of a command's residual vibration to plant errors (thesis section 7.6, Table 7.5; SPEC 5.5).
+"""Sensitivity of a command's residual vibration to plant errors (thesis section 7.6, Table 7.5).
 
 The curve is the percentage residual vibration (:func:`~wb_ocp.analysis.vibration.percentage_residual`:
 100 x max |tip acceleration| after the move / max |tip acceleration| during it) against the ratio
@@ -15,7 +15,7 @@ of the sweep, every command knot included) during the move, and for three period
 mode after it (the free response decays from there on). 1000 points take a few tenths of a second.
 Other plants (the nonlinear slider-crank) fall back to one :func:`simulate` per point.
 
-Insensitivity (SPEC 5.5): the width of the band of ratios around 1 where the curve stays at or
+Insensitivity (thesis section 7.6): the width of the band of ratios around 1 where the curve stays at or
 below a level (1 % for ``insensitivity_1pct``), the crossings interpolated linearly. The thesis's
 Table 7.5 widths (move 4: 0.061 non-robust bang-bang, 0.1655 robust, 0.2431 ramped sinusoid) do
 not follow from its stated 1 % definition on its own model, so :attr:`SensitivityCurve.by_level`
@@ -139,7 +139,7 @@ def _band(ratio: np.ndarray, pct: np.ndarray, level: float) -> tuple[float, floa
 
 
 def insensitivity(ratio: np.ndarray, percentage: np.ndarray, level: float = 1.0) -> float:
-    """Width of the contiguous band of ``ratio`` around 1 where ``percentage <= level`` (SPEC 5.5).
+    """Width of the contiguous band of ``ratio`` around 1 where ``percentage <= level`` (thesis section 7.6).
 
     0 if the curve exceeds ``level`` at 1; a band reaching the end of the sweep is cut there
     (see :func:`band_truncated`).

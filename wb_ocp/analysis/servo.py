@@ -1,4 +1,4 @@
-"""The 2-DOF servo loop at the drive's sample rate (issue 10 part 3; SPEC 8). Numerics only.
+"""The 2-DOF servo loop at the drive's sample rate (README "From a design to a drive"). Numerics only.
 
 Discrete time at ``rate_hz`` (period ``Ts``). At each sample ``t_k = k Ts``:
 

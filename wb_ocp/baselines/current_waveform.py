@@ -1,4 +1,4 @@
-"""The "current" waveform and its torque-optimised rescaling (thesis chapter 5; SPEC 5.4 "Baselines").
+"""The "current" waveform and its torque-optimised rescaling (thesis chapter 5, Table 7.7).
 
 The thesis's current command is the machine's measured velocity profile, fitted section by section
 (one velocity hump per move) by a constrained least-squares polynomial of degree 10 with zero

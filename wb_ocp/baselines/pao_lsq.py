@@ -1,4 +1,4 @@
-"""Thesis baseline: discrete least-squares minimum-time command (section 6.3.1, eq. 6.23, 6.24; SPEC 5.2).
+"""Thesis baseline: discrete least-squares minimum-time command (thesis section 6.3.1, eq. 6.23, 6.24).
 
 After Pao: discretise the plant with a zero-order hold at sample time ``Ts``
 (``Phi = exp(A Ts)``, ``Gamma = int_0^Ts exp(A s) ds B``) and drive the *error state*

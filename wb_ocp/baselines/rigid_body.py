@@ -1,4 +1,4 @@
-"""Analytic rigid-body time-optimal bang-bang (thesis section 6.2, eq. 6.13, 6.14; SPEC 5.1).
+"""Analytic rigid-body time-optimal bang-bang (thesis section 6.2, eq. 6.13, 6.14).
 
 ``J thdd + b thd = +-Tm`` with one switch at ``x * t_f``, rest to rest:
 

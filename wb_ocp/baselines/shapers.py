@@ -1,4 +1,4 @@
-"""Classic input shapers (ZV, ZVD, EI) convolved with the rigid-body bang-bang (SPEC 5.4 "Baselines").
+"""Classic input shapers (ZV, ZVD, EI) convolved with the rigid-body bang-bang (thesis section 2.2).
 
 A shaper is a train of impulses ``sum_i A_i delta(t - t_i)`` with ``sum_i A_i = 1`` and
 ``A_i > 0``; convolving a command with it cancels the residual vibration of a mode

@@ -10,15 +10,27 @@ import argparse
 import time
 from pathlib import Path
 
-from .common import add_output, add_problem_overrides, fmt_ms, print_json, print_table, problem_with_overrides
+from .common import (
+    add_command,
+    add_output,
+    add_problem_overrides,
+    fmt_ms,
+    print_json,
+    print_table,
+    problem_with_overrides,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("cycle", help="design a bond cycle (all moves) and its cycle time", description=__doc__)
+    p = add_command(sub, "cycle", "design a bond cycle (all moves) and its cycle time", __doc__, (
+        "wb-ocp cycle problems/bond_cycle.toml --out cycle_solutions/ --plot cycle.png",
+        "wb-ocp cycle problems/bond_cycle.toml --plant linear --json > cycle.json",
+        "wb-ocp cycle problems/bond_cycle.toml --warm-start cycle_solutions/ --quiet"))
     p.add_argument("problem", help="TOML problem file with a [cycle] table")
     add_problem_overrides(p)
     p.add_argument("--out", metavar="DIR", help="write each move's solution file into DIR")
-    p.add_argument("--plot", metavar="FILE", help="save a figure of the cycle's torque and tip acceleration")
+    p.add_argument("--plot", metavar="FILE", help="save a figure of each move's torque and tip acceleration, one "
+                   "column per move (PNG/PDF/SVG)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -27,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from ..cycle import solve_cycle
     from ..errors import ProblemError
     from ..parallel import progress_bar
-    from .common import check_output_paths
+    from .common import check_output_paths, show_progress
 
     # --out is a folder here: check --plot as the other commands do, and that --out is not a file
     check_output_paths(argparse.Namespace(plot=args.plot))
@@ -43,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             check_output_paths(argparse.Namespace(out=str(Path(args.out) / name), problem=args.problem,
                                                   plant_file=args.plant_file))
     n = len(prob.cycle.moves)
-    bar = progress_bar(n, "cycle", disable=args.json or args.quiet)
+    bar = progress_bar(n, "cycle", disable=not show_progress(args))
 
     def on_move(i: int, total: int, cm) -> None:
         bar.set_postfix_str(f"{cm.name} {cm.move_time_s * 1e3:.3f} ms")
@@ -66,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         from ..plotting import plot_trajectories
 
         plot_trajectories(result.trajectories(), args.plot, limit=prob.cycle.moves[0].vibration_limit,
+                          layout="columns",
                           title=f"cycle {result.cycle_time_s * 1e3:.2f} ms on {result.evaluation_plant.name}")
     out = result.to_dict()
     if args.json:

@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_drive_rate, add_output, drive_rate_of, print_json, stdout
+from .common import add_command, add_drive_rate, add_output, drive_rate_of, print_json, show_progress, stdout
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="design the bond cycle on the thesis machine: thesis way vs in the loop",
-                       description=__doc__)
+    p = add_command(sub, "demo", "design the bond cycle on the thesis machine: thesis way vs in the loop", __doc__,
+                    ("wb-ocp demo", "wb-ocp demo --fast --out-dir /tmp/demo --json",
+                     "wb-ocp demo --drive-rate 10000 --workers 1"))
     p.add_argument("--out-dir", default="wb_ocp_demo", metavar="DIR", help="folder for figures and solutions")
     p.add_argument("--fast", action="store_true", help="coarser transcription (quick check; same code path)")
-    p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves (default 2)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves")
     add_drive_rate(p)
     add_output(p)
     p.set_defaults(func=run)
@@ -21,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
-    result = run_demo(args.out_dir, progress=not (args.json or args.quiet), fast=args.fast, workers=args.workers,
+    result = run_demo(args.out_dir, progress=show_progress(args), fast=args.fast, workers=args.workers,
                       drive_rate_hz=drive_rate_of(args))
     if args.json:
         print_json(result["json"])

@@ -23,12 +23,14 @@ import sys
 from ..analysis.drive import DEFAULT_POSITION_TOL, drive_table, play_table
 from ..errors import ProblemError
 from ..io import export_csv, load_solution
-from .common import check_output_paths, print_json, stdout
+from .common import add_command, check_output_paths, print_json, stdout
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export", help="export a solution's torque table (CSV) for a drive", description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = add_command(sub, "export", "export a solution's torque table (CSV) for a drive", __doc__, (
+        "wb-ocp export d10k.json --csv d10k.csv --json",
+        "wb-ocp export clamp_nl.json --csv clamp.csv --rate 20000 --reference",
+        "wb-ocp export d10k.json --csv d20k.csv --rate 20000 --resample"))
     p.add_argument("solution", help="solution file (JSON)")
     p.add_argument("--csv", required=True, metavar="FILE", help="output CSV file")
     p.add_argument("--rate", type=float, metavar="HZ",
@@ -36,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resample", action="store_true",
                    help="allow a --rate other than the design rate (impulse-preserving resample, re-judged)")
     p.add_argument("--end-tol", type=float, default=DEFAULT_POSITION_TOL, metavar="FRAC",
-                   help=f"end-position tolerance, fraction of the move amplitude (default {DEFAULT_POSITION_TOL:g})")
+                   help="end-position tolerance of the verdict, fraction of the move amplitude")
     p.add_argument("--reference", action="store_true", help="add reference position and velocity columns")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=run)

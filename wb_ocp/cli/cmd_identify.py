@@ -12,14 +12,17 @@ import argparse
 import math
 import sys
 
-from .common import add_output, check_output_paths, print_json, print_table
+from .common import add_command, add_output, check_output_paths, print_json, print_table
 
 PLANT_CHOICES = {"wire-bonder-nonlinear": "wire-bonder-nonlinear", "nonlinear": "wire-bonder-nonlinear",
                  "wire-bonder-linear": "wire-bonder-linear", "linear": "wire-bonder-linear", "lti": "lti"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="fit the plant's parameters to a logged move", description=__doc__)
+    p = add_command(sub, "identify", "fit the plant's parameters to a logged move", __doc__, (
+        "wb-ocp identify move.csv --out fitted.toml --plot fit.png",
+        "wb-ocp identify move.csv --plant wire-bonder-linear --inertia-factor 1.08 --amplifier-lag --json",
+        "wb-ocp identify log.csv --columns t_s=time,theta_rad=enc --fit omega,zeta,J,b,tau --amplifier-lag"))
     p.add_argument("log", help="CSV log of one move")
     p.add_argument("--plant", help="model structure: wire-bonder-nonlinear (default) | wire-bonder-linear | lti "
                    "(default: the kind of --plant-file)")
@@ -34,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--columns", metavar="MAP", help="column names of the log, e.g. t_s=time,theta_rad=enc")
     p.add_argument("--noise", metavar="theta=RAD,tip=M_S2", help="RMS noise per channel (default: estimated)")
     p.add_argument("--start-angle", type=float, metavar="DEG", default=0.0,
-                   help="start angle for a log without an encoder (default 0 deg)")
+                   help="start angle (deg) for a log without an encoder")
     p.add_argument("--out", metavar="FILE", help="write the fitted [plant] table (TOML)")
     p.add_argument("--plot", metavar="FILE", help="figure: measured vs fitted, both channels, and the residuals")
     add_output(p)

@@ -1,4 +1,10 @@
-"""``wb-ocp sensitivity SOLUTION``: residual vibration of a saved command under plant-parameter errors."""
+"""``wb-ocp sensitivity SOLUTION``: residual vibration of a saved command under plant-parameter errors.
+
+The percentage residual vibration (100 x max |tip acceleration| after the move / max during it)
+is computed over a range of actual / model values of omega or zeta; the insensitivity is the width
+of the range where it stays below 1 % (and 5, 10, 15, 20 %). ``--json`` prints these numbers;
+``--curve`` adds the curve itself (two arrays of ``--points`` numbers each).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +13,14 @@ import time
 
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, check_output_paths, print_json, print_table, solution_plant
+from .common import add_command, add_output, check_output_paths, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sensitivity", help="percentage residual vibration vs omega or zeta error; insensitivity",
-                       description=__doc__)
+    p = add_command(sub, "sensitivity", "percentage residual vibration vs omega or zeta error; insensitivity",
+                    __doc__, ("wb-ocp sensitivity descent.json --range 0.8:1.2 --plot sens.png",
+                              "wb-ocp sensitivity descent.json --parameter zeta --json",
+                              "wb-ocp sensitivity descent.json --points 200 --json --curve > curve.json"))
     p.add_argument("solution", help="solution file (JSON)")
     p.add_argument("--parameter", default="omega", choices=("omega", "zeta"),
                    help="swept parameter, as actual / model (default omega)")
@@ -21,7 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--points", type=int, metavar="N", help="number of points (default 1000; 41 on the nonlinear plant)")
     p.add_argument("--plant", default="design", help="evaluation plant: design (default) | linear | nonlinear")
     p.add_argument("--plot", metavar="FILE", help="save the curve (PNG/PDF/SVG)")
-    p.add_argument("--no-curve", action="store_true", help="leave the curve arrays out of the JSON")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--curve", action="store_true", help="--json: include the curve arrays ratio and "
+                   "percentage_residual (one number per point; left out by default)")
+    g.add_argument("--no-curve", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for old scripts
     add_output(p)
     p.set_defaults(func=run)
 
@@ -50,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         curve.plot(args.plot, label=f"{sol.front_end} ({sol.move.name or 'move'})")
     out = {"front_end": sol.front_end, "move": sol.move.name, "move_time_s": sol.move_time_s,
-           "evaluation_plant": plant.spec().get("kind"), **curve.to_dict(curve=not args.no_curve),
+           "evaluation_plant": plant.spec().get("kind"), **curve.to_dict(curve=args.curve),
            "elapsed_s": elapsed}
     if args.json:
         print_json(out)

@@ -9,11 +9,15 @@ from ..analysis.report import nominal_plant, solution_report
 from ..analysis.vibration import DEFAULT_POSITION_TOL, check_evaluation_plant
 from ..errors import ProblemError
 from ..io import load_solution
-from .common import add_output, check_output_paths, fmt_ms, print_json, print_table, solution_plant
+from .common import add_command, add_output, check_output_paths, fmt_ms, print_json, print_table, solution_plant
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="simulate a saved solution on a plant", description=__doc__)
+    p = add_command(sub, "simulate", "simulate a saved solution on a plant", __doc__, (
+        "wb-ocp simulate descent.json --plant nonlinear --omega-scale 1.05 --json",
+        "wb-ocp simulate descent.json --closed-loop --feedforward nonlinear",
+        "wb-ocp simulate descent.json --closed-loop --servo-rate 20000 --encoder-bits 17 --delay-samples 1",
+        "wb-ocp simulate descent.json --plant-file problems/machines/rehearsal.toml --log move.csv --tip-noise 0.5"))
     p.add_argument("solution", help="solution file (JSON)")
     p.add_argument("--plant", help="evaluation plant: design (default) | linear | nonlinear")
     p.add_argument("--plant-file", metavar="FILE", help="evaluation plant from a TOML [plant] table (e.g. a fitted or "

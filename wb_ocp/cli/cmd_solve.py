@@ -8,6 +8,7 @@ import sys
 from ..analysis.report import solution_report
 from ..io import save_solution
 from .common import (
+    add_command,
     add_output,
     add_problem_overrides,
     check_output_paths,
@@ -20,11 +21,16 @@ from .common import (
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("solve", help="design the minimum-time command of a move", description=__doc__)
+    p = add_command(sub, "solve", "design the minimum-time command of a move", __doc__, (
+        "wb-ocp solve problems/thesis/descent_first_bond.toml --out descent.json --plot descent.png",
+        "wb-ocp solve problems/nonlinear/ascent_clamp.toml --robust 0 --json",
+        "wb-ocp solve problems/thesis/descent_first_bond.toml --drive-rate 10000 --out d10k.json"))
     p.add_argument("problem", help="TOML problem file")
     add_problem_overrides(p)
-    p.add_argument("--out", metavar="FILE", help="write the solution file (JSON)")
-    p.add_argument("--plot", metavar="FILE", help="save a figure of torque and tip acceleration (PNG/PDF/SVG)")
+    p.add_argument("--out", metavar="FILE", help="write the solution file (JSON; the input of simulate, export, "
+                   "sensitivity)")
+    p.add_argument("--plot", metavar="FILE", help="save a figure of the input and the tip acceleration with the "
+                   "limit band, on the evaluation plant (PNG/PDF/SVG)")
     add_output(p)
     p.set_defaults(func=run)
 

@@ -12,6 +12,7 @@ import argparse
 import json
 
 from .common import (
+    add_command,
     add_drive_rate,
     add_output,
     add_plant_file,
@@ -20,12 +21,15 @@ from .common import (
     fmt_ms,
     print_json,
     print_table,
+    show_progress,
 )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sweep", help="solve a move for a range of one parameter (process pool or Dask)",
-                       description=__doc__)
+    p = add_command(sub, "sweep", "solve a move for a range of one parameter (process pool or Dask)", __doc__, (
+        "wb-ocp sweep problems/thesis/ascent_clamp.toml --param omega_scale=0.95:1.05:5 --workers 2 --json",
+        "wb-ocp sweep problems/thesis/ascent_clamp.toml --param torque_limit=1.5:1.7:5 --plot sweep.png",
+        "wb-ocp sweep problems/thesis/ascent_clamp.toml --param end=5:15:11 --scheduler tcp://127.0.0.1:8786"))
     p.add_argument("problem", help="TOML problem file (a single [move])")
     p.add_argument("--param", required=True, metavar="NAME=START:STOP:COUNT",
                    help="parameter and evenly spaced values, e.g. omega_scale=0.9:1.1:5")
@@ -48,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ProblemError(f"--workers: must be an integer >= 1, got {args.workers}")
     result = sweep(args.problem, name, values, workers=args.workers, scheduler=args.scheduler,
-                   progress=not (args.json or args.quiet), drive_rate_hz=drive_rate_of(args),
+                   progress=show_progress(args), drive_rate_hz=drive_rate_of(args),
                    plant_file=args.plant_file)
     if args.out:
         from ..io import write_atomic

@@ -7,12 +7,51 @@ import dataclasses
 import json
 import math
 import os
+import re
 import sys
 from typing import Any
 
 from ..errors import ProblemError
 from ..io import load_problem, load_solution
 from ..ocp.problem import Problem
+
+_ROLE = re.compile(r":(?:func|mod|class|data|meth|attr|obj):`(~?)([^`]+)`")
+_LITERAL = re.compile(r"``(.+?)``", re.S)
+_STRONG = re.compile(r"\*\*(.+?)\*\*", re.S)
+
+
+def plain_text(text: str | None) -> str:
+    """A docstring as terminal text: ``literal`` and **strong** lose their markup, Sphinx roles
+    (:func:`~wb_ocp.x.f`) become the name (the last part with ``~``)."""
+    if not text:
+        return ""
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return _STRONG.sub(r"\1", _LITERAL.sub(r"\1", text)).strip()
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions and epilogs as written (paragraphs, example lines); every option with a default
+    other than None/False says it, unless its help already names its default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if action.option_strings and not (d is None or d is False or d == argparse.SUPPRESS) and "default" not in text:
+            text += " (default: %(default)s)"
+        return text
+
+
+def examples(*lines: str) -> str:
+    """An ``--help`` epilog of example command lines."""
+    return "examples:\n" + "\n".join(f"  {line}" for line in lines)
+
+
+def add_command(sub: argparse._SubParsersAction, name: str, help: str, doc: str | None,
+                example_lines: tuple[str, ...] = ()) -> argparse.ArgumentParser:
+    """A subcommand's parser: ``help`` in the command list, the module docstring ``doc`` as plain text,
+    the examples below the options, the defaults shown (:class:`HelpFormatter`)."""
+    return sub.add_parser(name, help=help, description=plain_text(doc),
+                          epilog=examples(*example_lines) if example_lines else None, formatter_class=HelpFormatter)
 
 
 def front_end_help() -> str:
@@ -29,20 +68,23 @@ def front_end_help() -> str:
 def add_problem_overrides(p: argparse.ArgumentParser) -> None:
     from ..front_ends import FRONT_ENDS
 
-    p.add_argument("--front-end", help=f"{' | '.join(FRONT_ENDS)} (overrides [front_end] kind; options below)")
-    p.epilog = front_end_help()
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.add_argument("--robust", type=int, metavar="N", help="robust order: extra copies of the flexible mode (0-4)")
-    p.add_argument("--plant", help="design plant: linear | nonlinear (overrides [plant] kind)")
-    p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file")
+    p.add_argument("--front-end", help=f"{' | '.join(FRONT_ENDS)} (default: the problem's [front_end] kind; "
+                   "options below)")
+    p.epilog = "\n\n".join(e for e in (p.epilog, front_end_help()) if e)
+    p.formatter_class = HelpFormatter
+    p.add_argument("--robust", type=int, metavar="N", help="robust order: extra copies of the flexible mode, 0-4 "
+                   "(default: the problem's [front_end] robust)")
+    p.add_argument("--plant", help="design plant: linear | nonlinear (default: the problem's [plant] kind)")
+    p.add_argument("--warm-start", metavar="FILE", help="seed the solve from a saved solution file (cycle: a "
+                   "folder of them)")
     add_drive_rate(p)
     add_plant_file(p)
 
 
 def add_drive_rate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drive-rate", type=float, metavar="HZ",
-                   help="design on the drive's sample grid at HZ (sampled-data minimum time; "
-                        "overrides [move] drive_rate_hz)")
+                   help="design on the drive's sample grid at HZ (sampled-data minimum time; default: the "
+                        "problem's [move] drive_rate_hz)")
 
 
 def drive_rate_of(args: argparse.Namespace) -> float | None:
@@ -54,7 +96,7 @@ def drive_rate_of(args: argparse.Namespace) -> float | None:
 
 def add_plant_file(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-file", metavar="FILE", help="TOML file whose [plant] table replaces the problem's "
-                   "(e.g. the fitted plant of 'wb-ocp identify --out')")
+                   "(e.g. the fitted plant of 'wb-ocp identify --out'; default: the problem's [plant])")
 
 
 def solution_plant(sol: Any, kind: str | None, plant_file: str | None = None) -> Any:
@@ -73,8 +115,20 @@ def solution_plant(sol: Any, kind: str | None, plant_file: str | None = None) ->
 
 
 def add_output(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress or tables")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout (progress, warnings and "
+                   "solver logs go to stderr)")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar or table (warnings still on stderr)")
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """Whether a long command shows its progress bar: on stderr, only when stderr is a terminal and
+    without ``--quiet`` (also with ``--json``: the bar never touches stdout)."""
+    if getattr(args, "quiet", False):
+        return False
+    try:
+        return bool(sys.stderr.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
 
 
 def problem_with_overrides(args: argparse.Namespace) -> Problem:

@@ -1,8 +1,8 @@
-"""Ramped-sinusoid front end (SPEC 5.4): a smooth motion whose torque is the plant's inverse dynamics.
+"""Ramped-sinusoid front end (thesis section 7.1): a smooth motion whose torque is the plant's inverse dynamics.
 
 **The basis is our definition.** The thesis (section 7.1, refs [2], [28]: Meckl & Seering; Meckl &
-Kinceler) gives no formula and the papers could not be consulted, so wb_ocp uses SPEC 5.4's
-definition. The motion is a sum of ramped sinusoids
+Kinceler) gives no formula and the papers could not be consulted, so wb_ocp uses its own
+definition (README "How it works"). The motion is a sum of ramped sinusoids
 
     theta(t) = theta_0 + dtheta * sum_n c_n r_n(t / t_f),   r_n(s) = s - sin(2 pi n s) / (2 pi n),
 

@@ -161,7 +161,7 @@ class Plant(ABC):
         return None
 
     def robustified(self, order: int) -> "Plant":
-        """Plant with ``order`` extra copies of each flexible mode in series (SPEC 3.2)."""
+        """Plant with ``order`` extra copies of each flexible mode in series (thesis section 6.4, eq. 6.26)."""
         if order == 0:
             return self
         raise ProblemError(f"robust: plant kind {self.kind!r} has no robust augmentation")

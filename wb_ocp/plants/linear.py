@@ -1,4 +1,4 @@
-"""Linear models of the wire-bonder Z-axis (thesis eq. 4.1, 6.22; SPEC 3.1).
+"""Linear models of the wire-bonder Z-axis (thesis section 4.1, eq. 4.1, 6.22).
 
 Design model: ``J_eff thdd + b thd = u`` with ``J_eff = inertia_factor * J``; the flexible
 mode acts in series on the measured motion, ``ydd + 2 zeta omega yd + omega^2 y = omega^2 th``.

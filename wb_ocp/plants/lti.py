@@ -1,4 +1,4 @@
-"""Generic LTI plants, their robust augmentation (SPEC 3.2) and the two-mass example (SPEC 3.4)."""
+"""Generic LTI plants, their robust augmentation (thesis eq. 6.26) and the two-mass example (thesis section 6.6)."""
 
 from __future__ import annotations
 
