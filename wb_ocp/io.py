@@ -591,16 +591,20 @@ def export_csv(sol: Solution, path: str | os.PathLike, rate_hz: float | None = N
                *, resample: bool = False, table: Any = None) -> Path:
     """Write a drive's torque table as CSV (atomic) and return the path.
 
-    Header ``t_s,torque_Nm`` (``t_s,force_N`` for a force-driven plant), then one row per
-    sample: row ``k`` is ``t_k = k / rate`` and the input the drive holds on ``[t_k, t_k + 1/rate)``.
-    There is no row for the end of the move: after the last row (from ``rows / rate`` on) the drive
-    holds ``sol.command.hold_after`` (the gravity torque on the nonlinear plant, 0 on the linear).
+    Header ``t_s,torque_Nm`` (``t_s,force_N`` for a plant whose input is in N), then one row per
+    sample, full precision: row ``k`` is ``t_k = k / rate`` and the input the drive holds on
+    ``[t_k, t_k + 1/rate)``. There is no row at or after the end of the move: the last row is
+    ``k = rows - 1``, and from ``rows / rate`` on the drive holds ``table.hold_after`` (the gravity
+    torque on the nonlinear plant, 0 on the linear model). A resampled table has
+    ``rows = ceil(move_time * rate)``; its last row is the mean over its period of the command's
+    tail and ``hold_after``.
 
     The rows are ``table`` if given, else :func:`wb_ocp.analysis.drive.drive_table` of ``sol``
     at ``rate_hz`` (default the design rate): exactly the designed samples at the design rate,
     else the impulse-preserving resample (``resample=True`` is needed for a sampled design at
-    another rate). ``reference=True`` adds ``position_ref_<unit>`` and ``velocity_ref_<unit>_s``:
-    the nominal design plant's response to the designed command at ``t_k``.
+    another rate). ``reference=True`` adds the columns ``position_ref_<unit>`` and
+    ``velocity_ref_<unit>_s`` (``<unit>`` the plant's position unit, ``rad`` or ``m``): the nominal
+    design plant's response to the designed command at ``t_k``.
     """
     from .analysis.drive import drive_table, reference_at
     from .analysis.report import nominal_plant
