@@ -305,6 +305,24 @@ def test_move_figure_units_width_and_band(linear_solution):
     assert ys == [-10.0, 10.0]
 
 
+def test_move_figure_extends_while_the_tip_rings(linear_solution):
+    """On a plant 20 % off in omega the non-robust command rings above the limit well after the move:
+    the axis runs to 10 % past its last sample above the limit (the settling is what a user looks for)."""
+    from wb_ocp.analysis.report import nominal_plant
+    from wb_ocp.analysis.simulate import simulate
+    from wb_ocp.plotting import plot_solution
+
+    sol = wb_ocp.load_solution(linear_solution)
+    traj = simulate(sol, nominal_plant(sol).scaled(omega_scale=0.8))
+    above = traj.t[(traj.t > sol.move_time_s) & (np.abs(traj.tip) > sol.move.vibration_limit)]
+    assert above.size and above[-1] > 1.35 * sol.move_time_s  # it rings past the default view
+    fig = plot_solution(sol, traj=traj)
+    assert fig.axes[0].get_xlim()[1] == pytest.approx(min(1.1 * above[-1], traj.t[-1]) * 1e3, rel=1e-9)
+    lo, hi = fig.axes[2].get_ylim()  # the zoom grows to show the ringing, the band stays drawn
+    after = (traj.t >= sol.move_time_s) & (traj.t <= 1.1 * above[-1])
+    assert hi == pytest.approx(max(40.0, 1.15 * np.abs(traj.tip[after]).max()), rel=1e-9)
+
+
 def test_force_input_axis_in_newton():
     from wb_ocp.plotting import plot_solution
 

@@ -49,12 +49,24 @@ def _limit_lines(ax: Any, limit: float, band: bool) -> None:
         ax.axhline(y, color="tab:green", lw=0.9, ls="--")
 
 
+def view_end_s(items: list[tuple[str, Any, Any]], limit: float | None) -> float:
+    """End of the time axis of ``items`` (s): :data:`AFTER_MOVE_FRACTION` of the longest move after its
+    end, or later if a move is still above ``limit`` then (to 10 % past its last sample above it)."""
+    end = max(float(cmd.duration_s) for _, cmd, _ in items) * (1 + AFTER_MOVE_FRACTION)
+    if limit is not None:
+        for _, cmd, traj in items:
+            above = np.flatnonzero((traj.t > cmd.duration_s) & (np.abs(traj.tip) > limit))
+            if above.size:
+                end = max(end, float(traj.t[above[-1]]) * 1.1)
+    return min(end, max(float(traj.t[-1]) for _, _, traj in items))
+
+
 def _draw_moves(axes: Any, items: list[tuple[str, Any, Any]], limit: float | None, legend: bool) -> None:
     """Input, tip acceleration and the zoomed tip acceleration of ``items`` on three axes."""
     ax_u, ax_tip, ax_zoom = axes
     dur = max(float(cmd.duration_s) for _, cmd, _ in items)
     k, unit = _time_scale(dur)
-    t_end = dur * (1 + AFTER_MOVE_FRACTION)
+    t_end = view_end_s(items, limit)
     after_peak = 0.0
     for label, cmd, traj in items:
         t = traj.t * k
@@ -200,6 +212,8 @@ def plot_move_grid(designs: dict[str, list[tuple[str, Any, Any]]], path: Any = N
         if limit is not None:
             _limit_lines(ax2, limit, band=True)
             ax2.set_ylim(-8 * limit, 8 * limit)
+        if items:
+            ax1.set_xlim(0.0, view_end_s(items, limit) * 1e3)
         ax1.set_title(label, fontsize=9)
         ax1.set_ylabel(input_label(items[0][2].plant.input_unit) if items else "input")
         ax2.set_ylabel("tip acceleration (m/s²), zoomed")
