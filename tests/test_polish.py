@@ -406,3 +406,19 @@ def test_export_csv_as_its_docstring_says(tmp_path):
     table = drive_table(sol, rate, resample=True)
     assert table.hold_after == pytest.approx(sol.command.hold_after)
     assert table.hold_after == pytest.approx(plant.hold_input(0.0), rel=1e-9)  # gravity torque at the end
+
+
+def test_sweep_plot_axis_units(tmp_path, capsys):
+    from wb_ocp.cli.cmd_sweep import sweep_axis_label
+
+    assert sweep_axis_label("omega_scale", None, "N*m") == "omega_scale (actual / model)"
+    assert sweep_axis_label("end", "deg", "N*m") == "end (deg)"
+    assert sweep_axis_label("torque_limit", None, "N*m") == "torque_limit (N·m)"
+    assert sweep_axis_label("torque_limit", None, "N") == "torque_limit (N)"
+    png = tmp_path / "sweep.png"
+    assert main(["sweep", str(PROBLEMS / "double_integrator.toml"), "--param", "torque_limit=1:4:2", "--workers", "1",
+                 "--plot", str(png), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    # double integrator from rest at x = 1 to rest at 0 with |u| <= U: t_f = 2 sqrt(1 / U) (Kirk 1970, Ex. 5.4-1)
+    assert [r["move_time_s"] for r in d["results"]] == pytest.approx([2.0, 1.0], abs=1e-6)
+    assert png.stat().st_size > 10_000

@@ -43,6 +43,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def sweep_axis_label(name: str, position_unit: str | None, input_unit: str) -> str:
+    """The swept parameter with its unit: scales are actual / model, start/end in the [move] unit, the
+    input limit in the plant's input unit (N·m, or N for a force-driven plant)."""
+    if name.endswith("_scale"):
+        return f"{name} (actual / model)"
+    if name in ("start", "end") and position_unit:
+        return f"{name} ({position_unit})"
+    if name == "torque_limit":
+        return f"torque_limit ({'N·m' if input_unit == 'N*m' else input_unit})"
+    return name
+
+
 def run(args: argparse.Namespace) -> int:
     from ..errors import ProblemError
     from ..sweep import parse_param, sweep
@@ -63,7 +75,11 @@ def run(args: argparse.Namespace) -> int:
         from ..sweep import sweep_curves
 
         x, curves = sweep_curves(result)
-        plot_curves(x, curves, args.plot, xlabel=name, ylabel="move time (ms)", title=f"sweep of {name}")
+        from ..io import load_problem
+
+        label = sweep_axis_label(name, result.get("unit"), load_problem(args.problem, args.plant_file).plant.input_unit)
+        plot_curves(x, curves, args.plot, xlabel=label, ylabel="move time (ms)",
+                    title=f"sweep of {name}")
     if args.json:
         print_json(result)
     elif not args.quiet:
