@@ -35,8 +35,9 @@ from typing import Any
 
 import numpy as np
 
+from .analysis.memo import evaluate_memo
 from .analysis.simulate import Trajectory, simulate
-from .analysis.vibration import VibrationReport, evaluate
+from .analysis.vibration import VibrationReport
 from .command import Command
 from .errors import ProblemError, SolveError
 from .ocp.context import default_transcription
@@ -248,8 +249,9 @@ def evaluate_move(sol: Solution, design_plant: Plant, plant: Plant,
                   after_s: float | None = None) -> tuple[VibrationReport, Trajectory]:
     """Evaluate one designed move on ``plant`` (gravity-compensated if designed without gravity)."""
     cmd = gravity_compensated(sol, design_plant, plant)
-    return evaluate(cmd, plant, target=sol.move.end, limit=sol.move.vibration_limit, start=sol.move.start,
-                    after_s=after_s)
+    # memoised: a move designed at a drive rate was just simulated on the same plant by the design's check
+    return evaluate_memo(cmd, plant, target=sol.move.end, limit=sol.move.vibration_limit, start=sol.move.start,
+                         after_s=after_s)
 
 
 def evaluate_cycle(result: CycleResult, plant: Plant) -> list[VibrationReport]:

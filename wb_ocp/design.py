@@ -22,7 +22,7 @@ import os
 import time
 from typing import Any
 
-from .analysis import evaluate
+from .analysis.memo import evaluate_memo
 from .errors import ProblemError
 from .front_ends import FrontEndResult, front_end_class, get_front_end
 from .io import load_solution
@@ -60,7 +60,8 @@ def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
     """Re-simulate a design at the drive rate with scipy (not its LP or RK4) on the nominal design plant:
     ``optimal`` only if the front end certified its minimum and the plant lands within the limits."""
     plant = from_spec({**ctx.plant.spec(), "robust_order": 0})
-    rep, _ = evaluate(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit, start=ctx.move.start)
+    rep, _ = evaluate_memo(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit,
+                           start=ctx.move.start)
     ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit
     if not ctx.move.terminal_velocity:
         ok = ok and abs(rep.end_position_error) <= 1e-6 * max(ctx.move.amplitude, 1e-300) + 1e-9

@@ -61,3 +61,140 @@ CACHE = Cache()
 def structure_key(*parts: Any) -> str:
     """A stable digest of JSON-able ``parts`` (plant specs, names, sizes, settings)."""
     return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------
+# on disk: CasADi Functions saved or compiled once per machine, reused by every later process
+
+#: Folder of the on-disk cache (default: ``$XDG_CACHE_HOME/wb_ocp`` or ``~/.cache/wb_ocp``); ``off`` or
+#: an empty value disables it.
+CACHE_DIR_ENV = "WB_OCP_CACHE_DIR"
+#: ``1`` compiles the Functions that :func:`compiled_function` is given (C code generation and the C
+#: compiler of :data:`CC_ENV`, default ``cc``) on a cache miss; otherwise a compiled Function is used only
+#: when it is already on disk. Compiling the sample-step derivatives of the robust lagged slider crank
+#: takes 10-40 s once (they then evaluate ~8x faster than CasADi's virtual machine), which a first run
+#: should not pay unasked.
+COMPILE_ENV = "WB_OCP_COMPILE"
+CC_ENV = "WB_OCP_CC"
+#: C compiler flags (``-O1``: ~2x quicker to compile than ``-O2``, as fast to run here).
+CFLAGS = ("-O1", "-shared", "-fPIC")
+#: What the cached files depend on: a new CasADi or wb_ocp version uses a new folder (old ones are left).
+DISK_COUNTS = {"loaded": 0, "built": 0, "compiled": 0, "failed": 0}
+
+
+def version_tag() -> str:
+    """The cache folder's name: the CasADi and wb_ocp versions the files were made by."""
+    import casadi as ca
+
+    from .. import __version__
+
+    return f"casadi-{ca.__version__}_wb_ocp-{__version__}"
+
+
+def disk_cache_dir() -> Any:
+    """The on-disk cache folder of this CasADi and wb_ocp version (a ``pathlib.Path``), or None if disabled."""
+    import os
+    from pathlib import Path
+
+    env = os.environ.get(CACHE_DIR_ENV)
+    if env is not None and env.strip().lower() in ("", "off", "0", "none"):
+        return None
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "wb_ocp"
+    return base / version_tag()
+
+
+def _atomic_target(path: Any, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` into a fresh temporary file next to ``path``, then rename it onto ``path`` (atomic:
+    a reader or a concurrent writer sees no file or a whole one; the last complete writer wins)."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def saved_function(key: str, build: Callable[[], Any]) -> Any:
+    """The CasADi Function ``build()`` makes, saved on disk under ``key`` (``Function.save``) and loaded by
+    later processes (``Function.load``) instead of being rebuilt. A file that does not load is rebuilt."""
+    import casadi as ca
+
+    d = disk_cache_dir()
+    if d is None:
+        return build()
+    path = d / f"{key}.casadi"
+    if path.exists():
+        try:
+            f = ca.Function.load(str(path))
+            DISK_COUNTS["loaded"] += 1
+            return f
+        except Exception:  # a file of another build or a damaged one: make it again
+            DISK_COUNTS["failed"] += 1
+    f = build()
+    DISK_COUNTS["built"] += 1
+    try:
+        _atomic_target(path, lambda tmp: f.save(tmp))
+    except OSError:  # a read-only cache folder: work without it
+        DISK_COUNTS["failed"] += 1
+    return f
+
+
+def compile_enabled() -> bool:
+    import os
+
+    return os.environ.get(COMPILE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def compiled_function(f: Any, key: str) -> Any:
+    """``f`` compiled to a shared library in the on-disk cache (CasADi C code generation), loaded by
+    ``casadi.external``; ``f`` itself when there is no compiled copy and compiling is not enabled
+    (:data:`COMPILE_ENV`) or fails. Kept per process in :data:`CACHE`."""
+    return CACHE.get(("compiled", key), lambda: _compiled(f, key))
+
+
+def _compiled(f: Any, key: str) -> Any:
+    import os
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    import casadi as ca
+
+    d = disk_cache_dir()
+    if d is None:
+        return f
+    name = f"wb_{key[:16]}"
+    so = d / f"{name}.so"
+    if so.exists():
+        try:
+            g = ca.external(name, str(so))
+            DISK_COUNTS["loaded"] += 1
+            return g
+        except Exception:
+            DISK_COUNTS["failed"] += 1
+    if not compile_enabled() or not f.is_a("SXFunction"):
+        return f
+    cc = os.environ.get(CC_ENV) or "cc"
+    if shutil.which(cc) is None:
+        return f
+    try:
+        with tempfile.TemporaryDirectory() as tmpd:
+            g = ca.Function(name, f.sx_in(), f.call(f.sx_in()), f.name_in(), f.name_out())  # renamed
+            cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            cg.add(g)
+            cg.generate(tmpd + os.sep)
+            src = Path(tmpd) / f"{name}.c"
+            _atomic_target(so, lambda tmp: subprocess.run([cc, *CFLAGS, str(src), "-o", tmp], check=True,
+                                                          capture_output=True))
+        DISK_COUNTS["compiled"] += 1
+        return ca.external(name, str(so))
+    except (OSError, subprocess.CalledProcessError, RuntimeError):
+        DISK_COUNTS["failed"] += 1
+        return f

@@ -119,14 +119,17 @@ class BangBang(FrontEnd):
         if ctx.move.drive_rate_hz is not None:
             if isinstance(dec, BangBangDecision) and dec.samples is not None:
                 return {"sampled_command": warm.command, "drive_rate_hz": dec.drive_rate_hz,
-                        "continuous": dec.continuous}
+                        "continuous": dec.continuous, "checks": warm.checks.get("drive_rate"),
+                        "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()
+                        and list(warm.scenario_specs) == [p.spec() for p in ctx.scenarios]}
             return None
         if not (self.refine and isinstance(dec, BangBangDecision) and dec.has_arcs):
             return None
         if np.sign(dec.signs[0]) != np.sign(ctx.move.direction):
             return None
         return {"signs": list(dec.signs), "durations_s": np.asarray(dec.durations_s, float),
-                "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()}
+                "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()
+                        and list(warm.scenario_specs) == [p.spec() for p in ctx.scenarios]}
 
     def design(self, ctx) -> FrontEndResult:
         if ctx.move.drive_rate_hz is not None:  # the time-optimal problem on the drive's sample grid

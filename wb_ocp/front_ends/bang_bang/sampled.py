@@ -135,12 +135,16 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None) -> Fr
     from . import BangBangDecision
 
     rate = float(ctx.move.drive_rate_hz)
+    carried: dict[int, dict[str, Any]] = {}
     if seed is not None and seed.get("sampled_command") is not None:
         seed_cmd = seed["sampled_command"]
         ws_rate = seed["drive_rate_hz"]
         n0 = round(seed_cmd.duration_s * rate) if ws_rate == rate else math.ceil(seed_cmd.duration_s * rate - 1e-9)
         cont = dict(seed.get("continuous") or {})
         seed_from = "warm start (sampled solution)"
+        if ws_rate == rate and seed.get("same_problem"):
+            carried = _carried_probes(seed.get("checks"), n0)
+            seed_from = "warm start (sampled solution of the same problem)"
     else:
         first = continuous()
         seed_cmd = first.command
@@ -154,7 +158,7 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None) -> Fr
             f"the continuous move takes {seed_cmd.duration_s * 1e3:.4g} ms): raise the drive rate")
     lti = all(p.is_lti for p in ctx.scenarios)
     t0 = time.perf_counter()
-    res = _search_lti(ctx, rate, n0, seed_cmd) if lti else _search_nlp(ctx, rate, n0, seed_cmd)
+    res = _search_lti(ctx, rate, n0, seed_cmd) if lti else _search_nlp(ctx, rate, n0, seed_cmd, carried)
     N = res.samples
     if N < MIN_SAMPLES:
         raise ProblemError(f"move.drive_rate_hz: {rate:g} Hz gives the move only {N} samples "
@@ -450,8 +454,47 @@ def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.nd
     return np.array(X)
 
 
-def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
-               max_iter: int = NLP_MAX_ITER) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
+def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int = NLP_MAX_ITER,
+               warm: bool = False) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
+    """The NLP of ``N`` samples from ``u_guess`` (:class:`~.sampled_nlp.SampledNLP`, block-structured exact
+    derivatives); ``(feasible, u, node states per scenario, stats)``."""
+    from .sampled_nlp import sampled_nlp
+
+    h = 1.0 / rate
+    sub = _substeps(rate)
+    limit = ctx.limit
+    budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
+    t0 = time.perf_counter()
+    nlp = sampled_nlp(ctx.scenarios, N, rate, sub, ctx.x_end if budget is not None else None, budget,
+                      max(ctx.solver.tol, 1e-10), max_iter, warm)
+    build = time.perf_counter() - t0
+    guesses, scales = [], []
+    for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
+        Xg = _propagate(_sample_step(p, sub, h), x0, u_guess, h)
+        s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
+        guesses.append(Xg / s)
+        scales.append(s)
+    out = nlp.solve(np.clip(u_guess / limit, -1, 1), guesses, scales, ctx.x_start, ctx.x_end,
+                    ctx.hold_before / limit, ctx.hold_after / limit, limit)
+    ok = out["return_status"] in NLP_SUCCESS
+    # IPOPT relaxes bounds by its bound_relax_factor (1e-8): clip to the limit (the re-simulation checks the result)
+    v = np.clip(out["v"], -1.0, 1.0)
+    X = [Xs * s for Xs, s in zip(out["X"], scales)]
+    return ok, v * limit, X, {"return_status": out["return_status"], "iterations": out["iterations"],
+                              "build_time_s": build}
+
+
+def _sample_step(p: Any, sub: int, h: float) -> ca.Function:
+    """The plant's RK4 step over one sample, cached by the plant's spec."""
+    from ...ocp.cache import CACHE, structure_key
+
+    return CACHE.get(("sample-step", structure_key(p.spec(), sub, h)), lambda: p.discretize("zoh", sub, h))
+
+
+def _nlp_solve_opti(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
+                    max_iter: int = NLP_MAX_ITER) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
+    """The same NLP written with CasADi ``Opti`` (its own derivatives of the mapped graph): the reference
+    formulation :func:`_nlp_solve` replaced, kept for the tests and ``benchmarks/bench_cycle_speed.py``."""
     h = 1.0 / rate
     sub = _substeps(rate)
     limit = ctx.limit
@@ -502,20 +545,49 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
     return ok, v * limit, Xs_val, {"return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
 
 
-def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDesign:
+def _carried_probes(checks: dict[str, Any] | None, n0: int) -> dict[int, dict[str, Any]]:
+    """The infeasible ``N = n0 - 1`` probe of a certified sampled solution of the same problem (its
+    ``checks["drive_rate"]``), to be taken over instead of re-run; empty if there is none."""
+    if not checks or not checks.get("certified") or checks.get("samples") != n0:
+        return {}
+    for t in checks.get("tries") or []:
+        if t.get("samples") == n0 - 1 and t.get("feasible") is False:
+            return {n0 - 1: dict(t)}
+    return {}
+
+
+def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
+                carried: dict[int, dict[str, Any]] | None = None) -> SampledDesign:
+    """``N`` down from ``n0`` while IPOPT finds a feasible point (see the module's docstring).
+
+    ``carried``: infeasible probes of a same-problem warm start (:func:`_carried_probes`); the solve at
+    ``n0`` then starts from the warm start's samples with :data:`~wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`
+    and the probe is taken over (recorded with ``"carried": True``) instead of re-run.
+    """
     tries: list[dict[str, Any]] = []
     found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
     status: dict[int, bool] = {}
     best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None}
+    carried = dict(carried or {})
 
     def feasible(N: int) -> bool:
         if N in status:
             return status[N]
+        if N in carried and (N + 1) in found:
+            status[N] = False
+            tries.append({**carried[N], "carried": True})
+            log.info("sampled N=%d: infeasible (taken over from the same problem's warm start)", N)
+            return False
         t0 = time.perf_counter()
         guess = averaged_samples(best_u["cmd"], rate, N)
         it = best_u["iterations"]
         cap = NLP_MAX_ITER if it is None else max(NLP_PROBE_MIN_ITER, NLP_PROBE_FACTOR * it)
-        ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
+        warm = bool(carried) and N == n0 and it is None
+        if warm:  # the warm start's own samples, not their average over a stretched grid
+            guess = np.asarray(seed_cmd.values, float) if seed_cmd.values.size == N else guess
+        ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap, warm=warm)
+        if warm and not ok:  # the warm re-solve failed: solve it cold
+            ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
         st["max_iter"] = cap
         status[N] = ok
         if ok:
@@ -529,6 +601,9 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
     N = _search(n0, feasible, int(MAX_EXTRA_FACTOR * n0) + 10)
     u, X = found[N]
     certified = (N - 1) in status and not status[N - 1]
-    checks = {"substeps": _substeps(rate), "solver": "IPOPT (CasADi Opti)", "secondary_objective": SECONDARY_OBJECTIVE,
-              "minimum": "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"}
+    minimum = "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"
+    if any(t.get("carried") for t in tries):
+        minimum += "; the N - 1 probe taken over from the same problem's warm start"
+    checks = {"substeps": _substeps(rate), "secondary_objective": SECONDARY_OBJECTIVE, "minimum": minimum,
+              "solver": "IPOPT (CasADi nlpsol, block-structured exact derivatives: sampled_nlp.py)"}
     return SampledDesign(N, u, X[0], tries, certified, checks, "NLP per N (RK4 on the sample grid)")
