@@ -1,0 +1,167 @@
+"""The fast paths of the bond cycle (issue 11): the block-structured sampled NLP, the same-problem warm
+start, the on-disk cache of CasADi Functions and the shared evaluation.
+
+Sources of the expected numbers: the sampled NLP is checked against the same NLP written with CasADi
+``Opti`` (``sampled._nlp_solve_opti``, the formulation it replaced: its own derivatives of the mapped
+graph); the warm start against the cold design of the same cycle in the same test; the cache against
+the Function it saved.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import wb_ocp
+from wb_ocp.analysis import memo
+from wb_ocp.cycle import solve_cycle
+from wb_ocp.front_ends.bang_bang import sampled as S
+from wb_ocp.io import load_problem
+from wb_ocp.ocp import cache
+from wb_ocp.ocp.context import make_context
+from wb_ocp.ocp.problem import Cycle
+from wb_ocp.plants import NonlinearWireBonder
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
+RATE = 5000.0  # Hz: few samples, so the tests stay fast (the bond cycle's 20 kHz is benchmarked)
+
+
+@pytest.fixture(autouse=True)
+def own_cache_dir(tmp_path, monkeypatch):
+    """Every test gets an empty on-disk cache of its own (never the user's), compiling off."""
+    monkeypatch.setenv(cache.CACHE_DIR_ENV, str(tmp_path / "wb_cache"))
+    monkeypatch.delenv(cache.COMPILE_ENV, raising=False)
+    yield
+
+
+@pytest.fixture(scope="module")
+def clamp():
+    """ascent_clamp on the nonlinear plant with the lag at RATE, designed cold once."""
+    prob = load_problem(PROBLEMS / "nonlinear" / "ascent_clamp.toml")
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    sol = wb_ocp.solve(plant, prob.move, "bang-bang", robust=0, transcription=prob.transcription,
+                       drive_rate_hz=RATE)
+    return prob, plant, sol
+
+
+def test_block_nlp_matches_the_opti_formulation(clamp):
+    prob, plant, sol = clamp
+    ctx = make_context(plant, sol.move, robust=0, transcription=prob.transcription)
+    u = np.asarray(sol.decision.samples, float)
+    N = u.size
+    guess = S.averaged_samples(sol.command, RATE, N)
+    ok_a, u_a, X_a, st_a = S._nlp_solve(ctx, N, RATE, guess)
+    ok_b, u_b, X_b, st_b = S._nlp_solve_opti(ctx, N, RATE, guess)
+    assert ok_a and ok_b
+    # the same NLP solved to IPOPT's tol 1e-10: the samples agree far below the torque limit (1.69 Nm)
+    np.testing.assert_allclose(u_a, u_b, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(X_a[0], X_b[0], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(u_a, u, rtol=0, atol=1e-6)  # and the design's own samples
+    # one sample shorter: the design's probe found no feasible point, nor does the Opti formulation
+    probe = [t for t in sol.checks["drive_rate"]["tries"] if t["samples"] == N - 1]
+    assert len(probe) == 1 and not probe[0]["feasible"]
+    g = S.averaged_samples(sol.command, RATE, N - 1)
+    assert not S._nlp_solve_opti(ctx, N - 1, RATE, g, probe[0]["max_iter"])[0]
+
+
+def test_same_problem_warm_start_reproduces_the_cold_design(clamp):
+    prob, plant, sol = clamp
+    warm = wb_ocp.solve(plant, prob.move, "bang-bang", robust=0, transcription=prob.transcription,
+                        drive_rate_hz=RATE, warm_start=sol)
+    dr = warm.checks["drive_rate"]
+    assert warm.status == "optimal" and dr["certified"] and dr["verified"]
+    assert warm.move_time_s == sol.move_time_s  # the same sample count, exactly
+    np.testing.assert_allclose(warm.decision.samples, sol.decision.samples, rtol=0, atol=1e-7)
+    # one NLP solve (at N, from its own samples), the N-1 probe taken over from the cold design's record
+    nlp_tries = [t for t in dr["tries"] if not t.get("carried")]
+    assert [t["samples"] for t in nlp_tries] == [len(sol.decision.samples)]
+    carried = [t for t in dr["tries"] if t.get("carried")]
+    cold_probe = [t for t in sol.checks["drive_rate"]["tries"] if t["samples"] == len(sol.decision.samples) - 1]
+    assert len(carried) == 1 and carried[0]["return_status"] == cold_probe[0]["return_status"]
+    assert "taken over" in dr["minimum"]
+    # another move is not the same problem: nothing is taken over
+    other = prob.move.replace(end=prob.move.end * 0.99)
+    assert S._carried_probes(None, 10) == {}
+    seed = wb_ocp.front_ends.get_front_end("bang-bang").seed(
+        make_context(plant, other.replace(drive_rate_hz=RATE), robust=0), sol)
+    assert seed["same_problem"] is False
+
+
+def test_warm_cycle_from_its_own_files_reproduces_the_cold_cycle(clamp, tmp_path):
+    prob, plant, sol = clamp
+    cyc = Cycle.build([sol.move.start, sol.move.end], ["clamp"], 0.1608, sol.move)
+    cold = solve_cycle(plant, cyc, robust=0, transcription=prob.transcription, warm_start=[sol])
+    cold.save(tmp_path / "out")  # 1_clamp.json: what `wb-ocp cycle --out` writes
+    memo.clear()
+    h0, m0 = memo.COUNTS["hits"], memo.COUNTS["misses"]
+    warm = solve_cycle(plant, cyc, robust=0, transcription=prob.transcription, warm_start=tmp_path / "out")
+    a, b = cold.moves[0], warm.moves[0]
+    assert b.move_time_s == pytest.approx(sol.move_time_s, rel=1e-9, abs=0)
+    assert b.move_time_s == pytest.approx(a.move_time_s, rel=1e-9, abs=0)
+    np.testing.assert_allclose(b.solution.decision.samples, sol.decision.samples, rtol=0, atol=1e-7)
+    assert b.solution.status == "optimal" and b.report.residual_vibration_m_s2 <= 10.0
+    assert warm.cycle_time_s == pytest.approx(cold.cycle_time_s, rel=1e-9)
+    # one simulation for the design's drive-rate check and the cycle's report (same plant, same command)
+    assert memo.COUNTS["misses"] - m0 == 1 and memo.COUNTS["hits"] - h0 == 1
+    rep, _ = wb_ocp.analysis.evaluate(b.solution.command, plant, target=sol.move.end,
+                                      limit=sol.move.vibration_limit, start=sol.move.start)
+    assert b.report == rep  # the memo hands back what evaluate computes
+    memo.evaluate_memo(b.solution.command, NonlinearWireBonder(), target=sol.move.end)  # another plant
+    assert memo.COUNTS["misses"] - m0 == 2
+
+
+def _square():
+    x = ca.SX.sym("x", 2)
+    return ca.Function("sq", [x], [ca.vertcat(x[0] ** 2 + ca.sin(x[1]), x[0] * x[1])])
+
+
+def test_disk_cache_round_trip_and_invalidation(tmp_path, monkeypatch):
+    built = []
+
+    def build():
+        built.append(1)
+        return _square()
+
+    f1 = cache.saved_function("k1", build)
+    d = cache.disk_cache_dir()
+    assert (d / "k1.casadi").exists() and len(built) == 1
+    assert not [p for p in d.iterdir() if p.name.endswith(".tmp")]  # written atomically: no temporary left
+    f2 = cache.saved_function("k1", build)  # a later process: loaded, not built
+    assert len(built) == 1
+    x = np.array([0.3, -1.2])
+    np.testing.assert_array_equal(np.array(f2(x)), np.array(f1(x)))
+    # a damaged file is rebuilt (and rewritten whole)
+    (d / "k1.casadi").write_bytes(b"not a casadi function")
+    cache.saved_function("k1", build)
+    assert len(built) == 2 and cache.saved_function("k1", build) is not None and len(built) == 2
+    # another CasADi or wb_ocp version: another folder, so nothing of the old one is used
+    monkeypatch.setattr(cache, "version_tag", lambda: "casadi-0.0.0_wb_ocp-0.0.0")
+    assert cache.disk_cache_dir() != d
+    cache.saved_function("k1", build)
+    assert len(built) == 3
+    # disabled: built every time, nothing written
+    monkeypatch.setenv(cache.CACHE_DIR_ENV, "off")
+    assert cache.disk_cache_dir() is None
+    cache.saved_function("k1", build)
+    assert len(built) == 4
+
+
+def test_compiled_function_is_off_by_default_and_equal_when_on(monkeypatch):
+    f = _square()
+    key = cache.structure_key("test-compiled", os.getpid())
+    assert cache._compiled(f, key) is f  # not on disk, compiling not enabled: the Function itself
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv(cache.COMPILE_ENV, "1")
+    g = cache._compiled(f, key)
+    assert g is not f and g.is_a("External")
+    monkeypatch.delenv(cache.COMPILE_ENV)
+    h = cache._compiled(f, key)  # a later process: the library on disk is used without compiling
+    assert h.is_a("External")
+    for x in (np.array([0.3, -1.2]), np.array([2.0, 0.5])):
+        np.testing.assert_allclose(np.array(h(x)), np.array(f(x)), rtol=1e-15, atol=0)
