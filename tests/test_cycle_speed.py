@@ -165,3 +165,15 @@ def test_compiled_function_is_off_by_default_and_equal_when_on(monkeypatch):
     assert h.is_a("External")
     for x in (np.array([0.3, -1.2]), np.array([2.0, 0.5])):
         np.testing.assert_allclose(np.array(h(x)), np.array(f(x)), rtol=1e-15, atol=0)
+
+
+def test_auto_workers_uses_a_pool_only_when_it_pays():
+    from wb_ocp.parallel import POOL_PAYBACK, POOL_STARTUP_S, auto_workers
+
+    # five 5 s moves on 2 idle cores: 25 s serial, 15 s on the longer worker: 10 s saved > 2 x 2.5 s start-up
+    assert 5 * 5.0 - 3 * 5.0 >= POOL_PAYBACK * POOL_STARTUP_S
+    assert auto_workers(5, 5.0, cores=2) == 2
+    assert auto_workers(5, 0.05, cores=2) == 1  # LTI moves: milliseconds, the start-up never pays
+    assert auto_workers(5, 5.0, cores=1) == 1  # no idle core
+    assert auto_workers(1, 60.0, cores=4) == 1  # one job
+    assert auto_workers(3, 5.0, cores=8) == 3  # no more workers than jobs

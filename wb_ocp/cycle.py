@@ -43,13 +43,17 @@ from .errors import ProblemError, SolveError
 from .ocp.context import default_transcription
 from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
 from .ocp.transcription import MultipleShooting
-from .parallel import process_pool, worth_a_pool
+from .parallel import auto_workers, process_pool, worth_a_pool
 from .plants.base import Plant
 from .solution import Solution
 from .validation import integer
 
 log = logging.getLogger(__name__)
 
+#: Rough design time of one move for ``workers="auto"`` (benchmarks/results/cycle_speed.md: 3-15 s per move of
+#: the robust nonlinear bond cycle; milliseconds on LTI plants).
+MOVE_SECONDS_NONLINEAR = 5.0
+MOVE_SECONDS_LTI = 0.05
 #: Sub-pieces per command piece for the gravity feedforward staircase (error < hold / 40).
 GRAVITY_SUBPIECES = 20
 
@@ -310,7 +314,7 @@ def solve_cycle(
     solver: SolverOptions | None = None,
     warm_start: Any = None,
     plants: Sequence[Plant] | None = None,
-    workers: int = 1,
+    workers: int | str = 1,
     progress: Callable[[int, int, CycleMove], None] | None = None,
     **front_end_options: Any,
 ) -> CycleResult:
@@ -328,7 +332,8 @@ def solve_cycle(
     warm_start : a directory of solution files ``<index>_<name>.json``, a list with one solution
         (or path, or None) per move, or one solution for every move
     plants : one design plant per move, overriding the problem's plant (see :func:`cycle_plants`)
-    workers : design the moves in this many processes (moves are independent; 1 = in this process)
+    workers : design the moves in this many processes (moves are independent; 1 = in this process);
+        ``"auto"``: :func:`wb_ocp.parallel.auto_workers` (a pool only on idle cores, for non-LTI moves)
     progress : called as ``progress(k, n, cycle_move)`` after each move (``k`` moves done)
     **front_end_options : passed to the front end (default: the problem's, if the front end is its own)
 
@@ -380,6 +385,8 @@ def solve_cycle(
         if progress is not None:
             progress(len(moves), n, cm)
 
+    if workers == "auto":  # a pool only on idle cores, and only for moves that take seconds (non-LTI)
+        workers = auto_workers(n, MOVE_SECONDS_NONLINEAR if not all(p.is_lti for p in plants) else MOVE_SECONDS_LTI)
     workers = integer("workers", workers, 1, 64)
     if not worth_a_pool(n, workers):
         for job in jobs:
