@@ -133,19 +133,7 @@ class SampledNLP:
         LG = ca.MX.sym("lam_g", g)
         LF = ca.MX.sym("lam_f")
         for j, (p, nx) in enumerate(zip(scenarios, nxs)):
-            F = p.discretize("zoh", substeps, h)
-            z, xk1, s, Ls = ca.SX.sym("z", nx + 1), ca.SX.sym("x1", nx), ca.SX.sym("s", nx), ca.SX.sym("L")
-            lam = ca.SX.sym("lam", nx)
-            u = Ls * z[nx]
-            cz = F(s * z[:nx], u, u, h) / s  # the nonlinear part; d c / d xk1 = -I
-            c = cz - xk1
-            C = ca.Function("c", [z, xk1, s, Ls], [c])
-            Jb = ca.Function("cj", [z, s, Ls], [ca.densify(ca.jacobian(cz, z))])
-            Hb = ca.Function("ch", [z, s, Ls, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, cz), z)[0]))])
-            # the derivative blocks compiled once per plant structure, when enabled or already on disk
-            # (wb_ocp.ocp.cache.compiled_function); C stays an SX Function: IPOPT's set-up differentiates it
-            pk = structure_key(p.spec(), substeps, h, "sampled-step-blocks")
-            Jb, Hb = (compiled_function(fn, structure_key(pk, fn.name())) for fn in (Jb, Hb))
+            C, Jb, Hb = step_blocks(p, substeps, h)
             Xs = ca.reshape(W[xoff[j]:xoff[j] + nx * (N + 1)], nx, N + 1)
             Z = ca.vertcat(Xs[:, :-1], V)
             Sj = ca.repmat(P[poff[j]:poff[j] + nx], 1, N)
@@ -246,6 +234,29 @@ class SampledNLP:
         x = np.array(out["x"]).ravel()
         X = [x[lay.xoff[j]:lay.xoff[j] + nx * (N + 1)].reshape(N + 1, nx) for j, nx in enumerate(self.nxs)]
         return {"v": x[:N], "X": X, "return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
+
+
+def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any]:
+    """SX Functions of one sample step of ``p`` on scaled states: the continuity residual ``c(z, x1, s, L)``,
+    its dense Jacobian block over ``z = (x, v)`` and the upper Hessian block of ``lam' c`` (cached per plant;
+    the two blocks compiled when enabled or on disk, :func:`wb_ocp.ocp.cache.compiled_function`)."""
+    pk = structure_key(p.spec(), substeps, h, "sampled-step-blocks")
+    return CACHE.get(("sampled-step-blocks", pk), lambda: _step_blocks(p, substeps, h, pk))
+
+
+def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, Any]:
+    nx = p.nx
+    F = p.discretize("zoh", substeps, h)
+    z, xk1, s, Ls = ca.SX.sym("z", nx + 1), ca.SX.sym("x1", nx), ca.SX.sym("s", nx), ca.SX.sym("L")
+    lam = ca.SX.sym("lam", nx)
+    u = Ls * z[nx]
+    cz = F(s * z[:nx], u, u, h) / s  # the nonlinear part; d c / d x1 = -I
+    C = ca.Function("c", [z, xk1, s, Ls], [cz - xk1])
+    Jb = ca.Function("cj", [z, s, Ls], [ca.densify(ca.jacobian(cz, z))])
+    Hb = ca.Function("ch", [z, s, Ls, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, cz), z)[0]))])
+    # C stays an SX Function: IPOPT's set-up differentiates it
+    Jb, Hb = (compiled_function(fn, structure_key(pk, fn.name())) for fn in (Jb, Hb))
+    return C, Jb, Hb
 
 
 def sampled_nlp(scenarios: list[Any], N: int, rate: float, substeps: int, end_targets: list | None,
