@@ -71,7 +71,8 @@ def child(out_dir: str, warm_dir: str | None, workers: int) -> dict[str, Any]:
                       "samples_values": list(m.solution.decision.samples or [])})
     rest = sum(m["solve_time_s"] - m["nlp_time_s"] for m in moves)
     return {"import_s": import_s, "wall_s": wall, "cpu_s": cpu, "cycle_time_s": res.cycle_time_s,
-            "moves": moves, "stages": stages, "outside_nlp_s": rest, "disk": dict(cache.DISK_COUNTS)}
+            "moves": moves, "stages": stages, "outside_nlp_s": rest,
+            "disk": dict(getattr(cache, "DISK_COUNTS", {}))}
 
 
 def pool_startup() -> dict[str, float]:
@@ -102,6 +103,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="rounds of the cold modes")
     ap.add_argument("--warm-rounds", type=int, default=5, help="rounds of the warm modes")
     ap.add_argument("--workers", type=int, default=1, help="workers of the cycle (also runs cold with 2 once)")
+    ap.add_argument("--add-baseline", metavar="ROOT", help="only run the cold and warm modes once with the wb_ocp "
+                    "of ROOT (e.g. `git archive <commit> | tar -x -C ROOT`) and add them to the existing results")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -115,6 +118,10 @@ def main() -> None:
     base = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"}
     base.pop("WB_OCP_COMPILE", None)
     tmp = Path(tempfile.mkdtemp(prefix="bench_cycle_speed_"))
+    if a.add_baseline:
+        add_baseline(Path(a.add_baseline), {**base, "PYTHONPATH": str(Path(a.add_baseline).resolve()),
+                                            "WB_OCP_CACHE_DIR": "off"}, tmp)
+        return
     disk = tmp / "disk_cache"
     env_off = {**base, "WB_OCP_CACHE_DIR": "off"}
     env_disk = {**base, "WB_OCP_CACHE_DIR": str(disk)}
@@ -176,6 +183,28 @@ def main() -> None:
     print(markdown(out))
 
 
+def add_baseline(root: Path, env: dict[str, str], tmp: Path) -> None:
+    """Cold and warm-from-own-files runs of another wb_ocp (the code before this work), added to the results."""
+    out = json.loads((RESULTS / "cycle_speed.json").read_text())
+    cold = run_child([str(tmp / "base_cold"), "-", "1"], env)
+    warm = run_child([str(tmp / "base_warm"), str(tmp / "base_cold"), "1"], env)
+    for mode, r in (("baseline_cold", cold), ("baseline_warm", warm)):
+        out["summary"][mode] = {"rounds": 1, "wall_s_median": r["wall_s"], "cpu_s_median": r["cpu_s"],
+                                "cycle_time_s": r["cycle_time_s"], "stages_first_round": r["stages"],
+                                "outside_nlp_s_first_round": r["outside_nlp_s"], "root": str(root),
+                                "max_rel_move_time_diff": max(
+                                    abs(m["move_time_s"] - n["move_time_s"]) / n["move_time_s"]
+                                    for m, n in zip(r["moves"], out["moves_cold_first_round"])),
+                                "max_abs_sample_diff_Nm": float("nan"),  # not kept in the results file
+                                "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+    from wb_ocp.io import write_atomic
+
+    write_atomic(RESULTS / "cycle_speed.json", json.dumps(out, indent=1, default=float))
+    write_atomic(RESULTS / "cycle_speed.md", markdown(out))
+    print(markdown(out))
+
+
 def markdown(out: dict[str, Any]) -> str:
     s, env = out["summary"], out["environment"]
     lines = [
@@ -189,7 +218,7 @@ def markdown(out: dict[str, Any]) -> str:
         "| mode | rounds | wall (s) | CPU (s) | cycle time (ms) | same answer as cold (move times, samples) |",
         "|---|---|---|---|---|---|",
     ]
-    for mode in ("cold", "cold_compiled", "warm", "warm_compiled"):
+    for mode in ("cold", "cold_compiled", "warm", "warm_compiled", "baseline_cold", "baseline_warm"):
         if mode in s:
             m = s[mode]
             lines.append(f"| {mode} | {m['rounds']} | {m['wall_s_median']:.2f} | {m['cpu_s_median']:.2f} | "
@@ -212,7 +241,16 @@ def markdown(out: dict[str, Any]) -> str:
     for k, v in s["cold"]["stages_first_round"].items():
         lines.append(f"| {k} | {v['count']} | {v['iterations']} | {v['solve_s']:.2f} |")
     lines += [f"| outside the NLPs (builds, guesses, verification simulation, evaluation) | | | "
-              f"{s['cold']['outside_nlp_s_first_round']:.2f} |", "",
+              f"{s['cold']['outside_nlp_s_first_round']:.2f} |", ""]
+    if "baseline_cold" in s:
+        b = s["baseline_cold"]
+        lines += ["The same for `baseline_cold` (the code before this work, run once, not interleaved: "
+                  f"{b['date_utc']}, load average {b['load_average_1_5_15']}):", "",
+                  "| stage | solves | IPOPT iterations | wall (s) |", "|---|---|---|---|"]
+        for k, v in b["stages_first_round"].items():
+            lines.append(f"| {k} | {v['count']} | {v['iterations']} | {v['solve_s']:.2f} |")
+        lines += [f"| outside the NLPs | | | {b['outside_nlp_s_first_round']:.2f} |", ""]
+    lines += [
               "## Per move (first cold round)", "",
               "| move | samples | move time (ms) | solve (s) | of it NLP (s) | build (s) | residual (m/s^2) |",
               "|---|---|---|---|---|---|---|"]
