@@ -177,3 +177,16 @@ def test_auto_workers_uses_a_pool_only_when_it_pays():
     assert auto_workers(5, 5.0, cores=1) == 1  # no idle core
     assert auto_workers(1, 60.0, cores=4) == 1  # one job
     assert auto_workers(3, 5.0, cores=8) == 3  # no more workers than jobs
+
+
+def test_disk_cache_concurrent_writers_leave_one_whole_file():
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(4) as ex:  # four writers of the same key at once
+        fs = list(ex.map(lambda _: cache.saved_function("shared", _square), range(4)))
+    d = cache.disk_cache_dir()
+    assert [p.name for p in d.iterdir()] == ["shared.casadi"]  # one file, no temporary left
+    g = ca.Function.load(str(d / "shared.casadi"))
+    x = np.array([0.7, 0.1])
+    for f in fs:
+        np.testing.assert_array_equal(np.array(f(x)), np.array(g(x)))
