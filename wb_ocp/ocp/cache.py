@@ -8,6 +8,14 @@ Keys are tuples ``(namespace, structure key)``: ``"nlp"`` for multiple-shooting 
 Per-object memos (a plant's own exact-step Function) live on the object instead.
 The cache is per process: worker processes of a cycle or sweep build their own
 (see :mod:`wb_ocp.parallel`).
+
+On disk (:func:`saved_function`, :func:`compiled_function`): CasADi Functions saved (``Function.save``)
+or compiled to shared libraries (C code generation, opt-in by ``WB_OCP_COMPILE=1``) once per machine,
+in ``WB_OCP_CACHE_DIR`` (default ``$XDG_CACHE_HOME/wb_ocp`` or ``~/.cache/wb_ocp``; ``off`` disables
+it), in a folder per CasADi and wb_ocp version (:func:`version_tag`: a new version never loads an old
+file), written atomically (a temporary file renamed into place, so concurrent writers are safe).
+Measured: a saved ``nlpsol`` loads no faster than it builds (0.12 vs 0.11 s), so only compiled code is
+worth keeping; the sampled NLP's compiled step blocks evaluate ~8x faster than the virtual machine.
 """
 
 from __future__ import annotations

@@ -40,7 +40,13 @@ range, ``|u| <= limit``, the same secondary objective. ``N`` goes down from the 
 finds no feasible point (reports infeasibility, or has not converged within :data:`NLP_PROBE_MIN_ITER`
 or :data:`NLP_PROBE_FACTOR` times the iterations of the last feasible ``N``, whichever is more):
 this minimum is **local** (IPOPT's infeasibility report is not a proof).
-The result is re-simulated with scipy on the nominal design plant.
+The result is re-simulated with scipy on the nominal design plant. The NLP is built by
+:mod:`.sampled_nlp` (per-step dense Jacobian and Hessian blocks, optionally compiled and kept on disk;
+:func:`_nlp_solve_opti` is the same NLP in CasADi ``Opti``, the reference it is tested against).
+Warm-started from a certified sampled solution of the *same* problem (same move, plant, scenarios
+and rate: ``wb-ocp cycle --warm-start DIR`` on the cycle's own files) the search re-solves that ``N``
+from its samples with warm-start IPOPT options and takes the ``N - 1`` probe over from the file's
+record (``"carried": true`` in ``tries``) instead of re-running it.
 """
 
 from __future__ import annotations
