@@ -35,20 +35,25 @@ from typing import Any
 
 import numpy as np
 
+from .analysis.memo import evaluate_memo
 from .analysis.simulate import Trajectory, simulate
-from .analysis.vibration import VibrationReport, evaluate
+from .analysis.vibration import VibrationReport
 from .command import Command
 from .errors import ProblemError, SolveError
 from .ocp.context import default_transcription
 from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
 from .ocp.transcription import MultipleShooting
-from .parallel import process_pool, worth_a_pool
+from .parallel import auto_workers, process_pool, worth_a_pool
 from .plants.base import Plant
 from .solution import Solution
 from .validation import integer
 
 log = logging.getLogger(__name__)
 
+#: Rough design time of one move for ``workers="auto"`` (benchmarks/results/cycle_speed.md: 3-15 s per move of
+#: the robust nonlinear bond cycle; milliseconds on LTI plants).
+MOVE_SECONDS_NONLINEAR = 5.0
+MOVE_SECONDS_LTI = 0.05
 #: Sub-pieces per command piece for the gravity feedforward staircase (error < hold / 40).
 GRAVITY_SUBPIECES = 20
 
@@ -248,8 +253,9 @@ def evaluate_move(sol: Solution, design_plant: Plant, plant: Plant,
                   after_s: float | None = None) -> tuple[VibrationReport, Trajectory]:
     """Evaluate one designed move on ``plant`` (gravity-compensated if designed without gravity)."""
     cmd = gravity_compensated(sol, design_plant, plant)
-    return evaluate(cmd, plant, target=sol.move.end, limit=sol.move.vibration_limit, start=sol.move.start,
-                    after_s=after_s)
+    # memoised: a move designed at a drive rate was just simulated on the same plant by the design's check
+    return evaluate_memo(cmd, plant, target=sol.move.end, limit=sol.move.vibration_limit, start=sol.move.start,
+                         after_s=after_s)
 
 
 def evaluate_cycle(result: CycleResult, plant: Plant) -> list[VibrationReport]:
@@ -308,7 +314,7 @@ def solve_cycle(
     solver: SolverOptions | None = None,
     warm_start: Any = None,
     plants: Sequence[Plant] | None = None,
-    workers: int = 1,
+    workers: int | str = 1,
     progress: Callable[[int, int, CycleMove], None] | None = None,
     **front_end_options: Any,
 ) -> CycleResult:
@@ -326,7 +332,8 @@ def solve_cycle(
     warm_start : a directory of solution files ``<index>_<name>.json``, a list with one solution
         (or path, or None) per move, or one solution for every move
     plants : one design plant per move, overriding the problem's plant (see :func:`cycle_plants`)
-    workers : design the moves in this many processes (moves are independent; 1 = in this process)
+    workers : design the moves in this many processes (moves are independent; 1 = in this process);
+        ``"auto"``: :func:`wb_ocp.parallel.auto_workers` (a pool only on idle cores, for non-LTI moves)
     progress : called as ``progress(k, n, cycle_move)`` after each move (``k`` moves done)
     **front_end_options : passed to the front end (default: the problem's, if the front end is its own)
 
@@ -378,6 +385,8 @@ def solve_cycle(
         if progress is not None:
             progress(len(moves), n, cm)
 
+    if workers == "auto":  # a pool only on idle cores, and only for moves that take seconds (non-LTI)
+        workers = auto_workers(n, MOVE_SECONDS_NONLINEAR if not all(p.is_lti for p in plants) else MOVE_SECONDS_LTI)
     workers = integer("workers", workers, 1, 64)
     if not worth_a_pool(n, workers):
         for job in jobs:
