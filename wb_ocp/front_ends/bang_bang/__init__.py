@@ -25,10 +25,17 @@ import numpy as np
 from ...command import Command
 from ...errors import ProblemError, SolveError
 from ...ocp.transcription import FrontEndNLP, NLPResult, Schedule
+from ...plants import from_spec
 from ...solution import Decision, decision_field
 from ...validation import boolean, integer
 from ..base import FrontEnd, FrontEndResult, option
-from .switching import arcs_from_grid, insert_missing_arcs, merge_arcs, switching_function_check
+from .switching import (
+    arcs_from_grid,
+    insert_missing_arcs,
+    merge_arcs,
+    nonlinear_switching_on_intervals,
+    switching_function_check,
+)
 
 log = logging.getLogger(__name__)
 
@@ -152,6 +159,10 @@ class BangBang(FrontEnd):
                 log.info("warm start failed, solving cold")
             finally:
                 ctx.solver = cold_solver
+        if not all(p.is_lti for p in ctx.scenarios):  # non-LTI: seed the arcs from the linear model first
+            seeded = self._linear_seeded(ctx)
+            if seeded is not None:
+                return seeded
         N = self.intervals or ctx.transcription.intervals
         grid = self._stage1(ctx, N)
         if not self.refine:
@@ -209,8 +220,16 @@ class BangBang(FrontEnd):
         best = None
         for _ in range(MAX_REFINEMENTS):
             try:
-                res, tr = self._solve_arcs(ctx, signs, durations)
-            except SolveError:
+                # non-LTI repairs by Newton only: IPOPT from an inserted arc took hundreds of iterations
+                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or best is None)
+            except SolveError as exc:
+                if getattr(exc, "durations", None) is not None:  # Newton: an arc shrinks to zero
+                    d = exc.durations
+                    keep = d > ZERO_ARC * d.sum()
+                    if keep.sum() >= 1:
+                        signs, durations = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+                        log.info("Newton dropped %d arcs, refining again", int((~keep).sum()))
+                        continue
                 if best is None:
                     raise
                 break
@@ -223,10 +242,9 @@ class BangBang(FrontEnd):
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
                 break
             best = (res, list(signs), d, tr)
-            if not lti:
-                break
             # Pontryagin: where sign(sigma) disagrees with u an arc of the other sign is missing
-            new = insert_missing_arcs(ctx.scenarios, res, signs, d)
+            sigma = None if lti else self._nonlinear_sigma(ctx, res, signs, tr)
+            new = insert_missing_arcs(ctx.scenarios, res, signs, d, sigma=sigma)
             if new is None:
                 break
             signs, durations = new
@@ -235,7 +253,14 @@ class BangBang(FrontEnd):
             raise SolveError("bang-bang switching-time refinement found no arcs", "no_arcs")
         return best
 
-    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray):
+    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True):
+        if newton_applies(ctx):  # non-LTI, one scenario, equality end: Newton on the KKT conditions first
+            try:
+                return self._solve_arcs_newton(ctx, signs, durations)
+            except SolveError as exc:
+                if not ipopt:
+                    raise
+                log.info("arc Newton (%d arcs): %s; solving with %s", len(signs), exc, ctx.solver.name)
         K = len(signs)
         sg = ca.DM(signs)
         fe = FrontEndNLP(n_p=K, build=lambda p, limit: Schedule(
@@ -258,10 +283,84 @@ class BangBang(FrontEnd):
         checks = {}
         if all(p.is_lti for p in ctx.scenarios):
             checks["switching_function"] = switching_function_check(ctx.scenarios, res, cmd, tr.m)
+        else:
+            checks["switching_function"] = switching_function_check(
+                ctx.scenarios, res, cmd, tr.m, sigma=self._nonlinear_sigma(ctx, res, signs, tr))
         decision = BangBangDecision(
             signs=tuple(int(s) for s in signs), durations_s=tuple(float(d) for d in durations),
             grid=None if grid is None else {"intervals": grid["N"], "move_time_s": grid["t_f"]})
         return FrontEndResult("optimal", cmd, decision, res.node_times, res.x[0], checks)
+
+    # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
+    def _linear_seeded(self, ctx) -> FrontEndResult | None:
+        """Arcs seeded from the linear model at the move's averaged inertia (:meth:`Plant.linear_model`),
+        refined on this plant and repaired by the nonlinear switching function; ``None`` (then the grid
+        stage runs) when there is no linear model, its design fails, or the refined arcs do not pass
+        the switching-function check (sign agreement 1: an extremal)."""
+        # robust copies: the linear model's extremal has other arcs than the plant's (descent r=1: 6 arcs,
+        # 8.41 ms, against 8 arcs, 7.80 ms), the insertion repair did not converge, so the grid finds them
+        if (ctx.robust > 0 or len(ctx.scenarios) > 1 or ctx.move.vibration_budget is not None
+                or ctx.plant.input_lag_s > 0):
+            return None
+        linear = ctx.plant.linear_model(ctx.move.start, ctx.move.end)
+        if linear is None or not linear.is_lti:
+            return None
+        from ...ocp.context import make_context
+
+        lctx = make_context(from_spec({**linear.spec(), "robust_order": 0}), ctx.move, robust=ctx.robust,
+                            solver=ctx.solver)
+        try:
+            lin = self._linear_design(lctx)
+        except SolveError as exc:
+            log.info("linear-model seed failed (%s): grid stage", exc)
+            return None
+        finally:
+            ctx.build_time_s += lctx.build_time_s
+            ctx.solve_log.append({"stage": "linear-model seed",
+                                  "iterations": sum(e["iterations"] for e in lctx.solve_log),
+                                  "solve_time_s": sum(e["solve_time_s"] for e in lctx.solve_log),
+                                  "return_status": lctx.solve_log[-1]["return_status"] if lctx.solve_log else "none",
+                                  "success": True})
+        dec = lin.decision
+        if not (isinstance(dec, BangBangDecision) and dec.has_arcs):
+            return None
+        try:
+            res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float))
+        except SolveError:
+            log.info("refinement from the linear-model seed failed: grid stage")
+            return None
+        out = self._arc_result(ctx, res, signs, durations, tr, None)
+        if out.checks["switching_function"]["sign_agreement"] < 1.0:
+            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage",
+                     out.checks["switching_function"]["sign_agreement"])
+            return None
+        return out
+
+    def _linear_design(self, lctx) -> FrontEndResult:
+        """The bang-bang design of the linear model (the LTI path of :meth:`design`)."""
+        return self.design(lctx)
+
+    def _solve_arcs_newton(self, ctx, signs: list[int], durations: np.ndarray):
+        """Stage 2 by :func:`~.arc_newton.solve_arcs_newton` (the same transcription's optimum, no IPOPT)."""
+        from .arc_newton import solve_arcs_newton
+
+        tr = ctx.transcription
+        K = len(signs)
+        d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
+        res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                       tr.nodes_per_segment, tr.substeps,
+                                       position_range=ctx.plant.position_range())
+        ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "iterations": res.iterations,
+                              "solve_time_s": res.solve_time_s, "return_status": res.return_status,
+                              "success": True})
+        return res, _NewtonArcs(tr.nodes_per_segment, tr.substeps, sigma)
+
+    def _nonlinear_sigma(self, ctx, res: NLPResult, signs, tr) -> tuple[np.ndarray, np.ndarray]:
+        """The nonlinear switching function ``(t, sigma)`` of a refined arc result (IPOPT's or Newton's)."""
+        if isinstance(tr, _NewtonArcs):
+            return tr.sigma
+        u = np.repeat(np.asarray(signs, float) * ctx.limit, tr.m)
+        return nonlinear_switching_on_intervals(ctx.scenarios, res, u, tr.tr.substeps)
 
     def _grid_result(self, ctx, grid) -> FrontEndResult:
         res: NLPResult = grid["result"]
@@ -291,3 +390,16 @@ def warm_solver_options(solver):
     return dataclasses.replace(solver, options={**solver.options, **extra}) if extra else solver
 
 
+@dataclass(frozen=True)
+class _NewtonArcs:
+    """Stands in for the transcription of a Newton-refined arc result: its grid and switching function."""
+
+    m: int
+    substeps: int
+    sigma: tuple[np.ndarray, np.ndarray]
+
+
+def newton_applies(ctx) -> bool:
+    """Stage 2 by Newton (:mod:`.arc_newton`): a non-LTI plant, one scenario, the end state an equality."""
+    return (not all(p.is_lti for p in ctx.scenarios) and len(ctx.scenarios) == 1
+            and ctx.move.vibration_budget is None and ctx.transcription.graph in ("map", "map-expand", "inline"))

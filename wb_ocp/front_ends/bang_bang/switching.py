@@ -1,17 +1,22 @@
-"""Arc structures and Pontryagin's switching function of bang-bang commands (LTI scenarios).
+"""Arc structures and Pontryagin's switching function of bang-bang commands.
 
 ``sigma(t) = sum_s B_s^T lambda_s(t)``, with the costates propagated from the NLP's continuity
 multipliers: the minimum-time input is ``u = Tm sign(sigma)`` and ``sigma`` vanishes at each switch.
+LTI scenarios propagate the costate exactly (matrix exponentials); non-LTI scenarios (the nonlinear
+slider-crank) through the transcription's own RK4 steps, ``sigma = (dF/du)^T lambda / h`` per step
+(:func:`nonlinear_switching_on_intervals`): the discrete switching function of the NLP itself.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from scipy.linalg import expm
 
 from ...command import Command
+from ...ocp.cache import CACHE, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
 
@@ -58,13 +63,16 @@ def merge_arcs(signs: list[int], durations: np.ndarray) -> tuple[list[int], np.n
 
 
 def insert_missing_arcs(plants: list[Plant], res: NLPResult, signs: list[int], durations: np.ndarray,
-                        samples_per_arc: int = 200) -> tuple[list[int], np.ndarray] | None:
+                        samples_per_arc: int = 200,
+                        sigma: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[list[int], np.ndarray] | None:
     """Arcs with an opposite-sign arc inserted where the switching function disagrees with u.
 
-    Returns ``None`` when ``sign(sigma) == sign(u)`` everywhere inside the arcs (an extremal).
+    ``sigma = (t, sigma)`` if already known (non-LTI plants: :func:`nonlinear_switching_on_intervals`),
+    else the LTI switching function is computed. Returns ``None`` when ``sign(sigma) == sign(u)``
+    everywhere inside the arcs (an extremal).
     """
     knots = np.concatenate([[0.0], np.cumsum(durations)])
-    t_all, sig_all = switching_function_on_intervals(plants, res, samples_per_arc)
+    t_all, sig_all = sigma if sigma is not None else switching_function_on_intervals(plants, res, samples_per_arc)
     out_s: list[int] = []
     out_d: list[float] = []
     changed = False
@@ -119,15 +127,18 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
 
 
 def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, m: int,
-                             samples_per_arc: int = 40) -> dict[str, Any]:
+                             samples_per_arc: int = 40,
+                             sigma: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """Check the arcs against the switching function.
 
     Returns the largest ``|sigma|`` at the switches relative to ``max |sigma|``
     (``sigma_at_switches``; 0 for an exact switch) and the fraction of arc-interior samples
-    where ``sign(sigma) == sign(u)`` (``sign_agreement``; 1 for an extremal).
+    where ``sign(sigma) == sign(u)`` (``sign_agreement``; 1 for an extremal). ``sigma = (t, sigma)``
+    if already known (non-LTI plants), else the LTI switching function is computed.
     """
     knots = cmd.knots_s
-    t, sig = switching_function_on_intervals(plants, res, max(samples_per_arc // m, 4))
+    t, sig = sigma if sigma is not None else switching_function_on_intervals(plants, res,
+                                                                              max(samples_per_arc // m, 4))
     scale = max(np.abs(sig).max(), 1e-300)
     sw = knots[1:-1]
     # sigma at a switch: both one-sided limits (the samples that coincide with the knot)
@@ -143,3 +154,60 @@ def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, 
         "sign_agreement": float(agree.mean()) if agree.size else 1.0,
         "switches": int(sw.size),
     }
+
+
+# -- non-LTI plants: the costate through the transcription's own RK4 steps ---------------------------
+def rk4_substep(plant: Plant) -> ca.Function:
+    """``(x, u, h) -> (x1, A, b, c, B)`` of one classic RK4 step of length ``h`` under a constant ``u``.
+
+    ``A = dx1/dx``, ``b = dx1/dh``, ``c = dx1/du`` and ``B = df/du`` at ``x`` (for ``sigma = B^T lambda``).
+    ``substeps`` of these are exactly one shooting interval of the transcription (``h = h_k / substeps``).
+    SX with common subexpressions eliminated; cached per plant spec.
+    """
+    def build() -> ca.Function:
+        x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
+        x1 = plant.discretize("zoh", 1)(x, u, u, h)
+        B = ca.jacobian(plant.ode_expr(x, u), u)
+        outs = [x1, ca.jacobian(x1, x), ca.jacobian(x1, h), ca.jacobian(x1, u), B]
+        return ca.Function("rk4_substep", [x, u, h], [ca.cse(o) for o in outs], ["x", "u", "h"],
+                           ["x1", "A", "b", "c", "B"])
+
+    return CACHE.get(("rk4_substep", structure_key(plant.spec())), build)
+
+
+def nonlinear_switching_on_intervals(plants: list[Plant], res: NLPResult, u: np.ndarray,
+                                     substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Switching function ``sigma(t) = sum_s (df/du)^T lambda_s(t)`` of non-LTI scenarios on every interval.
+
+    ``u`` (n_nodes,) is the input on each shooting interval (bang-bang: constant on it) and ``substeps``
+    the transcription's RK4 steps per interval. On interval k the costate at its end is the
+    continuity multiplier ``mu_k`` (IPOPT convention, as for LTI plants) and is propagated back
+    through the RK4 steps, ``lambda_i = A_i^T lambda_{i+1}`` (``A_i = dx_{i+1}/dx_i`` of step i): the
+    adjoint of the discretised dynamics, so this is the NLP's own switching function, and
+    ``lambda`` at the start of interval k equals ``mu_{k-1}`` at a KKT point. Samples at the RK4 step
+    boundaries, both interval ends included (an interior knot appears twice). Returns
+    ``(t, sigma)`` sorted by time.
+    """
+    tk = np.asarray(res.node_times, float)
+    n = tk.size - 1
+    hs = np.diff(tk) / substeps
+    u = np.asarray(u, float).reshape(1, n)
+    sig = np.zeros((n, substeps + 1))
+    for s, pl in enumerate(plants):
+        F = rk4_substep(pl).map(n)
+        nx = pl.nx
+        x = np.asarray(res.x[s][:-1], float).T  # (nx, n): node states, start of each interval
+        As, Bs = [], []
+        for _ in range(substeps):
+            x1, A, _, _, B = F(x, u, hs[None])
+            As.append(np.array(A).reshape(nx, n, nx).transpose(1, 0, 2))  # (n, nx, nx): A_k
+            Bs.append(np.array(B).T)
+            x = np.array(x1)
+        Bs.append(np.array(F(x, u, hs[None])[4]).T)  # B at the interval ends
+        lam = np.asarray(res.lam_dyn[s], float)  # (n, nx)
+        sig[:, substeps] += np.einsum("ki,ki->k", Bs[substeps], lam)
+        for i in range(substeps - 1, -1, -1):
+            lam = np.einsum("kij,ki->kj", As[i], lam)
+            sig[:, i] += np.einsum("ki,ki->k", Bs[i], lam)
+    t = tk[:-1, None] + hs[:, None] * np.arange(substeps + 1)[None]
+    return t.ravel(), sig.ravel()

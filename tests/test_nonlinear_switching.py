@@ -1,0 +1,114 @@
+"""The nonlinear switching-function check (issue 11): sigma = (df/du)^T lambda from the continuity multipliers
+through the transcription's own RK4 steps flags a wrong arc structure and passes the optimum; the Newton
+refinement of the arcs (wb_ocp.front_ends.bang_bang.arc_newton) reaches the IPOPT stage's optimum."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from wb_ocp.command import Command
+from wb_ocp.front_ends.bang_bang import BangBang
+from wb_ocp.front_ends.bang_bang.arc_newton import solve_arcs_newton
+from wb_ocp.front_ends.bang_bang.switching import (
+    insert_missing_arcs,
+    nonlinear_switching_on_intervals,
+    switching_function_check,
+)
+from wb_ocp.ocp.context import make_context
+from wb_ocp.ocp.problem import Move
+from wb_ocp.plants import NonlinearWireBonder
+
+# descent to first bond on the nonlinear plant (SPEC 4.2: 30.3 -> 0 deg), robust order 0
+MOVE = Move(math.radians(30.3), 0.0)
+# Source: the problem file's documented optimum, wb_ocp.ocp.transcription.MultipleShooting notes
+# (7.55502 ms nominal), found by the grid stage; arcs rounded to seed the refinement
+SIGNS = [-1, 1, -1, 1]
+SEED = np.array([3.58e-3, 0.22e-3, 0.53e-3, 3.22e-3])
+
+
+@pytest.fixture(scope="module")
+def optimum():
+    ctx = make_context(NonlinearWireBonder(), MOVE)
+    fe = BangBang()
+    res, tr = _ipopt_arcs(fe, ctx, SIGNS, SEED)
+    return ctx, res, tr
+
+
+def _ipopt_arcs(fe, ctx, signs, d):
+    """The IPOPT stage alone (Newton off): the reference the Newton refinement must reproduce."""
+    import wb_ocp.front_ends.bang_bang as bb
+
+    saved = bb.newton_applies
+    bb.newton_applies = lambda ctx: False
+    try:
+        return fe._solve_arcs(ctx, signs, d)
+    finally:
+        bb.newton_applies = saved
+
+
+def _check(ctx, res, tr, signs):
+    u = np.repeat(np.asarray(signs, float) * ctx.limit, tr.m)
+    sigma = nonlinear_switching_on_intervals(ctx.scenarios, res, u, tr.tr.substeps)
+    cmd = Command(np.concatenate([[0.0], np.cumsum(res.p)]), np.asarray(signs, float) * ctx.limit, "zoh", 0.0, 0.0)
+    return switching_function_check(ctx.scenarios, res, cmd, tr.m, sigma=sigma), sigma
+
+
+def test_check_passes_the_optimum(optimum) -> None:
+    ctx, res, tr = optimum
+    assert res.p.sum() == pytest.approx(7.55502e-3, rel=1e-6)
+    chk, _ = _check(ctx, res, tr, SIGNS)
+    # an extremal: u = Tm sign(sigma) inside every arc, sigma ~ 0 at the switches (discrete: within 1e-3 of max)
+    assert chk["sign_agreement"] == 1.0
+    assert chk["sigma_at_switches"] < 1e-3
+    assert chk["switches"] == 3
+
+
+def test_check_flags_a_wrong_arc_structure() -> None:
+    # the issue's case: the robust (r = 1) descent seeded with the linear model's arcs at the move's
+    # averaged inertia (6 arcs; durations of wb_ocp.solve(plant.linear_model(...), robust=1), ms, rounded)
+    # refines to a stationary point of the 6-arc structure at 8.41 ms, while the optimum has 8 arcs,
+    # 7.80100 ms (Source: MultipleShooting notes, wb_ocp.ocp.transcription). Its durations are stationary,
+    # so only Pontryagin's sign condition can tell: the check must flag it and the repair add arcs.
+    ctx = make_context(NonlinearWireBonder(), MOVE, robust=1)
+    signs = [-1, 1, -1, 1, -1, 1]
+    d0 = np.array([2.9417, 1.0462, 1.2997, 1.2517, 0.2118, 1.6892]) * 1e-3
+    tr = ctx.transcription
+    res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                   tr.nodes_per_segment, tr.substeps, position_range=ctx.plant.position_range())
+    assert res.p.sum() > 7.80100e-3 * 1.05  # a longer extremal of the wrong structure
+    cmd = Command(np.concatenate([[0.0], np.cumsum(res.p)]), np.asarray(signs, float) * ctx.limit, "zoh", 0.0, 0.0)
+    chk = switching_function_check(ctx.scenarios, res, cmd, tr.nodes_per_segment, sigma=sigma)
+    assert chk["sign_agreement"] < 0.9
+    new = insert_missing_arcs(ctx.scenarios, res, signs, res.p, sigma=sigma)
+    assert new is not None and len(new[0]) > len(signs)
+
+
+def test_repair_inserts_the_missing_arc(optimum) -> None:
+    ctx, res, tr = optimum
+    # judged with arcs that merge the optimum's last two into one (+1 throughout), the switching
+    # function disagrees inside that arc and the repair inserts an arc of the other sign there
+    signs = [-1, 1, -1]
+    d = np.array([res.p[0], res.p[1], res.p[2] + res.p[3]])
+    u = np.repeat(np.asarray(SIGNS, float) * ctx.limit, tr.m)
+    sigma = nonlinear_switching_on_intervals(ctx.scenarios, res, u, tr.tr.substeps)
+    flipped = (signs[:2] + [-signs[2]], d)
+    new = insert_missing_arcs(ctx.scenarios, res, flipped[0], flipped[1], sigma=sigma)
+    assert new is not None and len(new[0]) > 3
+
+
+def test_newton_reaches_the_ipopt_optimum(optimum) -> None:
+    ctx, ref, tr = optimum
+    res, sigma = solve_arcs_newton(ctx.plant, SIGNS, SEED, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                   tr.m, tr.tr.substeps, position_range=ctx.plant.position_range())
+    # the same transcription's optimum: IPOPT's tolerance is 1e-10, both solve the same RK4 steps
+    np.testing.assert_allclose(res.p, ref.p, rtol=1e-9, atol=1e-15)
+    xs = np.abs(ref.x[0]).max(axis=0)
+    np.testing.assert_allclose(res.x[0] / xs, ref.x[0] / xs, atol=1e-9)
+    # the multipliers and the switching function agree with IPOPT's (an independent computation: NLP duals)
+    lam_scale = np.abs(ref.lam_dyn[0]).max(axis=0)
+    np.testing.assert_allclose(res.lam_dyn[0] / lam_scale, ref.lam_dyn[0] / lam_scale, atol=1e-6)
+    _, s_ref = _check(ctx, ref, tr, SIGNS)
+    assert np.abs(sigma[1] - s_ref[1]).max() < 1e-6 * np.abs(s_ref[1]).max()

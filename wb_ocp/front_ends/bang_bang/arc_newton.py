@@ -1,0 +1,204 @@
+"""Switching-time refinement on non-LTI plants without IPOPT: Newton on the KKT conditions of the arcs.
+
+The refinement NLP of stage 2 (:meth:`BangBang._solve_arcs`) on a non-LTI plant is: arc durations
+``d_j`` (signs fixed), ``nodes_per_segment`` shooting nodes per arc with ``substeps`` RK4 steps
+each, continuity, the end state, ``min sum(d)``. Its node states are determined by the durations
+(the RK4 chain from the start state), so the same optimum solves
+
+    min sum(d)  s.t.  r(d) = (x_N(d) - x_end) / x_scale = 0,
+
+with ``x_N(d)`` the *same* ``K * nodes_per_segment * substeps`` RK4 steps (step ``d_j / (m * S)``
+on arc j): single shooting through the transcription's own discretisation. Newton runs on its
+KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact ``J`` by the chain
+rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
+differences of exact Jacobians (``K`` extra chains; it only steers Newton, the converged point is
+checked on the exact KKT residual). With ``K == nx`` the system ``r(d) = 0`` is square.
+
+Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
+costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
+one chain with its Jacobian costs about 1 ms here, and the stage needs no solver build.
+
+The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
+so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
+result as on IPOPT's. Bounds are not handled: an arc that shrinks to zero or a node outside the
+position range is a :class:`~wb_ocp.errors.SolveError` (the caller merges arcs, or falls back to IPOPT).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ...errors import SolveError
+from ...ocp.cache import CACHE, structure_key
+from ...ocp.transcription import NLPResult
+from ...plants.base import Plant
+from .switching import rk4_substep
+
+#: Tolerances of the converged point (the IPOPT stage's own tolerance is 1e-10).
+END_TOL = 1e-12
+KKT_TOL = 1e-10
+MAX_ITER = 30
+#: Relative step of the Hessian's differences of exact Jacobians.
+FD_STEP = 1e-7
+
+
+def _arc_function(plant: Plant, steps: int) -> ca.Function:
+    """``(x0, u, h) -> (X, A, b, c, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
+    key = ("arc_chain", structure_key(plant.spec()), steps)
+    return CACHE.get(key, lambda: rk4_substep(plant).mapaccum("arc", steps))
+
+
+class ArcChain:
+    """The RK4 chain of a bang-bang arc sequence and its derivatives (one scenario, zero-order hold)."""
+
+    def __init__(self, plant: Plant, signs: list[int], limit: float, nodes_per_segment: int, substeps: int):
+        self.plant, self.nx = plant, plant.nx
+        self.u = np.asarray(signs, float) * limit
+        self.m, self.S = nodes_per_segment, substeps
+        self.n = nodes_per_segment * substeps
+        self.F = _arc_function(plant, self.n)
+        self._B_end = rk4_substep(plant)
+
+    def run(self, d: np.ndarray, x0: np.ndarray) -> dict[str, Any]:
+        """States after every step ``X (K*n + 1, nx)``, the end state, ``dx_N/dd (nx, K)`` and the step data."""
+        n, nx = self.n, self.nx
+        x = np.asarray(x0, float)
+        X, A, b, B = [x[None]], [], [], []
+        for j, dj in enumerate(d):
+            Xj, Aj, bj, _, Bj = self.F(x, self.u[j], dj / n)
+            Xj = np.array(Xj).T
+            X.append(Xj)
+            A.append(np.array(Aj).reshape(nx, n, nx).transpose(1, 0, 2))
+            b.append(np.array(bj).T / n)  # d x_{i+1} / d d_j
+            B.append(np.array(Bj).T)
+            x = Xj[-1]
+        A_all = np.concatenate(A)
+        b_all = np.concatenate(b)
+        # backward: P_i = d x_N / d x_{i+1}
+        N = A_all.shape[0]
+        P = np.empty((N, nx, nx))
+        Pc = np.eye(nx)
+        for i in range(N - 1, -1, -1):
+            P[i] = Pc
+            Pc = Pc @ A_all[i]
+        dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
+        B_end = np.array(self._B_end(x, self.u[-1], 0.0)[4]).ravel()
+        return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P,
+                "B": np.concatenate(B + [B_end[None]])}
+
+
+def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.ndarray, x_end: np.ndarray,
+                      limit: float, nodes_per_segment: int, substeps: int, x_scale: np.ndarray | None = None,
+                      position_range: tuple[float, float] | None = None) -> tuple[NLPResult, tuple]:
+    """The stage-2 optimum of the arcs ``signs`` from durations ``d0`` by Newton (module docstring).
+
+    Returns the :class:`NLPResult` (durations ``p``, node states, continuity multipliers, physical
+    units) and the switching function ``(t, sigma)`` at every RK4 step boundary (as
+    :func:`~.switching.nonlinear_switching_on_intervals`). Raises :class:`SolveError` when Newton
+    does not converge, an arc shrinks to zero (``return_status = "zero_arc"``) or a node leaves the
+    position range.
+    """
+    wall = time.perf_counter()
+    K, nx = len(signs), plant.nx
+    if K < nx:
+        raise SolveError(f"arc Newton: {K} arcs cannot meet {nx} end conditions", "too_few_arcs")
+    chain = ArcChain(plant, signs, limit, nodes_per_segment, substeps)
+    d0 = np.asarray(d0, float)
+    t_ref = float(d0.sum())
+    x0, x_end = np.asarray(x0, float), np.asarray(x_end, float)
+    if x_scale is None:  # as the NLP's: the largest magnitude over the guess and the boundaries
+        first = chain.run(d0, x0)["X"]
+        x_scale = np.abs(np.vstack([first, x0[None], x_end[None]])).max(axis=0)
+        x_scale = np.maximum(x_scale, 1e-6 * max(x_scale.max(), 1e-12))
+    xs = np.asarray(x_scale, float)
+
+    def resid(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        out = chain.run(z * t_ref, x0)
+        return (out["x_end"] - x_end) / xs, out["dx_dd"] * t_ref / xs[:, None], out
+
+    def kkt(z: np.ndarray, nu: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return np.concatenate([1.0 + J.T @ nu, r]) if K > nx else r
+
+    z = d0 / t_ref
+    r, J, out = resid(z)
+    nu = np.linalg.lstsq(J.T, -np.ones(K), rcond=None)[0]
+    G = kkt(z, nu, J, r)
+    it = 0
+    H = None  # reused while Newton contracts fast (each difference Hessian costs K chains)
+    while it < MAX_ITER:
+        if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
+            break
+        it += 1
+        if K == nx:
+            try:
+                step = np.linalg.solve(J, r)
+            except np.linalg.LinAlgError:
+                break
+            y, n_z = z, K
+        else:
+            if H is None:
+                H = np.empty((K, K))
+                g0 = J.T @ nu
+                for i in range(K):
+                    zp = z.copy()
+                    zp[i] += FD_STEP
+                    H[:, i] = (resid(zp)[1].T @ nu - g0) / FD_STEP
+                H = 0.5 * (H + H.T)
+            M = np.block([[H, J.T], [J, np.zeros((nx, nx))]])
+            try:
+                step = np.linalg.solve(M, G)
+            except np.linalg.LinAlgError:
+                break
+            y, n_z = np.concatenate([z, nu]), K
+        norm = np.abs(G).max()
+        t = 1.0
+        for _ in range(12):  # halve the step until the KKT residual decreases
+            yn = y - t * step
+            zn = yn[:n_z]
+            if np.all(zn > 0):
+                rn, Jn, outn = resid(zn)
+                nun = yn[n_z:] if K > nx else np.linalg.lstsq(Jn.T, -np.ones(K), rcond=None)[0]
+                Gn = kkt(zn, nun, Jn, rn)
+                if np.all(np.isfinite(Gn)) and np.abs(Gn).max() < norm:
+                    break
+            t *= 0.5
+        else:
+            if np.any(y[:n_z] - step[:n_z] <= 0):
+                err = SolveError("arc Newton: an arc shrinks to zero", "zero_arc")
+                err.durations = np.where(y[:n_z] - step[:n_z] <= 0, 0.0, z) * t_ref  # type: ignore[attr-defined]
+                raise err
+            break
+        if t < 1.0 or np.abs(Gn).max() > 1e-2 * norm:
+            H = None  # slow contraction: a fresh Hessian next step
+        z, nu, r, J, out, G = zn, nun, rn, Jn, outn, Gn
+    if not (np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL)):
+        raise SolveError(f"arc Newton: no convergence (end residual {np.abs(r).max():.3g}, "
+                         f"stationarity {np.abs(G[:K]).max() if K > nx else 0.0:.3g} after {it} steps)",
+                         "newton_failed")
+    d = z * t_ref
+    X = out["X"]
+    node_idx = np.arange(0, X.shape[0], substeps)
+    if position_range is not None:  # interior nodes, as the NLP's bounds
+        pos = X[node_idx[1:-1], plant.position_index]
+        if pos.min() < position_range[0] - 1e-12 or pos.max() > position_range[1] + 1e-12:
+            raise SolveError("arc Newton: the position leaves the operating range", "position_range")
+    # continuity multipliers (physical units): mu_k = -(dx_N/dx_{k+1})^T nu_phys at the node ends
+    nu_phys = nu / xs
+    lam = -np.einsum("kji,j->ki", out["P"], nu_phys)  # (K*n, nx): costate after every step
+    node_t = np.concatenate([[0.0], np.cumsum(np.repeat(d / nodes_per_segment, nodes_per_segment))])
+    step_t = np.concatenate([[0.0], np.cumsum(np.repeat(d / chain.n, chain.n))])
+    # sigma = B(x)^T lambda at every step boundary i = 0..N (lambda_0 one step back from lambda_1)
+    A0 = np.array(rk4_substep(plant)(x0, chain.u[0], d[0] / chain.n)[1])
+    lam_b = np.vstack([(A0.T @ lam[0])[None], lam])
+    sig_b = np.einsum("ki,ki->k", out["B"], lam_b)
+    t_list, s_list = [], []
+    for a, e in zip(node_idx[:-1], node_idx[1:]):  # per node interval, both ends (as the NLP's)
+        t_list.append(step_t[a:e + 1])
+        s_list.append(sig_b[a:e + 1])
+    res = NLPResult(p=d, x=[X[node_idx]], node_times=node_t, lam_dyn=[lam[node_idx[1:] - 1]], success=True,
+                    return_status="Solve_Succeeded", iterations=it, solve_time_s=time.perf_counter() - wall)
+    return res, (np.concatenate(t_list), np.concatenate(s_list))
