@@ -298,7 +298,7 @@ class ShootingTranscription:
             off = n_p + s * nx * (n_nodes + 1)
             X = ca.reshape(w[off: off + nx * (n_nodes + 1)], nx, n_nodes + 1) * xs_rep
             Xs.append(X)
-            F = pl.discretize(sched.hold, self.tr.substeps, h_max).map(n_nodes, self.tr.map_parallelization)
+            F = eliminated(pl.discretize(sched.hold, self.tr.substeps, h_max)).map(n_nodes, self.tr.map_parallelization)
             g.append(ca.vec((X[:, 1:] - F(X[:, :-1], UA, UB, H)) / xs_rep[:, 1:]))
         return w, g, Xs, par_mx, outs[3], outs[4] if extra else None
 
@@ -317,7 +317,7 @@ class ShootingTranscription:
                 return x1
 
             return step
-        F = plant.discretize(hold, self.tr.substeps, h_max)
+        F = eliminated(plant.discretize(hold, self.tr.substeps, h_max))
         return lambda x, ua, ub, h, gi, cache: F(x, ua, ub, h)
 
     # -- solve -------------------------------------------------------------------------
@@ -364,6 +364,19 @@ class ShootingTranscription:
                         limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         d, ua, ub = self.schedule_fn(p / p_scale, p_scale, limit)
         return np.array(d).ravel(), np.array(ua).ravel(), np.array(ub).ravel()
+
+
+def eliminated(F: ca.Function) -> ca.Function:
+    """An SX Function with its common subexpressions eliminated (``casadi.cse``): the same values.
+
+    The RK4 interval of the nonlinear slider-crank (4 substeps, robust order 1) drops from 2258 to
+    1688 SX operations (the Lagrange-derived acceleration repeats ``sin``/``cos`` of the rod angle),
+    and every derivative CasADi builds from it is smaller in proportion.
+    """
+    if not F.is_a("SXFunction"):
+        return F
+    args = F.sx_in()
+    return ca.Function(F.name(), args, [ca.cse(e) for e in F.call(args)], F.name_in(), F.name_out())
 
 
 def h_max_bucket(t: float) -> float:

@@ -36,6 +36,9 @@ from .linear import SCALE_KEYS, LinearWireBonder, scaled_scales, wire_bonder_spe
 from .lti import MAX_ROBUST_ORDER
 
 BASE_STATES = ("theta", "theta_dot", "y", "y_dot")
+#: Derived Lagrangian systems of numeric machines, by parameters and scales
+#: (:meth:`NonlinearWireBonder._crank_lagrangian`).
+_LAGRANGIANS: dict[tuple, LagrangianSystem] = {}
 #: Gauss-Legendre nodes for the move-averaged inertia (~1e-15 relative even over the whole operating range).
 _AVERAGE_NODES = 32
 
@@ -96,6 +99,20 @@ class NonlinearWireBonder(Plant):
         self.lagrangian = self._crank_lagrangian()
 
     def _crank_lagrangian(self) -> LagrangianSystem:
+        # derived once per machine and inertia/damping scale: every robust order, scenario and move of a
+        # design builds a plant object, and the derivation was a third of a warm re-solve (issue 11)
+        p = self.params
+        numeric = (*vars(p).values(), self.J_eff, self.mP_eff, self.b_eff)
+        if all(isinstance(v, (int, float)) for v in numeric):
+            key = (repr(sorted(p.to_dict().items())), float(self.J_eff), float(self.mP_eff), float(self.b_eff))
+            if key not in _LAGRANGIANS:
+                if len(_LAGRANGIANS) >= 64:
+                    _LAGRANGIANS.pop(next(iter(_LAGRANGIANS)))
+                _LAGRANGIANS[key] = self._derive_lagrangian()
+            return _LAGRANGIANS[key]
+        return self._derive_lagrangian()
+
+    def _derive_lagrangian(self) -> LagrangianSystem:
         p = self.params
         theta, theta_dot, torque = ca.SX.sym("theta"), ca.SX.sym("theta_dot"), ca.SX.sym("torque")
         x_P = kinematics.slider_position(theta, p.r1, p.r2, p.l, ca)

@@ -47,6 +47,8 @@ MAX_REFINEMENTS = 8
 SLIVER = 1e-2
 #: Grid refinement factor of the last fallback.
 FINER_GRID = 1.37
+#: RK4 steps per grid interval of stage 1 on non-LTI plants when the arcs are refined (it finds the structure).
+GRID_SUBSTEPS = 1
 #: Guess for stage 1: the rigid-body bound stretched by this factor.
 GUESS_STRETCH = 1.1
 
@@ -164,15 +166,20 @@ class BangBang(FrontEnd):
             if seeded is not None:
                 return seeded
         N = self.intervals or ctx.transcription.intervals
-        grid = self._stage1(ctx, N)
+        # non-LTI plants: the grid stage only finds the structure (stage 2 is exact for the full
+        # transcription and checked by the switching function), so one RK4 step per interval does
+        coarse = self.refine and not all(p.is_lti for p in ctx.scenarios) and ctx.transcription.substeps > GRID_SUBSTEPS
+        grid = self._stage1(ctx, N, GRID_SUBSTEPS if coarse else None)
         if not self.refine:
             return self._grid_result(ctx, grid)
-        for signs, durations in self._candidates(ctx, grid, N):
+        for signs, durations in self._candidates(ctx, grid, N, GRID_SUBSTEPS if coarse else None):
             try:
                 res, signs, durations, tr = self._stage2(ctx, signs, durations)
                 return self._arc_result(ctx, res, signs, durations, tr, grid)
             except SolveError:
                 log.info("switching-time refinement failed from %d arcs", len(signs))
+        if coarse:  # the grid is the answer after all: on the full transcription
+            grid = self._stage1(ctx, N)
         return self._grid_result(ctx, grid)
 
     def resolve(self, solution, plant, move) -> FrontEndResult:
@@ -181,7 +188,7 @@ class BangBang(FrontEnd):
 
         return newton_resolve(solution, plant, move)
 
-    def _candidates(self, ctx, grid, N):
+    def _candidates(self, ctx, grid, N, substeps=None):
         """Arc structures to refine, most faithful first: the grid's arcs, the same without
         slivers (arcs under 1 % of the move, often grid artefacts), and a finer grid's arcs."""
         signs, durations = arcs_from_grid(grid["u"], grid["h"], ctx.limit)
@@ -189,11 +196,18 @@ class BangBang(FrontEnd):
         keep = durations > SLIVER * durations.sum()
         if not keep.all():
             yield merge_arcs([s for s, k in zip(signs, keep) if k], durations[keep])
-        finer = self._stage1(ctx, int(round(FINER_GRID * N)))
+        finer = self._stage1(ctx, int(round(FINER_GRID * N)), substeps)
         yield arcs_from_grid(finer["u"], finer["h"], ctx.limit)
 
     # -- stage 1: uniform grid ---------------------------------------------------------
-    def _stage1(self, ctx, N: int) -> dict[str, Any]:
+    def _stage1(self, ctx, N: int, substeps: int | None = None) -> dict[str, Any]:
+        if substeps is not None and substeps != ctx.transcription.substeps:  # another RK4 grid, same log
+            sub = dataclasses.replace(ctx, transcription=dataclasses.replace(ctx.transcription, substeps=substeps),
+                                      build_time_s=0.0)
+            try:
+                return self._stage1(sub, N)
+            finally:
+                ctx.build_time_s += sub.build_time_s
         fe = FrontEndNLP(n_p=N + 1, build=lambda p, limit: Schedule(
             durations=p[0] / N, segment_group=[0] * N, u_start=p[1:], u_end=p[1:], hold="zoh"),
             structure_key=f"bang-bang-grid-{N}")

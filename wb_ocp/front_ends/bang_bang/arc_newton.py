@@ -16,7 +16,8 @@ checked on the exact KKT residual). With ``K == nx`` the system ``r(d) = 0`` is 
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
-one chain with its Jacobian costs about 1 ms here, and the stage needs no solver build.
+one chain with its Jacobian costs about 1 ms here (the RK4 step compiled to C once and kept on disk,
+:mod:`wb_ocp.ocp.compiled`), and the stage needs no solver build.
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
 so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
@@ -34,6 +35,7 @@ import numpy as np
 
 from ...errors import SolveError
 from ...ocp.cache import CACHE, structure_key
+from ...ocp.compiled import compiled
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
 from .switching import rk4_substep
@@ -47,9 +49,55 @@ FD_STEP = 1e-7
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
-    """``(x0, u, h) -> (X, A, b, c, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
+    """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
     key = ("arc_chain", structure_key(plant.spec()), steps)
-    return CACHE.get(key, lambda: rk4_substep(plant).mapaccum("arc", steps))
+    # the step compiled to C and kept on disk (wb_ocp.ocp.compiled; falls back to the SX virtual machine)
+    return CACHE.get(key, lambda: compiled(rk4_substep(plant)).mapaccum("arc", steps))
+
+
+def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
+    """``(x0, Phi0, w0, u, h) -> (X, Phi, w)`` over ``steps`` RK4 steps, accumulating the arc's transition
+    ``Phi = dx/dx0`` and ``w = dx/dd`` (``h = d / steps``) with the states: an arc's end state and
+    derivatives in one compiled call, no per-step work in Python."""
+    def build() -> ca.Function:
+        nx = plant.nx
+        x, Phi, w = ca.SX.sym("x", nx), ca.SX.sym("Phi", nx, nx), ca.SX.sym("w", nx)
+        u, h = ca.SX.sym("u"), ca.SX.sym("h")
+        x1, A, b, _ = rk4_substep(plant)(x, u, h)
+        outs = [x1, ca.mtimes(A, Phi), ca.mtimes(A, w) + b / steps]
+        step = ca.Function("rk4_sensitivity", [x, Phi, w, u, h], [ca.cse(o) for o in outs])
+        return compiled(step).mapaccum("arc_sensitivity", steps, 3)
+
+    return CACHE.get(("arc_sensitivity", structure_key(plant.spec()), steps), build)
+
+
+def _chain_function(plant: Plant, K: int, steps: int) -> ca.Function:
+    """``(x0, u (K), d (K)) -> [x_N; vec(dx_N/dd); max |x| per state]``: the whole arc chain in one call
+    (an MX graph of K compiled arc calls), so a Newton step converts one output to numpy."""
+    def build() -> ca.Function:
+        nx = plant.nx
+        G = _arc_sensitivity(plant, steps)
+        x0, u, d = ca.MX.sym("x0", nx), ca.MX.sym("u", K), ca.MX.sym("d", K)
+        x, Phis, ws, peak = x0, [], [], ca.fabs(x0)
+        for j in range(K):
+            X, Phi, w = G(x, ca.DM.eye(nx), ca.DM.zeros(nx), u[j], d[j] / steps)
+            x = X[:, -1]
+            Phis.append(Phi[:, -nx:])
+            ws.append(w[:, -1])
+            peak = ca.fmax(peak, _row_max(X))
+        cols = [None] * K
+        P = ca.DM.eye(nx)
+        for j in range(K - 1, -1, -1):
+            cols[j] = ca.mtimes(P, ws[j])
+            P = ca.mtimes(P, Phis[j])
+        return ca.Function("arc_chain", [x0, u, d], [ca.vertcat(x, ca.vec(ca.horzcat(*cols)), peak)])
+
+    return CACHE.get(("arc_chain_fn", structure_key(plant.spec()), K, steps), build)
+
+
+def _row_max(X: ca.MX) -> ca.MX:
+    """Largest magnitude in each row of ``X``."""
+    return ca.vertcat(*[ca.mmax(ca.fabs(X[i, :])) for i in range(X.shape[0])])
 
 
 class ArcChain:
@@ -61,7 +109,15 @@ class ArcChain:
         self.m, self.S = nodes_per_segment, substeps
         self.n = nodes_per_segment * substeps
         self.F = _arc_function(plant, self.n)
+        self.chain = _chain_function(plant, len(signs), self.n)
         self._B_end = rk4_substep(plant)
+
+    def end(self, d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The end state, ``dx_N/dd (nx, K)`` and the largest ``|x|`` per state over every step
+        (arc-level chain rule: one call of K compiled arcs)."""
+        nx, K = self.nx, len(d)
+        out = np.array(self.chain(x0, self.u, d)).ravel()
+        return out[:nx], out[nx:nx + nx * K].reshape(K, nx).T, out[nx + nx * K:]
 
     def run(self, d: np.ndarray, x0: np.ndarray) -> dict[str, Any]:
         """States after every step ``X (K*n + 1, nx)``, the end state, ``dx_N/dd (nx, K)`` and the step data."""
@@ -69,7 +125,7 @@ class ArcChain:
         x = np.asarray(x0, float)
         X, A, b, B = [x[None]], [], [], []
         for j, dj in enumerate(d):
-            Xj, Aj, bj, _, Bj = self.F(x, self.u[j], dj / n)
+            Xj, Aj, bj, Bj = self.F(x, self.u[j], dj / n)
             Xj = np.array(Xj).T
             X.append(Xj)
             A.append(np.array(Aj).reshape(nx, n, nx).transpose(1, 0, 2))
@@ -86,7 +142,7 @@ class ArcChain:
             P[i] = Pc
             Pc = Pc @ A_all[i]
         dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
-        B_end = np.array(self._B_end(x, self.u[-1], 0.0)[4]).ravel()
+        B_end = np.array(self._B_end(x, self.u[-1], 0.0)[3]).ravel()
         return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P,
                 "B": np.concatenate(B + [B_end[None]])}
 
@@ -110,21 +166,21 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     d0 = np.asarray(d0, float)
     t_ref = float(d0.sum())
     x0, x_end = np.asarray(x0, float), np.asarray(x_end, float)
+    first = chain.end(d0, x0)
     if x_scale is None:  # as the NLP's: the largest magnitude over the guess and the boundaries
-        first = chain.run(d0, x0)["X"]
-        x_scale = np.abs(np.vstack([first, x0[None], x_end[None]])).max(axis=0)
+        x_scale = np.maximum(first[2], np.maximum(np.abs(x0), np.abs(x_end)))
         x_scale = np.maximum(x_scale, 1e-6 * max(x_scale.max(), 1e-12))
     xs = np.asarray(x_scale, float)
 
-    def resid(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
-        out = chain.run(z * t_ref, x0)
-        return (out["x_end"] - x_end) / xs, out["dx_dd"] * t_ref / xs[:, None], out
+    def resid(z: np.ndarray, out: tuple | None = None) -> tuple[np.ndarray, np.ndarray, None]:
+        xe, dxd, _ = chain.end(z * t_ref, x0) if out is None else out
+        return (xe - x_end) / xs, dxd * t_ref / xs[:, None], None
 
     def kkt(z: np.ndarray, nu: np.ndarray, J: np.ndarray, r: np.ndarray) -> np.ndarray:
         return np.concatenate([1.0 + J.T @ nu, r]) if K > nx else r
 
     z = d0 / t_ref
-    r, J, out = resid(z)
+    r, J, out = resid(z, first)
     nu = np.linalg.lstsq(J.T, -np.ones(K), rcond=None)[0]
     G = kkt(z, nu, J, r)
     it = 0
@@ -180,6 +236,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                          f"stationarity {np.abs(G[:K]).max() if K > nx else 0.0:.3g} after {it} steps)",
                          "newton_failed")
     d = z * t_ref
+    out = chain.run(d, x0)  # every step's data, once: node states, costates, switching function
     X = out["X"]
     node_idx = np.arange(0, X.shape[0], substeps)
     if position_range is not None:  # interior nodes, as the NLP's bounds

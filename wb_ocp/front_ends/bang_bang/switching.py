@@ -158,9 +158,9 @@ def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, 
 
 # -- non-LTI plants: the costate through the transcription's own RK4 steps ---------------------------
 def rk4_substep(plant: Plant) -> ca.Function:
-    """``(x, u, h) -> (x1, A, b, c, B)`` of one classic RK4 step of length ``h`` under a constant ``u``.
+    """``(x, u, h) -> (x1, A, b, B)`` of one classic RK4 step of length ``h`` under a constant ``u``.
 
-    ``A = dx1/dx``, ``b = dx1/dh``, ``c = dx1/du`` and ``B = df/du`` at ``x`` (for ``sigma = B^T lambda``).
+    ``A = dx1/dx``, ``b = dx1/dh`` and ``B = df/du`` at ``x`` (for ``sigma = B^T lambda``).
     ``substeps`` of these are exactly one shooting interval of the transcription (``h = h_k / substeps``).
     SX with common subexpressions eliminated; cached per plant spec.
     """
@@ -168,9 +168,9 @@ def rk4_substep(plant: Plant) -> ca.Function:
         x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
         x1 = plant.discretize("zoh", 1)(x, u, u, h)
         B = ca.jacobian(plant.ode_expr(x, u), u)
-        outs = [x1, ca.jacobian(x1, x), ca.jacobian(x1, h), ca.jacobian(x1, u), B]
+        outs = [x1, ca.jacobian(x1, x), ca.jacobian(x1, h), B]
         return ca.Function("rk4_substep", [x, u, h], [ca.cse(o) for o in outs], ["x", "u", "h"],
-                           ["x1", "A", "b", "c", "B"])
+                           ["x1", "A", "b", "B"])
 
     return CACHE.get(("rk4_substep", structure_key(plant.spec())), build)
 
@@ -199,11 +199,11 @@ def nonlinear_switching_on_intervals(plants: list[Plant], res: NLPResult, u: np.
         x = np.asarray(res.x[s][:-1], float).T  # (nx, n): node states, start of each interval
         As, Bs = [], []
         for _ in range(substeps):
-            x1, A, _, _, B = F(x, u, hs[None])
+            x1, A, _, B = F(x, u, hs[None])
             As.append(np.array(A).reshape(nx, n, nx).transpose(1, 0, 2))  # (n, nx, nx): A_k
             Bs.append(np.array(B).T)
             x = np.array(x1)
-        Bs.append(np.array(F(x, u, hs[None])[4]).T)  # B at the interval ends
+        Bs.append(np.array(F(x, u, hs[None])[3]).T)  # B at the interval ends
         lam = np.asarray(res.lam_dyn[s], float)  # (n, nx)
         sig[:, substeps] += np.einsum("ki,ki->k", Bs[substeps], lam)
         for i in range(substeps - 1, -1, -1):
