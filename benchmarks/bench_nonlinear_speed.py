@@ -169,7 +169,9 @@ def run_opti(robust: int) -> dict[str, Any]:
             "status": sol.stats()["return_status"], **_evaluate(cmd, robust)}
 
 
-METHODS = {"wb_ocp": run_wb_ocp, "opti_mapped_sx": run_opti}
+METHODS = {"wb_ocp": run_wb_ocp, "wb_ocp_compiled": run_wb_ocp, "opti_mapped_sx": run_opti}
+#: ``wb_ocp_compiled``: the arc Newton's RK4 step compiled to C (``WB_OCP_COMPILE=1``), loaded from a disk
+#: cache (a temporary folder) that one priming run (reported as ``first_compile``) filled
 
 
 def child(method: str, robust: int) -> None:
@@ -188,42 +190,57 @@ def main() -> None:
     if args.child:
         child(args.child[0], int(args.child[1]))
         return
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "WB_OCP_COMPILE": "0"}
+    import tempfile
+
+    compile_dir = tempfile.mkdtemp(prefix="wb_ocp_compiled_")
+    env_c = {**env, "WB_OCP_COMPILE": "1", "WB_OCP_CACHE_DIR": compile_dir}
+
+    def run(m: str, r: int) -> dict[str, Any]:
+        out = subprocess.run([sys.executable, __file__, "--child", m, str(r)], capture_output=True, text=True,
+                             env=env_c if m == "wb_ocp_compiled" else env, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    first_compile = {f"r={r}": run("wb_ocp_compiled", r)["cold_s"] for r in args.robust}
     runs: dict[str, list[dict[str, Any]]] = {}
     for rnd in range(args.rounds):
         for r in args.robust:
             for m in METHODS:
-                out = subprocess.run([sys.executable, __file__, "--child", m, str(r)], capture_output=True,
-                                     text=True, env=env, check=True)
-                res = json.loads(out.stdout.strip().splitlines()[-1])
+                res = run(m, r)
                 runs.setdefault(f"{m} r={r}", []).append(res)
                 print(f"round {rnd} {m} r={r}: cold {res['cold_s']:.3f} s, T {res['move_time_s'] * 1e3:.5f} ms",
                       flush=True)
     summary: dict[str, Any] = {}
     rows = []
     for r in args.robust:
-        w, o = runs[f"wb_ocp r={r}"], runs[f"opti_mapped_sx r={r}"]
-        med = {k: {key: statistics.median(x[key] for x in v) for key in ("cold_s", "warm_s")}
-               for k, v in (("wb_ocp", w), ("opti", o))}
-        near = statistics.median(x["nearby_s"] for x in w)
-        t_w, t_o = w[0]["move_time_s"], o[0]["move_time_s"]
-        summary[f"r={r}"] = {"wb_ocp": med["wb_ocp"], "opti": med["opti"], "wb_ocp_nearby_s": near,
-                             "cold_ratio": med["opti"]["cold_s"] / med["wb_ocp"]["cold_s"],
-                             "warm_ratio": med["opti"]["warm_s"] / med["wb_ocp"]["warm_s"],
-                             "move_time_wb_ocp_s": t_w, "move_time_opti_s": t_o, "no_longer": t_w <= t_o}
-        rows.append([f"r={r}", f"{med['wb_ocp']['cold_s'] * 1e3:.0f}", f"{med['opti']['cold_s'] * 1e3:.0f}",
-                     f"{summary[f'r={r}']['cold_ratio']:.2f}x", f"{med['wb_ocp']['warm_s'] * 1e3:.0f}",
-                     f"{med['opti']['warm_s'] * 1e3:.0f}", f"{near * 1e3:.0f}", f"{t_w * 1e3:.5f}", f"{t_o * 1e3:.5f}",
-                     f"{w[0]['residual_m_s2']:.3g} / {o[0]['residual_m_s2']:.3g}",
-                     " + ".join(w[0]["stages"])])
+        o = runs[f"opti_mapped_sx r={r}"]
+        med_o = {key: statistics.median(x[key] for x in o) for key in ("cold_s", "warm_s")}
+        summary[f"r={r}"] = {"opti": med_o, "first_compile_cold_s": first_compile[f"r={r}"]}
+        for m in ("wb_ocp", "wb_ocp_compiled"):
+            w = runs[f"{m} r={r}"]
+            med = {key: statistics.median(x[key] for x in w) for key in ("cold_s", "warm_s", "nearby_s")}
+            t_w, t_o = w[0]["move_time_s"], o[0]["move_time_s"]
+            summary[f"r={r}"][m] = {**med, "cold_ratio": med_o["cold_s"] / med["cold_s"],
+                                    "warm_ratio": med_o["warm_s"] / med["warm_s"], "move_time_s": t_w,
+                                    "no_longer_than_opti": t_w <= t_o}
+            rows.append([f"r={r}", m, f"{med['cold_s'] * 1e3:.0f}", f"{med_o['cold_s'] * 1e3:.0f}",
+                         f"{med_o['cold_s'] / med['cold_s']:.2f}x", f"{med['warm_s'] * 1e3:.0f}",
+                         f"{med_o['warm_s'] * 1e3:.0f}", f"{med['nearby_s'] * 1e3:.0f}", f"{t_w * 1e3:.6f}",
+                         f"{t_o * 1e3:.6f}", f"{w[0]['residual_m_s2']:.3g} / {o[0]['residual_m_s2']:.3g}",
+                         " + ".join(w[0]["stages"])])
     md = ["# Nonlinear move speed: wb_ocp vs a mapped-SX Opti peer (issue 11)", "",
           f"Descent to first bond on the nonlinear plant ({START_DEG} -> {END_DEG} deg). {args.rounds} interleaved "
           "rounds of fresh processes, medians; cold = build + first solve (import excluded); ratio = Opti / wb_ocp; "
           f"target >= {TARGET_SPEEDUP:g}x cold with a move no longer than the peer's. Residual: scipy DOP853 "
           "re-simulation on the nominal plant (m/s^2).", "",
-          markdown_table(["robust", "wb_ocp cold ms", "Opti cold ms", "cold ratio", "wb_ocp warm ms", "Opti warm ms",
-                          "wb_ocp nearby ms", "wb_ocp T ms", "Opti T ms", "residual wb/Opti", "wb_ocp stages"], rows),
+          markdown_table(["robust", "method", "cold ms", "Opti cold ms", "cold ratio", "warm ms", "Opti warm ms",
+                          "nearby ms", "T ms", "Opti T ms", "residual wb/Opti", "wb_ocp stages"], rows),
+          "", "First run of `wb_ocp_compiled` with an empty disk cache (compiles the RK4 step): " + ", ".join(
+              f"{k} {v:.2f} s" for k, v in first_compile.items()) + ".",
           "", "`python benchmarks/bench_nonlinear_speed.py --rounds " + str(args.rounds) + "`", ""]
+    import shutil
+
+    shutil.rmtree(compile_dir, ignore_errors=True)
     write_results(args.name, {"environment": environment(), "summary": summary, "runs": runs,
                               "command": " ".join(sys.argv)}, "\n".join(md))
     print("\n".join(md))

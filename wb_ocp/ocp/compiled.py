@@ -8,8 +8,11 @@ Jacobians that the nonlinear arc Newton (:mod:`wb_ocp.front_ends.bang_bang.arc_n
 thousands of times per solve: compiled (``-O2``) it runs about 6x faster than CasADi's SX virtual
 machine (0.11 ms against 0.69 ms for 48 steps of the robust plant, measured 2026-12-15 on the CI box).
 
-Everything falls back to the uncompiled Function: no compiler, a failed compile, or
-``WB_OCP_COMPILE=0`` in the environment. The folder is ``WB_OCP_CACHE_DIR`` or
+Opt-in: ``WB_OCP_COMPILE=1`` in the environment. Off by default because every plant structure
+(robust order, lag, each parameter scale of a sweep) is its own library, and compiling one costs
+0.7-1.5 s (5 s on a loaded 2-core box), more than the nonlinear move it speeds up; worth it when
+the same plant designs many moves (a cycle, repeated runs). Everything falls back to the
+uncompiled Function: not enabled, no compiler, or a failed compile. The folder is ``WB_OCP_CACHE_DIR`` or
 ``$XDG_CACHE_HOME/wb_ocp/compiled`` (default ``~/.cache/wb_ocp/compiled``); files are written to a
 temporary name and renamed, so concurrent processes never load half a library.
 """
@@ -42,7 +45,7 @@ def cache_dir() -> Path:
 
 
 def _compiler() -> str | None:
-    if os.environ.get("WB_OCP_COMPILE", "1") == "0":
+    if os.environ.get("WB_OCP_COMPILE", "0") != "1":
         return None
     return shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
 

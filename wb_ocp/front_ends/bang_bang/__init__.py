@@ -10,6 +10,19 @@ Arcs that shrink to zero are merged and the refinement repeated.
 Optimality is checked with Pontryagin's switching function ``sigma(t) = B^T lambda(t)``,
 with the costate ``lambda`` propagated from the NLP's continuity multipliers: the input must
 equal ``Tm sign(sigma)`` and ``sigma`` must vanish at each switch (:func:`switching_function`).
+
+Non-LTI plants (the nonlinear slider-crank; issue 11):
+
+* stage 2 is solved by Newton on the KKT conditions of the same transcription's arcs
+  (:mod:`.arc_newton`: the RK4 chain compiled, no IPOPT), IPOPT only if Newton fails;
+* the switching function is ``(df/du)^T lambda`` through the transcription's RK4 steps
+  (:func:`~.switching.nonlinear_switching_on_intervals`), checked on every result
+  (``checks["switching_function"]``) and used to repair a wrong structure by inserting arcs;
+* without robust copies the arcs are first seeded from the linear model at the move's averaged
+  inertia (its design is the LTI path, milliseconds once built), accepted only if the refined arcs
+  pass the switching-function check; otherwise, and with robust copies (whose linear-model extremal
+  has other arcs), the grid stage finds the structure, with one RK4 step per interval
+  (:data:`GRID_SUBSTEPS`: it only finds the structure; stage 2 is exact for the full transcription).
 """
 
 from __future__ import annotations
@@ -183,9 +196,14 @@ class BangBang(FrontEnd):
         return self._grid_result(ctx, grid)
 
     def resolve(self, solution, plant, move) -> FrontEndResult:
-        """Newton steps on the switch times (:func:`~wb_ocp.front_ends.bang_bang.newton.newton_resolve`)."""
+        """Newton steps on the switch times (:func:`~wb_ocp.front_ends.bang_bang.newton.newton_resolve`;
+        non-LTI plants: :func:`resolve_nonlinear` first)."""
         from .newton import newton_resolve
 
+        if not plant.is_lti:
+            fast = resolve_nonlinear(solution, plant, move)
+            if fast is not None:
+                return fast
         return newton_resolve(solution, plant, move)
 
     def _candidates(self, ctx, grid, N, substeps=None):
@@ -417,3 +435,48 @@ def newton_applies(ctx) -> bool:
     """Stage 2 by Newton (:mod:`.arc_newton`): a non-LTI plant, one scenario, the end state an equality."""
     return (not all(p.is_lti for p in ctx.scenarios) and len(ctx.scenarios) == 1
             and ctx.move.vibration_budget is None and ctx.transcription.graph in ("map", "map-expand", "inline"))
+
+
+def resolve_nonlinear(solution: Any, design: Any, move: Any) -> FrontEndResult | None:
+    """A nearby move on a non-LTI plant by :func:`~.arc_newton.solve_arcs_newton` (the arcs' KKT conditions,
+    compiled RK4 chain), switching-function check included; ``None`` when it does not apply or fails
+    (then :func:`~.newton.newton_resolve` runs and reports why)."""
+    import time
+
+    from ...ocp.problem import boundary_states, end_input
+    from .arc_newton import solve_arcs_newton
+
+    wall = time.perf_counter()
+    dec = solution.decision
+    if (not isinstance(dec, BangBangDecision) or not dec.has_arcs or dec.samples is not None
+            or move.drive_rate_hz is not None or len(solution.scenario_specs) > 1 or move.vibration_budget is not None
+            or np.sign(dec.signs[0]) != np.sign(move.direction)):
+        return None
+    try:
+        design.check_position(move.start, "move.start")
+        design.check_position(move.end, "move.end")
+    except ProblemError:
+        return None
+    tr = solution.problem.get("transcription", {})
+    m, sub = int(tr.get("nodes_per_segment", 1)), int(tr.get("substeps", 4))
+    signs = [int(v) for v in dec.signs]
+    x0, xf = boundary_states(design, move)
+    try:
+        res, sigma = solve_arcs_newton(design, signs, np.asarray(dec.durations_s, float), x0, xf,
+                                       move.design_torque_limit, m, sub, position_range=design.position_range())
+    except SolveError as exc:
+        log.info("nonlinear re-solve by arc Newton failed (%s)", exc)
+        return None
+    d = res.p
+    cmd = Command(np.concatenate([[0.0], np.cumsum(d)]), np.asarray(signs, float) * move.design_torque_limit, "zoh",
+                  end_input(design, move), design.hold_input(move.start), label=f"bang-bang r={design.robust_order} "
+                  "(newton)")
+    check = switching_function_check([design], res, cmd, m, sigma=sigma)
+    stats = {"iterations": res.iterations, "solve_time_s": time.perf_counter() - wall,
+             "newton_time_s": res.solve_time_s, "return_status": "success", "solver": "newton",
+             "stages": [{"stage": "newton switch times (KKT, nonlinear)", "iterations": res.iterations,
+                         "solve_time_s": res.solve_time_s}]}
+    decision = BangBangDecision(signs=tuple(signs), durations_s=tuple(float(v) for v in d),
+                                warm_from_move_time_s=float(np.sum(dec.durations_s)))
+    checks = {"newton": {"switching_function_checked": True}, "switching_function": check}
+    return FrontEndResult("newton", cmd, decision, res.node_times, res.x[0], checks, stats)

@@ -16,8 +16,9 @@ checked on the exact KKT residual). With ``K == nx`` the system ``r(d) = 0`` is 
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
-one chain with its Jacobian costs about 1 ms here (the RK4 step compiled to C once and kept on disk,
-:mod:`wb_ocp.ocp.compiled`), and the stage needs no solver build.
+one chain with its Jacobian is a few ms (one call of K arc Functions that accumulate the arc's
+sensitivities with the states; with ``WB_OCP_COMPILE=1`` the RK4 step is compiled to C and kept on
+disk, :mod:`wb_ocp.ocp.compiled`, about 6x faster), and the stage needs no solver build.
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
 so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
@@ -51,14 +52,14 @@ FD_STEP = 1e-7
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
     """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
     key = ("arc_chain", structure_key(plant.spec()), steps)
-    # the step compiled to C and kept on disk (wb_ocp.ocp.compiled; falls back to the SX virtual machine)
+    # compiled to C and kept on disk if enabled (wb_ocp.ocp.compiled), else CasADi's SX virtual machine
     return CACHE.get(key, lambda: compiled(rk4_substep(plant)).mapaccum("arc", steps))
 
 
 def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
     """``(x0, Phi0, w0, u, h) -> (X, Phi, w)`` over ``steps`` RK4 steps, accumulating the arc's transition
     ``Phi = dx/dx0`` and ``w = dx/dd`` (``h = d / steps``) with the states: an arc's end state and
-    derivatives in one compiled call, no per-step work in Python."""
+    derivatives in one call, no per-step work in Python."""
     def build() -> ca.Function:
         nx = plant.nx
         x, Phi, w = ca.SX.sym("x", nx), ca.SX.sym("Phi", nx, nx), ca.SX.sym("w", nx)
@@ -73,7 +74,7 @@ def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
 
 def _chain_function(plant: Plant, K: int, steps: int) -> ca.Function:
     """``(x0, u (K), d (K)) -> [x_N; vec(dx_N/dd); max |x| per state]``: the whole arc chain in one call
-    (an MX graph of K compiled arc calls), so a Newton step converts one output to numpy."""
+    (an MX graph of K arc calls), so a Newton step converts one output to numpy."""
     def build() -> ca.Function:
         nx = plant.nx
         G = _arc_sensitivity(plant, steps)
@@ -114,7 +115,7 @@ class ArcChain:
 
     def end(self, d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The end state, ``dx_N/dd (nx, K)`` and the largest ``|x|`` per state over every step
-        (arc-level chain rule: one call of K compiled arcs)."""
+        (arc-level chain rule: one call of K arcs)."""
         nx, K = self.nx, len(d)
         out = np.array(self.chain(x0, self.u, d)).ravel()
         return out[:nx], out[nx:nx + nx * K].reshape(K, nx).T, out[nx + nx * K:]
