@@ -5,12 +5,13 @@ The move: descent to first bond on the nonlinear plant (SPEC 4.2, 30.3 -> 0 deg)
 * **wb_ocp** -- ``wb_ocp.solve(NonlinearWireBonder(), move, "bang-bang", robust=r)`` with the default
   nonlinear transcription (12 shooting nodes x 4 RK4 substeps per arc; the switch times exact for it).
 * **Opti (mapped SX)** -- the peer a competent CasADi user writes: ``casadi.Opti`` with N = 200
-  intervals of piecewise-constant torque and free ``t_f``; one RK4 interval (2 substeps of the plant's
+  intervals of piecewise-constant torque and free ``t_f``; one RK4 step per interval (the plant's
   own SX equation of motion, common subexpressions eliminated) is one SX ``Function`` ``.map``-ed over
   the 200 intervals; states scaled by their magnitude; a rigid-body guess (bang-bang at the rigid
   switch fraction over 1.1 x the rigid-body bound, states propagated through the same step); start
   and end at rest (robust copies included), crank range, IPOPT/mumps with the same ``tol`` (1e-10)
-  and ``mu_strategy`` as wb_ocp.
+  and ``mu_strategy`` as wb_ocp. 200 RK4 steps over the move, as many as wb_ocp's 4 arcs x 48
+  (2 RK4 substeps per interval made it 1.6-2x slower; ``expand=True`` 9x slower, ``BENCH_OPTI_EXPAND``).
 
 Cold = a fresh process's build + first solve (import excluded); every method runs in its own
 subprocess, the rounds interleaved (wb_ocp, Opti, wb_ocp, Opti, ...), medians over rounds. Warm = a
@@ -45,7 +46,7 @@ from _common import environment, markdown_table, write_results  # noqa: E402
 START_DEG, END_DEG = 30.3, 0.0
 NEARBY_END_DEG = -0.5
 N_OPTI = 200
-OPTI_RK_STEPS = 2
+OPTI_RK_STEPS = 1
 T_GUESS_STRETCH = 1.1
 TOL = 1e-10
 TARGET_SPEEDUP = 3.0
