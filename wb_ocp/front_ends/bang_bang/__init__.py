@@ -274,6 +274,8 @@ class BangBang(FrontEnd):
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
                 break
             best = (res, list(signs), d, tr)
+            if not lti and not newton_applies(ctx):
+                break  # several scenarios or a budget: repairs would be IPOPT solves from poor guesses
             # Pontryagin: where sign(sigma) disagrees with u an arc of the other sign is missing
             sigma = None if lti else self._nonlinear_sigma(ctx, res, signs, tr)
             new = insert_missing_arcs(ctx.scenarios, res, signs, d, sigma=sigma)
@@ -332,18 +334,22 @@ class BangBang(FrontEnd):
         # robust copies: the linear model's extremal has other arcs than the plant's (descent r=1: 6 arcs,
         # 8.41 ms, against 8 arcs, 7.80 ms), the insertion repair did not converge, so the grid finds them
         if (ctx.robust > 0 or len(ctx.scenarios) > 1 or ctx.move.vibration_budget is not None
-                or ctx.plant.input_lag_s > 0):
+                or ctx.plant.input_lag_s > 0 or ctx.move.terminal_velocity or not newton_applies(ctx)):
             return None
         linear = ctx.plant.linear_model(ctx.move.start, ctx.move.end)
         if linear is None or not linear.is_lti:
             return None
         from ...ocp.context import make_context
 
-        lctx = make_context(from_spec({**linear.spec(), "robust_order": 0}), ctx.move, robust=ctx.robust,
-                            solver=ctx.solver)
+        try:
+            lctx = make_context(from_spec({**linear.spec(), "robust_order": 0}), ctx.move, robust=ctx.robust,
+                                solver=ctx.solver)
+        except ProblemError as exc:
+            log.info("no linear-model seed (%s): grid stage", exc)
+            return None
         try:
             lin = self._linear_design(lctx)
-        except SolveError as exc:
+        except (SolveError, ProblemError) as exc:
             log.info("linear-model seed failed (%s): grid stage", exc)
             return None
         finally:
