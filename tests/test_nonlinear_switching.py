@@ -112,3 +112,20 @@ def test_newton_reaches_the_ipopt_optimum(optimum) -> None:
     np.testing.assert_allclose(res.lam_dyn[0] / lam_scale, ref.lam_dyn[0] / lam_scale, atol=1e-6)
     _, s_ref = _check(ctx, ref, tr, SIGNS)
     assert np.abs(sigma[1] - s_ref[1]).max() < 1e-6 * np.abs(s_ref[1]).max()
+
+
+def test_resolve_of_a_nearby_move_is_that_moves_optimum(optimum) -> None:
+    import wb_ocp
+
+    ctx, ref, tr = optimum
+    plant = NonlinearWireBonder()
+    sol = wb_ocp.solve(plant, MOVE, "bang-bang")
+    near_move = MOVE.replace(end=math.radians(-0.5))
+    near = wb_ocp.resolve(sol, plant, near_move)
+    assert near.status == "newton"
+    assert near.checks["switching_function"]["sign_agreement"] == 1.0
+    # independent: IPOPT on the same transcription's arcs of the nearby move, from the old arcs
+    nctx = make_context(plant, near_move)
+    res, _ = _ipopt_arcs(BangBang(), nctx, SIGNS, np.asarray(sol.decision["durations_s"]))
+    assert near.move_time_s == pytest.approx(float(res.p.sum()), rel=1e-9)
+    assert near.move_time_s > sol.move_time_s  # half a degree further
