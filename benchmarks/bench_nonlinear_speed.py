@@ -170,7 +170,9 @@ def run_opti(robust: int) -> dict[str, Any]:
             "status": sol.stats()["return_status"], **_evaluate(cmd, robust)}
 
 
-METHODS = {"wb_ocp": run_wb_ocp, "wb_ocp_compiled": run_wb_ocp, "opti_mapped_sx": run_opti}
+METHODS = {"wb_ocp": run_wb_ocp, "wb_ocp_compiled": run_wb_ocp, "opti_mapped_sx": run_opti, "wb_ocp_base": run_wb_ocp}
+#: ``wb_ocp_base``: the same wb_ocp calls on another checkout (``BENCH_BASE_PYTHONPATH``, e.g. the commit
+#: before issue 11's nonlinear work): the before/after ratio in the same run
 #: ``wb_ocp_compiled``: the arc Newton's RK4 step compiled to C (``WB_OCP_COMPILE=1``), loaded from a disk
 #: cache (a temporary folder) that one priming run (reported as ``first_compile``) filled
 
@@ -187,6 +189,8 @@ def main() -> None:
     ap.add_argument("--robust", type=int, nargs="*", default=[0, 1])
     ap.add_argument("--child", nargs=2, metavar=("METHOD", "R"), help=argparse.SUPPRESS)
     ap.add_argument("--name", default="nonlinear_speed")
+    ap.add_argument("--methods", nargs="*", default=["wb_ocp", "wb_ocp_compiled", "opti_mapped_sx"],
+                    help="also wb_ocp_base (with BENCH_BASE_PYTHONPATH set)")
     args = ap.parse_args()
     if args.child:
         child(args.child[0], int(args.child[1]))
@@ -198,15 +202,19 @@ def main() -> None:
     env_c = {**env, "WB_OCP_COMPILE": "1", "WB_OCP_CACHE_DIR": compile_dir}
 
     def run(m: str, r: int) -> dict[str, Any]:
+        e = env_c if m == "wb_ocp_compiled" else env
+        if m == "wb_ocp_base":
+            e = {**env, "PYTHONPATH": os.environ["BENCH_BASE_PYTHONPATH"]}
         out = subprocess.run([sys.executable, __file__, "--child", m, str(r)], capture_output=True, text=True,
-                             env=env_c if m == "wb_ocp_compiled" else env, check=True)
+                             env=e, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
-    first_compile = {f"r={r}": run("wb_ocp_compiled", r)["cold_s"] for r in args.robust}
+    first_compile = ({f"r={r}": run("wb_ocp_compiled", r)["cold_s"] for r in args.robust}
+                     if "wb_ocp_compiled" in args.methods else {})
     runs: dict[str, list[dict[str, Any]]] = {}
     for rnd in range(args.rounds):
         for r in args.robust:
-            for m in METHODS:
+            for m in args.methods:
                 res = run(m, r)
                 runs.setdefault(f"{m} r={r}", []).append(res)
                 print(f"round {rnd} {m} r={r}: cold {res['cold_s']:.3f} s, T {res['move_time_s'] * 1e3:.5f} ms",
@@ -216,8 +224,8 @@ def main() -> None:
     for r in args.robust:
         o = runs[f"opti_mapped_sx r={r}"]
         med_o = {key: statistics.median(x[key] for x in o) for key in ("cold_s", "warm_s")}
-        summary[f"r={r}"] = {"opti": med_o, "first_compile_cold_s": first_compile[f"r={r}"]}
-        for m in ("wb_ocp", "wb_ocp_compiled"):
+        summary[f"r={r}"] = {"opti": med_o, "first_compile_cold_s": first_compile.get(f"r={r}")}
+        for m in [m for m in args.methods if m.startswith("wb_ocp")]:
             w = runs[f"{m} r={r}"]
             med = {key: statistics.median(x[key] for x in w) for key in ("cold_s", "warm_s", "nearby_s")}
             t_w, t_o = w[0]["move_time_s"], o[0]["move_time_s"]
