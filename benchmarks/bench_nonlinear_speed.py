@@ -244,9 +244,11 @@ def main() -> None:
           "re-simulation on the nominal plant (m/s^2).", "",
           markdown_table(["robust", "method", "cold ms", "Opti cold ms", "cold ratio", "warm ms", "Opti warm ms",
                           "nearby ms", "T ms", "Opti T ms", "residual wb/Opti", "wb_ocp stages"], rows),
-          "", "First run of `wb_ocp_compiled` with an empty disk cache (compiles the RK4 step): " + ", ".join(
-              f"{k} {v:.2f} s" for k, v in first_compile.items()) + ".",
-          "", "`python benchmarks/bench_nonlinear_speed.py --rounds " + str(args.rounds) + "`", ""]
+          *(["", "First run of `wb_ocp_compiled` with an empty disk cache (compiles the RK4 step): " + ", ".join(
+              f"{k} {v:.2f} s" for k, v in first_compile.items()) + "."] if first_compile else []),
+          "", f"Load average at the end (1, 5, 15 min, 2 cores): {environment().get('load_average_1_5_15')}: "
+          "absolute times scale with it, the interleaved ratios much less.",
+          "", "`" + " ".join(["python", "benchmarks/bench_nonlinear_speed.py", *sys.argv[1:]]) + "`", ""]
     import shutil
 
     shutil.rmtree(compile_dir, ignore_errors=True)
