@@ -10,6 +10,19 @@ Arcs that shrink to zero are merged and the refinement repeated.
 Optimality is checked with Pontryagin's switching function ``sigma(t) = B^T lambda(t)``,
 with the costate ``lambda`` propagated from the NLP's continuity multipliers: the input must
 equal ``Tm sign(sigma)`` and ``sigma`` must vanish at each switch (:func:`switching_function`).
+
+Non-LTI plants (the nonlinear slider-crank; issue 11):
+
+* stage 2 is solved by Newton on the KKT conditions of the same transcription's arcs
+  (:mod:`.arc_newton`: the RK4 chain compiled, no IPOPT), IPOPT only if Newton fails;
+* the switching function is ``(df/du)^T lambda`` through the transcription's RK4 steps
+  (:func:`~.switching.nonlinear_switching_on_intervals`), checked on every result
+  (``checks["switching_function"]``) and used to repair a wrong structure by inserting arcs;
+* without robust copies the arcs are first seeded from the linear model at the move's averaged
+  inertia (its design is the LTI path, milliseconds once built), accepted only if the refined arcs
+  pass the switching-function check; otherwise, and with robust copies (whose linear-model extremal
+  has other arcs), the grid stage finds the structure, with one RK4 step per interval
+  (:data:`GRID_SUBSTEPS`: it only finds the structure; stage 2 is exact for the full transcription).
 """
 
 from __future__ import annotations
@@ -25,10 +38,17 @@ import numpy as np
 from ...command import Command
 from ...errors import ProblemError, SolveError
 from ...ocp.transcription import FrontEndNLP, NLPResult, Schedule
+from ...plants import from_spec
 from ...solution import Decision, decision_field
 from ...validation import boolean, integer
 from ..base import FrontEnd, FrontEndResult, option
-from .switching import arcs_from_grid, insert_missing_arcs, merge_arcs, switching_function_check
+from .switching import (
+    arcs_from_grid,
+    insert_missing_arcs,
+    merge_arcs,
+    nonlinear_switching_on_intervals,
+    switching_function_check,
+)
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +60,8 @@ MAX_REFINEMENTS = 8
 SLIVER = 1e-2
 #: Grid refinement factor of the last fallback.
 FINER_GRID = 1.37
+#: RK4 steps per grid interval of stage 1 on non-LTI plants when the arcs are refined (it finds the structure).
+GRID_SUBSTEPS = 1
 #: Guess for stage 1: the rigid-body bound stretched by this factor.
 GUESS_STRETCH = 1.1
 
@@ -155,25 +177,39 @@ class BangBang(FrontEnd):
                 log.info("warm start failed, solving cold")
             finally:
                 ctx.solver = cold_solver
+        if not all(p.is_lti for p in ctx.scenarios):  # non-LTI: seed the arcs from the linear model first
+            seeded = self._linear_seeded(ctx)
+            if seeded is not None:
+                return seeded
         N = self.intervals or ctx.transcription.intervals
-        grid = self._stage1(ctx, N)
+        # non-LTI plants: the grid stage only finds the structure (stage 2 is exact for the full
+        # transcription and checked by the switching function), so one RK4 step per interval does
+        coarse = self.refine and not all(p.is_lti for p in ctx.scenarios) and ctx.transcription.substeps > GRID_SUBSTEPS
+        grid = self._stage1(ctx, N, GRID_SUBSTEPS if coarse else None)
         if not self.refine:
             return self._grid_result(ctx, grid)
-        for signs, durations in self._candidates(ctx, grid, N):
+        for signs, durations in self._candidates(ctx, grid, N, GRID_SUBSTEPS if coarse else None):
             try:
                 res, signs, durations, tr = self._stage2(ctx, signs, durations)
                 return self._arc_result(ctx, res, signs, durations, tr, grid)
             except SolveError:
                 log.info("switching-time refinement failed from %d arcs", len(signs))
+        if coarse:  # the grid is the answer after all: on the full transcription
+            grid = self._stage1(ctx, N)
         return self._grid_result(ctx, grid)
 
     def resolve(self, solution, plant, move) -> FrontEndResult:
-        """Newton steps on the switch times (:func:`~wb_ocp.front_ends.bang_bang.newton.newton_resolve`)."""
+        """Newton steps on the switch times (:func:`~wb_ocp.front_ends.bang_bang.newton.newton_resolve`;
+        non-LTI plants: :func:`resolve_nonlinear` first)."""
         from .newton import newton_resolve
 
+        if not plant.is_lti:
+            fast = resolve_nonlinear(solution, plant, move)
+            if fast is not None:
+                return fast
         return newton_resolve(solution, plant, move)
 
-    def _candidates(self, ctx, grid, N):
+    def _candidates(self, ctx, grid, N, substeps=None):
         """Arc structures to refine, most faithful first: the grid's arcs, the same without
         slivers (arcs under 1 % of the move, often grid artefacts), and a finer grid's arcs."""
         signs, durations = arcs_from_grid(grid["u"], grid["h"], ctx.limit)
@@ -181,11 +217,18 @@ class BangBang(FrontEnd):
         keep = durations > SLIVER * durations.sum()
         if not keep.all():
             yield merge_arcs([s for s, k in zip(signs, keep) if k], durations[keep])
-        finer = self._stage1(ctx, int(round(FINER_GRID * N)))
+        finer = self._stage1(ctx, int(round(FINER_GRID * N)), substeps)
         yield arcs_from_grid(finer["u"], finer["h"], ctx.limit)
 
     # -- stage 1: uniform grid ---------------------------------------------------------
-    def _stage1(self, ctx, N: int) -> dict[str, Any]:
+    def _stage1(self, ctx, N: int, substeps: int | None = None) -> dict[str, Any]:
+        if substeps is not None and substeps != ctx.transcription.substeps:  # another RK4 grid, same log
+            sub = dataclasses.replace(ctx, transcription=dataclasses.replace(ctx.transcription, substeps=substeps),
+                                      build_time_s=0.0)
+            try:
+                return self._stage1(sub, N)
+            finally:
+                ctx.build_time_s += sub.build_time_s
         fe = FrontEndNLP(n_p=N + 1, build=lambda p, limit: Schedule(
             durations=p[0] / N, segment_group=[0] * N, u_start=p[1:], u_end=p[1:], hold="zoh"),
             structure_key=f"bang-bang-grid-{N}")
@@ -212,8 +255,16 @@ class BangBang(FrontEnd):
         best = None
         for _ in range(MAX_REFINEMENTS):
             try:
-                res, tr = self._solve_arcs(ctx, signs, durations)
-            except SolveError:
+                # non-LTI repairs by Newton only: IPOPT from an inserted arc took hundreds of iterations
+                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or best is None)
+            except SolveError as exc:
+                if getattr(exc, "durations", None) is not None:  # Newton: an arc shrinks to zero
+                    d = exc.durations
+                    keep = d > ZERO_ARC * d.sum()
+                    if keep.sum() >= 1:
+                        signs, durations = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+                        log.info("Newton dropped %d arcs, refining again", int((~keep).sum()))
+                        continue
                 if best is None:
                     raise
                 break
@@ -226,10 +277,11 @@ class BangBang(FrontEnd):
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
                 break
             best = (res, list(signs), d, tr)
-            if not lti:
-                break
+            if not lti and not newton_applies(ctx):
+                break  # several scenarios or a budget: repairs would be IPOPT solves from poor guesses
             # Pontryagin: where sign(sigma) disagrees with u an arc of the other sign is missing
-            new = insert_missing_arcs(ctx.scenarios, res, signs, d)
+            sigma = None if lti else self._nonlinear_sigma(ctx, res, signs, tr)
+            new = insert_missing_arcs(ctx.scenarios, res, signs, d, sigma=sigma)
             if new is None:
                 break
             signs, durations = new
@@ -238,7 +290,14 @@ class BangBang(FrontEnd):
             raise SolveError("bang-bang switching-time refinement found no arcs", "no_arcs")
         return best
 
-    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray):
+    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True):
+        if newton_applies(ctx):  # non-LTI, one scenario, equality end: Newton on the KKT conditions first
+            try:
+                return self._solve_arcs_newton(ctx, signs, durations)
+            except SolveError as exc:
+                if not ipopt:
+                    raise
+                log.info("arc Newton (%d arcs): %s; solving with %s", len(signs), exc, ctx.solver.name)
         K = len(signs)
         sg = ca.DM(signs)
         fe = FrontEndNLP(n_p=K, build=lambda p, limit: Schedule(
@@ -261,10 +320,88 @@ class BangBang(FrontEnd):
         checks = {}
         if all(p.is_lti for p in ctx.scenarios):
             checks["switching_function"] = switching_function_check(ctx.scenarios, res, cmd, tr.m)
+        else:
+            checks["switching_function"] = switching_function_check(
+                ctx.scenarios, res, cmd, tr.m, sigma=self._nonlinear_sigma(ctx, res, signs, tr))
         decision = BangBangDecision(
             signs=tuple(int(s) for s in signs), durations_s=tuple(float(d) for d in durations),
             grid=None if grid is None else {"intervals": grid["N"], "move_time_s": grid["t_f"]})
         return FrontEndResult("optimal", cmd, decision, res.node_times, res.x[0], checks)
+
+    # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
+    def _linear_seeded(self, ctx) -> FrontEndResult | None:
+        """Arcs seeded from the linear model at the move's averaged inertia (:meth:`Plant.linear_model`),
+        refined on this plant and repaired by the nonlinear switching function; ``None`` (then the grid
+        stage runs) when there is no linear model, its design fails, or the refined arcs do not pass
+        the switching-function check (sign agreement 1: an extremal)."""
+        # robust copies: the linear model's extremal has other arcs than the plant's (descent r=1: 6 arcs,
+        # 8.41 ms, against 8 arcs, 7.80 ms), the insertion repair did not converge, so the grid finds them
+        if (ctx.robust > 0 or len(ctx.scenarios) > 1 or ctx.move.vibration_budget is not None
+                or ctx.plant.input_lag_s > 0 or ctx.move.terminal_velocity or not newton_applies(ctx)):
+            return None
+        linear = ctx.plant.linear_model(ctx.move.start, ctx.move.end)
+        if linear is None or not linear.is_lti:
+            return None
+        from ...ocp.context import make_context
+
+        try:
+            lctx = make_context(from_spec({**linear.spec(), "robust_order": 0}), ctx.move, robust=ctx.robust,
+                                solver=ctx.solver)
+        except ProblemError as exc:
+            log.info("no linear-model seed (%s): grid stage", exc)
+            return None
+        try:
+            lin = self._linear_design(lctx)
+        except (SolveError, ProblemError) as exc:
+            log.info("linear-model seed failed (%s): grid stage", exc)
+            return None
+        finally:
+            ctx.build_time_s += lctx.build_time_s
+            ctx.solve_log.append({"stage": "linear-model seed",
+                                  "iterations": sum(e["iterations"] for e in lctx.solve_log),
+                                  "solve_time_s": sum(e["solve_time_s"] for e in lctx.solve_log),
+                                  "return_status": lctx.solve_log[-1]["return_status"] if lctx.solve_log else "none",
+                                  "success": True})
+        dec = lin.decision
+        if not (isinstance(dec, BangBangDecision) and dec.has_arcs):
+            return None
+        try:
+            res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float))
+        except SolveError:
+            log.info("refinement from the linear-model seed failed: grid stage")
+            return None
+        out = self._arc_result(ctx, res, signs, durations, tr, None)
+        if out.checks["switching_function"]["sign_agreement"] < 1.0:
+            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage",
+                     out.checks["switching_function"]["sign_agreement"])
+            return None
+        return out
+
+    def _linear_design(self, lctx) -> FrontEndResult:
+        """The bang-bang design of the linear model (the LTI path of :meth:`design`)."""
+        return self.design(lctx)
+
+    def _solve_arcs_newton(self, ctx, signs: list[int], durations: np.ndarray):
+        """Stage 2 by :func:`~.arc_newton.solve_arcs_newton` (the same transcription's optimum, no IPOPT)."""
+        from .arc_newton import solve_arcs_newton
+
+        tr = ctx.transcription
+        K = len(signs)
+        d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
+        res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                       tr.nodes_per_segment, tr.substeps,
+                                       position_range=ctx.plant.position_range())
+        ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "iterations": res.iterations,
+                              "solve_time_s": res.solve_time_s, "return_status": res.return_status,
+                              "success": True})
+        return res, _NewtonArcs(tr.nodes_per_segment, tr.substeps, sigma)
+
+    def _nonlinear_sigma(self, ctx, res: NLPResult, signs, tr) -> tuple[np.ndarray, np.ndarray]:
+        """The nonlinear switching function ``(t, sigma)`` of a refined arc result (IPOPT's or Newton's)."""
+        if isinstance(tr, _NewtonArcs):
+            return tr.sigma
+        u = np.repeat(np.asarray(signs, float) * ctx.limit, tr.m)
+        return nonlinear_switching_on_intervals(ctx.scenarios, res, u, tr.tr.substeps)
 
     def _grid_result(self, ctx, grid) -> FrontEndResult:
         res: NLPResult = grid["result"]
@@ -294,3 +431,61 @@ def warm_solver_options(solver):
     return dataclasses.replace(solver, options={**solver.options, **extra}) if extra else solver
 
 
+@dataclass(frozen=True)
+class _NewtonArcs:
+    """Stands in for the transcription of a Newton-refined arc result: its grid and switching function."""
+
+    m: int
+    substeps: int
+    sigma: tuple[np.ndarray, np.ndarray]
+
+
+def newton_applies(ctx) -> bool:
+    """Stage 2 by Newton (:mod:`.arc_newton`): a non-LTI plant, one scenario, the end state an equality."""
+    return (not all(p.is_lti for p in ctx.scenarios) and len(ctx.scenarios) == 1
+            and ctx.move.vibration_budget is None and ctx.transcription.graph in ("map", "map-expand", "inline"))
+
+
+def resolve_nonlinear(solution: Any, design: Any, move: Any) -> FrontEndResult | None:
+    """A nearby move on a non-LTI plant by :func:`~.arc_newton.solve_arcs_newton` (the arcs' KKT conditions,
+    compiled RK4 chain), switching-function check included; ``None`` when it does not apply or fails
+    (then :func:`~.newton.newton_resolve` runs and reports why)."""
+    import time
+
+    from ...ocp.problem import boundary_states, end_input
+    from .arc_newton import solve_arcs_newton
+
+    wall = time.perf_counter()
+    dec = solution.decision
+    if (not isinstance(dec, BangBangDecision) or not dec.has_arcs or dec.samples is not None
+            or move.drive_rate_hz is not None or len(solution.scenario_specs) > 1 or move.vibration_budget is not None
+            or np.sign(dec.signs[0]) != np.sign(move.direction)):
+        return None
+    try:
+        design.check_position(move.start, "move.start")
+        design.check_position(move.end, "move.end")
+    except ProblemError:
+        return None
+    tr = solution.problem.get("transcription", {})
+    m, sub = int(tr.get("nodes_per_segment", 1)), int(tr.get("substeps", 4))
+    signs = [int(v) for v in dec.signs]
+    x0, xf = boundary_states(design, move)
+    try:
+        res, sigma = solve_arcs_newton(design, signs, np.asarray(dec.durations_s, float), x0, xf,
+                                       move.design_torque_limit, m, sub, position_range=design.position_range())
+    except SolveError as exc:
+        log.info("nonlinear re-solve by arc Newton failed (%s)", exc)
+        return None
+    d = res.p
+    cmd = Command(np.concatenate([[0.0], np.cumsum(d)]), np.asarray(signs, float) * move.design_torque_limit, "zoh",
+                  end_input(design, move), design.hold_input(move.start), label=f"bang-bang r={design.robust_order} "
+                  "(newton)")
+    check = switching_function_check([design], res, cmd, m, sigma=sigma)
+    stats = {"iterations": res.iterations, "solve_time_s": time.perf_counter() - wall,
+             "newton_time_s": res.solve_time_s, "return_status": "success", "solver": "newton",
+             "stages": [{"stage": "newton switch times (KKT, nonlinear)", "iterations": res.iterations,
+                         "solve_time_s": res.solve_time_s}]}
+    decision = BangBangDecision(signs=tuple(signs), durations_s=tuple(float(v) for v in d),
+                                warm_from_move_time_s=float(np.sum(dec.durations_s)))
+    checks = {"newton": {"switching_function_checked": True}, "switching_function": check}
+    return FrontEndResult("newton", cmd, decision, res.node_times, res.x[0], checks, stats)
