@@ -84,8 +84,10 @@ CACHE_DIR_ENV = "WB_OCP_CACHE_DIR"
 #: should not pay unasked.
 COMPILE_ENV = "WB_OCP_COMPILE"
 CC_ENV = "WB_OCP_CC"
-#: C compiler flags (``-O1``: ~2x quicker to compile than ``-O2``, as fast to run here).
-CFLAGS = ("-O1", "-shared", "-fPIC")
+#: C compiler flags; the optimisation level is the caller's (:func:`compiled_function`): ``-O1`` for the
+#: large sample-step derivative blocks (~2x quicker to compile than ``-O2``, as fast to run), ``-O2`` for the
+#: small RK4 step of the arc Newton (``-O1`` ran it 4x slower).
+CFLAGS = ("-shared", "-fPIC")
 #: What the cached files depend on: a new CasADi or wb_ocp version uses a new folder (old ones are left).
 DISK_COUNTS = {"loaded": 0, "built": 0, "compiled": 0, "failed": 0}
 
@@ -159,14 +161,17 @@ def compile_enabled() -> bool:
     return os.environ.get(COMPILE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def compiled_function(f: Any, key: str) -> Any:
+def compiled_function(f: Any, key: str | None = None, optimise: str = "-O1") -> Any:
     """``f`` compiled to a shared library in the on-disk cache (CasADi C code generation), loaded by
     ``casadi.external``; ``f`` itself when there is no compiled copy and compiling is not enabled
-    (:data:`COMPILE_ENV`) or fails. Kept per process in :data:`CACHE`."""
-    return CACHE.get(("compiled", key), lambda: _compiled(f, key))
+    (:data:`COMPILE_ENV`) or fails. ``key`` defaults to a digest of ``f``'s own serialisation (another
+    plant, robust order or CasADi version is another file). Kept per process in :data:`CACHE`."""
+    if key is None:
+        key = structure_key(f.serialize(), optimise)
+    return CACHE.get(("compiled", key), lambda: _compiled(f, key, optimise))
 
 
-def _compiled(f: Any, key: str) -> Any:
+def _compiled(f: Any, key: str, optimise: str = "-O1") -> Any:
     import os
     import shutil
     import subprocess
@@ -199,7 +204,7 @@ def _compiled(f: Any, key: str) -> Any:
             cg.add(g)
             cg.generate(tmpd + os.sep)
             src = Path(tmpd) / f"{name}.c"
-            _atomic_target(so, lambda tmp: subprocess.run([cc, *CFLAGS, str(src), "-o", tmp], check=True,
+            _atomic_target(so, lambda tmp: subprocess.run([cc, optimise, *CFLAGS, str(src), "-o", tmp], check=True,
                                                           capture_output=True))
         DISK_COUNTS["compiled"] += 1
         return ca.external(name, str(so))

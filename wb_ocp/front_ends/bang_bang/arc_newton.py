@@ -19,7 +19,7 @@ Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the 
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
 one chain with its Jacobian is a few ms (one call of K arc Functions that accumulate the arc's
 sensitivities with the states; with ``WB_OCP_COMPILE=1`` the RK4 step is compiled to C and kept on
-disk, :mod:`wb_ocp.ocp.compiled`, about 6x faster), and the stage needs no solver build.
+disk, :func:`wb_ocp.ocp.cache.compiled_function`, about 6x faster), and the stage needs no solver build.
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
 so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
@@ -36,8 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ...errors import SolveError
-from ...ocp.cache import CACHE, structure_key
-from ...ocp.compiled import compiled
+from ...ocp.cache import CACHE, compiled_function, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
 from .switching import rk4_substep
@@ -53,8 +52,8 @@ FD_STEP = 1e-7
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
     """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
     key = ("arc_chain", structure_key(plant.spec()), steps)
-    # compiled to C and kept on disk if enabled (wb_ocp.ocp.compiled), else CasADi's SX virtual machine
-    return CACHE.get(key, lambda: compiled(rk4_substep(plant)).mapaccum("arc", steps))
+    # compiled to C and kept on disk if enabled (wb_ocp.ocp.cache.compiled_function), else CasADi's SX virtual machine
+    return CACHE.get(key, lambda: compiled_function(rk4_substep(plant), optimise="-O2").mapaccum("arc", steps))
 
 
 def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
@@ -68,7 +67,7 @@ def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
         x1, A, b, _ = rk4_substep(plant)(x, u, h)
         outs = [x1, ca.mtimes(A, Phi), ca.mtimes(A, w) + b / steps]
         step = ca.Function("rk4_sensitivity", [x, Phi, w, u, h], [ca.cse(o) for o in outs])
-        return compiled(step).mapaccum("arc_sensitivity", steps, 3)
+        return compiled_function(step, optimise="-O2").mapaccum("arc_sensitivity", steps, 3)
 
     return CACHE.get(("arc_sensitivity", structure_key(plant.spec()), steps), build)
 
