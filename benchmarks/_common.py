@@ -2,17 +2,32 @@
 
 Results go to ``benchmarks/results/<name>.json`` (machine-readable, every number) and
 ``benchmarks/results/<name>.md`` (a table for people). Both are written atomically.
+
+The speed benchmarks (``bench_linear.py``, ``bench_nonlinear.py``, ``bench_cycle.py``,
+``bench_scaling.py``) share one protocol, :func:`interleaved`: every (case, method) runs in a
+**fresh process** (``python bench_X.py --worker SPEC``), which imports everything, loads the
+IPOPT and HiGHS libraries once on a trivial problem (library loading counts as import), then
+times *cold* = build + first solve and *warm* = further solves of the built problem; the rounds
+interleave the methods of a case (rotating their order) so that the load of a shared machine
+hits all of them alike; the tables report medians over the rounds and ratios of medians.
+The wb_ocp under test is whatever ``import wb_ocp`` gives (set ``PYTHONPATH`` to a checkout).
 """
 
 from __future__ import annotations
 
+import cProfile
+import io
 import json
 import math
 import os
 import platform
+import pstats
 import statistics
+import subprocess
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -98,17 +113,173 @@ def write_results(name: str, data: dict[str, Any], markdown: str, folder: Path =
     return j, m
 
 
-def opti_rk4_continuity(opti: Any, f: Any, X: Any, U: Any, T: Any, N: int, steps: int) -> None:
-    """The plain reference transcription the benchmarks compare against: continuity of ``X``
-    (nx, N+1) under piecewise-constant ``U`` (1, N) by ``steps`` classic RK4 steps per interval
-    of length ``T / N``, written inline in the Opti graph (no wb_ocp code involved)."""
-    h = T / N / steps
-    for k in range(N):
-        x = X[:, k]
-        for _ in range(steps):
-            k1 = f(x, U[k])
-            k2 = f(x + h / 2 * k1, U[k])
-            k3 = f(x + h / 2 * k2, U[k])
-            k4 = f(x + h * k3, U[k])
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        opti.subject_to(X[:, k + 1] == x)
+# ---------------------------------------------------------------------------------------------
+# fresh-process, interleaved timing protocol (see the module docstring)
+
+#: Environment of every worker process: one BLAS thread (tiny matrices; see bench notes).
+BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@dataclass
+class Outcome:
+    """What one method's solve returns: the command to re-simulate and a few numbers."""
+
+    move_time_s: float | None
+    command: Any = None
+    iterations: int | None = None
+    status: str = "ok"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def preload_libraries() -> None:
+    """Load the IPOPT plugin and HiGHS on trivial problems, so that no method's cold time pays it."""
+    import casadi as ca
+    from scipy.optimize import linprog
+
+    x = ca.SX.sym("x")
+    ca.nlpsol("preload", "ipopt", {"x": x, "f": (x - 1) ** 2},
+              {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"})(x0=0)
+    linprog([1.0], bounds=[(0, 1)], method="highs")
+
+
+def time_cold_warm(make: Callable[[], Callable[[], Outcome]], warm: int) -> tuple[Outcome, float, list[float]]:
+    """``cold`` = ``make()`` (build) + the first call; then ``warm`` further calls of the built solver."""
+    t0 = time.perf_counter()
+    solver = make()
+    out = solver()
+    cold = time.perf_counter() - t0
+    warm_s = []
+    for _ in range(warm):
+        t0 = time.perf_counter()
+        out = solver()
+        warm_s.append(time.perf_counter() - t0)
+    return out, cold, warm_s
+
+
+def spawn_worker(script: Path, spec: dict[str, Any], timeout_s: float) -> dict[str, Any]:
+    """Run ``python script --worker SPEC`` in a fresh process; its last stdout line is the JSON result."""
+    env = {**os.environ, **BLAS_ENV}
+    t0 = time.perf_counter()
+    try:
+        p = subprocess.run([sys.executable, str(script), "--worker", json.dumps(spec)], capture_output=True,
+                           text=True, env=env, timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        return {"status": f"timeout after {timeout_s:.0f} s", "failed": True}
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if p.returncode != 0 or not lines:
+        tail = (p.stderr or p.stdout).strip().splitlines()[-3:]
+        return {"status": "worker failed: " + " | ".join(tail)[:300], "failed": True}
+    out = json.loads(lines[-1])
+    out["process_wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def interleaved(script: Path, groups: Sequence[Sequence[dict[str, Any]]], rounds: int, timeout_s: float = 900.0,
+                log: Callable[[str], None] | None = None) -> list[list[list[dict[str, Any]]]]:
+    """Run every spec of every group ``rounds`` times, one fresh process each, interleaved.
+
+    Round ``k`` runs group after group; inside a group (the methods of one case) the order is
+    rotated by ``k``. A spec's ``"rounds"`` key caps its own number of rounds (slow peers).
+    Round 0 asks the worker to verify its command (``spec["verify"] = True``).
+    Returns ``runs[group][spec][round]``.
+    """
+    runs = [[[] for _ in g] for g in groups]
+    for k in range(rounds):
+        for gi, g in enumerate(groups):
+            order = list(range(len(g)))
+            order = order[k % len(order):] + order[:k % len(order)] if order else order
+            for si in order:
+                spec = g[si]
+                if k >= spec.get("rounds", rounds):
+                    continue
+                res = spawn_worker(script, {**spec, "verify": k == 0}, timeout_s)
+                runs[gi][si].append(res)
+                if log:
+                    log(f"round {k + 1}/{rounds} {spec.get('label', spec)}: cold {_fmt(res.get('cold_s'))} s, "
+                        f"warm {_fmt(median_or_none(res.get('warm_s') or []))} s, {res.get('status')}")
+    return runs
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+def median_or_none(v: Sequence[float | None]) -> float | None:
+    vals = [float(x) for x in v if x is not None]
+    return statistics.median(vals) if vals else None
+
+
+def summarise_runs(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Medians over rounds: cold, warm (median of each round's warm median); round 0's outcome."""
+    ok = [r for r in runs if not r.get("failed")]
+    first = runs[0] if runs else {}
+    return {
+        "rounds": len(runs), "rounds_ok": len(ok),
+        "cold_median_s": median_or_none([r.get("cold_s") for r in ok]),
+        "warm_median_s": median_or_none([median_or_none(r.get("warm_s") or []) for r in ok]),
+        "cold_all_s": [r.get("cold_s") for r in ok],
+        "status": first.get("status"), "move_time_s": first.get("move_time_s"),
+        "iterations": first.get("iterations"), "verify": first.get("verify"), "extra": first.get("extra", {}),
+    }
+
+
+def ratio(a: float | None, b: float | None) -> float | None:
+    """``a / b`` (a peer's time over wb_ocp's), ``None`` if either is missing."""
+    return None if a is None or b is None or b <= 0 else a / b
+
+
+def profile_top(fn: Callable[[], Any], top: int = 30) -> dict[str, Any]:
+    """cProfile ``fn()``: wall time and the ``top`` functions by cumulative and by own time."""
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    fn()
+    prof.disable()
+    wall = time.perf_counter() - t0
+    st = pstats.Stats(prof, stream=io.StringIO())
+
+    def rows(key: str) -> list[dict[str, Any]]:
+        st.sort_stats(key)
+        out = []
+        for func in st.fcn_list[:top]:  # type: ignore[attr-defined]
+            cc, nc, tt, ct, _ = st.stats[func]  # type: ignore[attr-defined]
+            fname, line, name = func
+            short = "/".join(Path(fname).parts[-2:]) if fname != "~" else ""
+            out.append({"function": f"{short}:{line}({name})" if short else name, "ncalls": nc,
+                        "tottime_s": tt, "cumtime_s": ct})
+        return out
+
+    return {"wall_s": wall, "by_cumulative": rows("cumulative"), "by_tottime": rows("tottime")}
+
+
+def profile_markdown(p: dict[str, Any], top: int = 10) -> str:
+    """Markdown of a :func:`profile_top` result: the ``top`` functions by own time, then the Python
+    functions by cumulative time (where the time goes, stage by stage)."""
+    own = [[f"`{r['function']}`", r["ncalls"], f"{r['tottime_s']:.3f}", f"{r['cumtime_s']:.3f}"]
+           for r in p["by_tottime"][:top]]
+    cum = [[f"`{r['function']}`", r["ncalls"], f"{r['tottime_s']:.3f}", f"{r['cumtime_s']:.3f}"]
+           for r in p["by_cumulative"] if ".py:" in r["function"]][:top]
+    head = ["function", "calls", "own s", "cumulative s"]
+    return ("By own time:\n\n" + markdown_table(head, own) + "\nPython functions by cumulative time:\n\n"
+            + markdown_table(head, cum))
+
+
+def worker_entry(argv: Sequence[str], run: Callable[[dict[str, Any]], dict[str, Any]]) -> bool:
+    """If ``argv`` is ``--worker SPEC``: preload libraries, run ``run(spec)``, print its JSON; True."""
+    if len(argv) < 2 or argv[0] != "--worker":
+        return False
+    spec = json.loads(argv[1])
+    preload_libraries()
+    out = run(spec)
+    print(json.dumps(clean_json(out)), flush=True)
+    return True
+
+
+def fmt_s(v: float | None, digits: int = 3) -> str:
+    """Seconds for a table (``-`` if missing)."""
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+def fmt_ratio(v: float | None) -> str:
+    """A ratio for a table (``-`` if missing)."""
+    return "-" if v is None else f"{v:.2f}×"

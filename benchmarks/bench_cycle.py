@@ -1,34 +1,38 @@
-"""Bond-cycle benchmark (issue 5): cycle time and worst residual for each front end x design plant,
-and the thesis's closed-loop cases (Fig. 7.11-7.15) as numbers.
+"""Bond-cycle benchmark: the speed of designing the whole cycle against a peer looped over its
+moves (issue 11 item 1), and (``--quality``) cycle time and worst residual of each front end x
+design plant with the thesis's closed-loop cases (issue 5).
 
-The cycle is ``problems/bond_cycle.toml`` (SPEC 4.2: 30.3 -> 0 -> 16.5 -> 0 -> 6.6 -> 30.3 deg,
-160.8 ms dwell). Design plants:
+**Speed** (default; writes the ``speed`` part of ``benchmarks/results/cycle.{json,md}``). Variants
+of ``problems/bond_cycle.toml`` (nonlinear slider-crank with the amplifier lag, SPEC 4.2):
 
-* ``linear, Table 7.3`` -- the thesis's way: linear model, Table 7.3 inertia factor per move, robust
-  order 1, no lag, no gravity (evaluated with the gravity torque added along the planned angle);
-* ``nonlinear, no lag`` -- the slider-crank plant with the file's robustness (robust order 2),
-  designed without the amplifier lag;
-* ``nonlinear + lag`` -- the same with the amplifier lag in the design plant (the problem file's);
-* a suffix ``", robust N"`` overrides the file's robust order (2), e.g. ``"nonlinear, no lag, robust 1"``.
+* ``robust, 20 kHz`` -- the file as it is (robust order 2, sampled at the drive's 20 kHz): the
+  issue's target (<= 1 s cold). No peer: a uniform free-T grid cannot express "a whole number of
+  50 us samples", so a peer would solve another problem.
+* ``robust, continuous`` -- the same without ``drive_rate_hz`` (robust order 2).
+* ``nominal, continuous`` -- robust order 0, no drive rate.
 
-Every cycle is judged on the nonlinear plant with the amplifier lag (the problem's evaluation
-plant) and, for comparison with the thesis (whose model has no lag), on the nonlinear plant
-without it. "Worst residual" is the largest residual vibration of any move over the nominal plant,
-omega +-5 %, J +-10 % (``inertia_scale``, J and mP together) and b +-10 %; "worst cycle" is the
-largest cycle time over the same plants (settling times re-measured on each).
+Methods: **wb_ocp** = ``wb_ocp.cycle.solve_cycle(problem)`` with its defaults; **peer** = the
+nonlinear benchmark's mapped-SX RK4 ``nlpsol`` (``bench_nonlinear.make_nlpsol``: N = 200, scaled,
+rigid-body guess, IPOPT tol 1e-10) built and solved for each of the five moves in turn. cold = a
+fresh process's build + first solve of the whole cycle (imports excluded), warm = re-solving it
+(wb_ocp: ``solve_cycle`` again, its solvers cached in the process; peer: the five built solvers).
+Every command is re-simulated (``wb_ocp.analysis.evaluate``, scipy DOP853) on the evaluation plant
+(nonlinear + lag): sum of move times, worst residual, cycle time (moves + settling + dwell).
 
-Closed loop (thesis 7.5): the thesis-way commands through the 2-DOF loop
-(:mod:`wb_ocp.analysis.closed_loop`), four cases, with the default PD (critically damped at
-100 Hz) and the thesis's gains (Table 4.3, read as N*m/rad and N*m*ms/rad).
+**Quality** (``--quality``; the ``quality`` part): the front end x design plant study of issue 5 --
+cycle times and worst residuals over omega +-5 %, J +-10 %, b +-10 % on the lagged and the lag-free
+plant, and the thesis-way closed-loop cases (Fig. 7.11-7.15).
 
-Run ``python benchmarks/bench_cycle.py`` (about 10-20 min on 2 cores); ``--front-ends bang-bang``
-to restrict; writes ``benchmarks/results/cycle.json`` and ``cycle.md``.
+Run ``python benchmarks/bench_cycle.py`` (3 rounds) or ``--quick`` (1 round, no warm re-solve);
+``--render-only`` rewrites the Markdown; ``--quality`` (about 10-20 min) the quality study. The
+wb_ocp under test is whatever ``import wb_ocp`` gives (``PYTHONPATH=/path/to/checkout``).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import re
 import sys
@@ -39,15 +43,18 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import environment, markdown_table, write_results  # noqa: E402
-
-from wb_ocp.analysis.closed_loop import closed_loop_cases  # noqa: E402
-from wb_ocp.cycle import CycleResult, cycle_time_on, evaluate_cycle, solve_cycle  # noqa: E402
-from wb_ocp.demo import table_7_3_plants  # noqa: E402
-from wb_ocp.front_ends import FRONT_ENDS  # noqa: E402
-from wb_ocp.io import load_problem  # noqa: E402
-from wb_ocp.ocp.transcription import MultipleShooting  # noqa: E402
-from wb_ocp.plants import NonlinearWireBonder  # noqa: E402
+from _common import (  # noqa: E402
+    RESULTS,
+    environment,
+    fmt_ratio,
+    fmt_s,
+    interleaved,
+    markdown_table,
+    ratio,
+    summarise_runs,
+    worker_entry,
+    write_results,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Plant errors of the robustness columns (SPEC 5.5 / issue 5).
@@ -57,8 +64,13 @@ PERTURBATIONS = ({}, {"omega_scale": 0.95}, {"omega_scale": 1.05}, {"inertia_sca
 THESIS_MS = {"current": 285.6, "torque-optimised": 216.6, "bang-bang": 191.9, "ramped-sinusoid": 203.9}
 
 
-def design(prob: Any, front_end: str, design_plant: str, workers: int) -> CycleResult:
+def design(prob: Any, front_end: str, design_plant: str, workers: int) -> Any:
     """Design the cycle; ``design_plant`` may end in ``", robust N"`` to override the file's robust order."""
+    from wb_ocp.cycle import solve_cycle
+    from wb_ocp.demo import table_7_3_plants
+    from wb_ocp.ocp.transcription import MultipleShooting
+    from wb_ocp.plants import NonlinearWireBonder
+
     m = re.fullmatch(r"(.*), robust (\d)", design_plant)
     if m:
         return design(dataclasses.replace(prob, robust=int(m.group(2))), front_end, m.group(1), workers)
@@ -70,8 +82,10 @@ def design(prob: Any, front_end: str, design_plant: str, workers: int) -> CycleR
                        front_end=front_end, workers=workers)
 
 
-def judge(res: CycleResult, plant: Any) -> dict[str, Any]:
+def judge(res: Any, plant: Any) -> dict[str, Any]:
     """Cycle time and residuals on ``plant`` and its perturbations."""
+    from wb_ocp.cycle import cycle_time_on, evaluate_cycle
+
     rows = []
     for sc in PERTURBATIONS:
         reps = evaluate_cycle(res, plant.scaled(**sc))
@@ -93,7 +107,9 @@ def judge(res: CycleResult, plant: Any) -> dict[str, Any]:
     }
 
 
-def closed_loop(res: CycleResult) -> list[dict[str, Any]]:
+def closed_loop(res: Any) -> list[dict[str, Any]]:
+    from wb_ocp.analysis.closed_loop import closed_loop_cases
+
     out = []
     for gains in ("bandwidth", "thesis"):
         for m in res.moves:
@@ -102,8 +118,14 @@ def closed_loop(res: CycleResult) -> list[dict[str, Any]]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def quality_main(argv: list[str]) -> int:
+    """The front end x design plant study (``--quality``)."""
+    from wb_ocp.front_ends import FRONT_ENDS
+    from wb_ocp.io import load_problem
+    from wb_ocp.plants import NonlinearWireBonder
+
+    ap = argparse.ArgumentParser(description="bond-cycle quality study")
+    ap.add_argument("--quality", action="store_true")
     ap.add_argument("--front-ends", nargs="*", default=sorted(FRONT_ENDS), help="front ends (default: all registered)")
     ap.add_argument("--design-plants", nargs="*", default=["nonlinear + lag", "linear, Table 7.3", "nonlinear, no lag",
                                                            "nonlinear, no lag, robust 1", "nonlinear + lag, robust 1"])
@@ -151,10 +173,34 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _write(name: str, results: list[dict[str, Any]], cl: list[dict[str, Any]], t_all: float) -> None:
-    data = {"environment": environment(), "problem": "problems/bond_cycle.toml", "thesis_cycle_ms": THESIS_MS,
-            "perturbations": list(PERTURBATIONS), "cycles": results, "closed_loop": cl,
-            "wall_time_s": time.perf_counter() - t_all}
-    write_results(name, data, markdown(data))
+    quality = {"environment": environment(), "problem": "problems/bond_cycle.toml", "thesis_cycle_ms": THESIS_MS,
+               "perturbations": list(PERTURBATIONS), "cycles": results, "closed_loop": cl,
+               "wall_time_s": time.perf_counter() - t_all}
+    data = load_results(name)
+    data["quality"] = quality
+    write_results(name, data, full_markdown(data))
+
+
+def load_results(name: str) -> dict[str, Any]:
+    """The existing ``<name>.json`` as ``{"speed": ..., "quality": ...}`` (an old flat file is the quality part)."""
+    path = RESULTS / f"{name}.json"
+    if not path.exists():
+        return {}
+    data = json.loads(path.read_text())
+    if "cycles" in data:  # written before the speed part existed
+        data = {"quality": data}
+    return data
+
+
+def full_markdown(data: dict[str, Any]) -> str:
+    parts = []
+    if data.get("speed"):
+        parts.append(speed_markdown(data["speed"]))
+    if data.get("quality"):
+        q = markdown(data["quality"]).replace("# Bond-cycle benchmark", "## Bond-cycle quality (`--quality`)", 1)
+        parts.append(q.replace("\n## ", "\n### ").replace("Generated by `python benchmarks/bench_cycle.py`",
+                                                          "Generated by `python benchmarks/bench_cycle.py --quality`"))
+    return "\n".join(parts)
 
 
 def _ms(v: float) -> str:
@@ -206,6 +252,173 @@ def markdown(data: dict[str, Any]) -> str:
     load = data["environment"].get("load_average_1_5_15")
     lines.append(f"Wall time {data['wall_time_s']:.0f} s; load average {load}.")
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# speed (issue 11): whole-cycle design time, wb_ocp vs a peer looped over the moves
+
+VARIANTS = ("robust, 20 kHz", "robust, continuous", "nominal, continuous")
+#: Variants where a peer solves the same problem (continuous-time rest-to-rest moves).
+PEER_VARIANTS = ("robust, continuous", "nominal, continuous")
+CYCLE_TARGET_S = 1.0
+
+
+def cycle_problem(variant: str) -> Any:
+    """``problems/bond_cycle.toml`` as the variant asks (drive rate removed, robust order 0)."""
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(ROOT / "problems" / "bond_cycle.toml")
+    if variant.endswith("continuous"):
+        prob = dataclasses.replace(prob, cycle=dataclasses.replace(
+            prob.cycle, moves=tuple(m.replace(drive_rate_hz=None) for m in prob.cycle.moves)))
+    if variant.startswith("nominal"):
+        prob = dataclasses.replace(prob, robust=0)
+    return prob
+
+
+def speed_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    """One variant x method in a fresh process: cold (build + solve the five moves), warm re-solves."""
+    from _common import time_cold_warm
+
+    from wb_ocp.analysis import evaluate
+
+    prob = cycle_problem(spec["variant"])
+    ev = prob.evaluation_plant
+    dwell = float(prob.cycle.dwell_total_s)
+    if spec["method"] == "wb_ocp":
+        from wb_ocp.cycle import solve_cycle
+
+        def make() -> Any:
+            return lambda: solve_cycle(prob)
+
+        try:
+            res, cold, warm = time_cold_warm(make, int(spec.get("warm", 1)))
+        except Exception as exc:
+            return {"status": f"failed: {type(exc).__name__}: {str(exc)[:200]}", "failed": True}
+        cmds = [(m.solution, m.solution.move) for m in res.moves]
+        status = res.to_dict()["status"]
+        dwell = res.dwell_s
+    else:
+        import bench_nonlinear as nl
+
+        cases = [nl.NLCase(prob.plant, mv, prob.robust, None, mv.name) for mv in prob.cycle.moves]
+
+        def make() -> Any:
+            solvers = [nl.make_nlpsol(c, nl.N_INTERVALS) for c in cases]
+            return lambda: [f() for f in solvers]
+
+        outs, cold, warm = time_cold_warm(make, int(spec.get("warm", 1)))
+        if any(o.command is None for o in outs):
+            return {"status": "failed: " + ", ".join(o.status for o in outs), "failed": True, "cold_s": cold}
+        cmds = [(o.command, c.move) for o, c in zip(outs, cases)]
+        status = "ok"
+    out: dict[str, Any] = {"cold_s": cold, "warm_s": warm, "status": status}
+    reps = []
+    for cmd, mv in cmds:
+        rep, _ = evaluate(cmd, ev, target=mv.end, limit=mv.vibration_limit, start=mv.start)
+        reps.append(rep)
+    times = [float(c.move_time_s) if hasattr(c, "move_time_s") else float(c.knots_s[-1]) for c, _ in cmds]
+    out.update({"move_times_s": times, "move_time_s": sum(times),
+                "residuals_m_s2": [r.residual_vibration_m_s2 for r in reps],
+                "worst_residual_m_s2": max(r.residual_vibration_m_s2 for r in reps),
+                "cycle_time_s": sum(times) + sum(r.settling_time_s for r in reps) + dwell})
+    return out
+
+
+def speed_main(args: argparse.Namespace, argv: list[str]) -> int:
+    rounds = args.rounds or (1 if args.quick else 3)
+    warm = 0 if args.quick else args.warm
+    groups = []
+    for v in args.variants:
+        g = [{"method": "wb_ocp", "variant": v, "warm": warm, "label": f"{v} wb_ocp"}]
+        if v in PEER_VARIANTS and not args.no_peer:
+            g.append({"method": "peer", "variant": v, "warm": warm, "label": f"{v} peer"})
+        groups.append(g)
+    t0 = time.perf_counter()
+    env = environment()
+    runs = interleaved(Path(__file__), groups, rounds, timeout_s=1800,
+                       log=lambda s: print(s, file=sys.stderr, flush=True))
+    variants = []
+    for v, g, rr in zip(args.variants, groups, runs):
+        row = {"variant": v, "methods": {}}
+        for spec, x in zip(g, rr):
+            summ = summarise_runs(x)
+            first = x[0] if x else {}
+            summ.update({k: first.get(k) for k in ("move_times_s", "residuals_m_s2", "worst_residual_m_s2",
+                                                    "cycle_time_s")})
+            row["methods"][spec["method"]] = {**summ, "runs": x}
+        variants.append(row)
+    speed = {"environment": env, "load_average_end": environment().get("load_average_1_5_15"), "rounds": rounds,
+             "warm": warm, "quick": args.quick, "variants": variants, "target_s": CYCLE_TARGET_S,
+             "invocation": "python benchmarks/bench_cycle.py " + " ".join(argv),
+             "wall_time_s": time.perf_counter() - t0}
+    data = load_results(args.name)
+    data["speed"] = speed
+    print("wrote", *write_results(args.name, data, full_markdown(data)))
+    return 0
+
+
+def speed_markdown(sp: dict[str, Any]) -> str:
+    env = sp["environment"]
+    lines = ["# Bond cycle: design speed (issue 11) and quality", "",
+             f"Speed part generated by `{sp['invocation'].strip()}` on {env['date_utc']} ({env['cpu_count']} CPUs, "
+             f"casadi {env['casadi']}, wb_ocp {env['wb_ocp']}); load average {env.get('load_average_1_5_15')} at "
+             f"start, {sp.get('load_average_end')} at the end; {sp['rounds']} interleaved round(s), {sp['warm']} "
+             f"warm re-solve(s) per process; wall time {sp['wall_time_s'] / 60:.0f} min.", "",
+             "**Read the ratios, not the absolute times**: the 2-core machine was shared with six other "
+             "engineers' jobs; the ratios compare methods measured in the same interleaved rounds (one fresh "
+             "process per method and round), medians over the rounds. cold = build + first design of all five "
+             "moves in a fresh process (imports and IPOPT library loading excluded); warm = designing the "
+             "cycle again in the same process. Peer = the mapped-SX RK4 `nlpsol` of `bench_nonlinear.py` "
+             "(N = 200, scaled, rigid-body guess, IPOPT tol 1e-10) looped over the five moves. Every command "
+             "is re-simulated by scipy DOP853 (`wb_ocp.analysis.evaluate`) on the evaluation plant (nonlinear "
+             "+ amplifier lag); cycle = moves + settling (|tip| < 10 m/s²) + 160.8 ms dwell.", ""]
+    rows = []
+    for v in sp["variants"]:
+        w = v["methods"].get("wb_ocp", {})
+        for k, m in v["methods"].items():
+            rows.append([v["variant"], "wb_ocp solve_cycle" if k == "wb_ocp" else "peer: nlpsol x 5 moves",
+                         _ms(m["move_time_s"]) if m.get("move_time_s") else "-",
+                         _ms(m["cycle_time_s"]) if m.get("cycle_time_s") else "-",
+                         f"{m['worst_residual_m_s2']:.3g}" if m.get("worst_residual_m_s2") is not None else "-",
+                         fmt_s(m.get("cold_median_s"), 2), fmt_s(m.get("warm_median_s"), 2),
+                         "" if k == "wb_ocp" else fmt_ratio(ratio(m.get("cold_median_s"), w.get("cold_median_s"))),
+                         "" if k == "wb_ocp" else fmt_ratio(ratio(m.get("warm_median_s"), w.get("warm_median_s"))),
+                         str(m.get("status"))[:30]])
+    lines.append(markdown_table(["variant", "method", "moves (ms)", "cycle (ms)", "worst residual (m/s²)",
+                                 "cold (s)", "warm (s)", "peer/wb_ocp cold", "peer/wb_ocp warm", "status"], rows))
+    rob = next((v for v in sp["variants"] if v["variant"] == "robust, 20 kHz"), None)
+    if rob and rob["methods"].get("wb_ocp", {}).get("cold_median_s") is not None:
+        c = rob["methods"]["wb_ocp"]["cold_median_s"]
+        lines.append(f"Target (issue 11): the robust bond cycle (`problems/bond_cycle.toml`) cold in ≤ "
+                     f"{sp['target_s']:g} s of solve time: {c:.1f} s here -- "
+                     f"{'met' if c <= sp['target_s'] else 'not met'} (absolute time on a loaded machine).")
+    lines += ["", "No peer on `robust, 20 kHz`: the file designs each move as a whole number of 50 µs drive "
+              "samples (sampled-data minimum time); a free-T uniform grid solves a different problem there.", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if worker_entry(argv, speed_worker):
+        return 0
+    if "--quality" in argv:
+        return quality_main(argv)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quality", action="store_true", help="run the front end x design plant study instead")
+    ap.add_argument("--quick", action="store_true", help="1 round, no warm re-solve")
+    ap.add_argument("--rounds", type=int, help="interleaved rounds (default 3, quick 1)")
+    ap.add_argument("--warm", type=int, default=1)
+    ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
+    ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--name", default="cycle")
+    ap.add_argument("--render-only", action="store_true", help="rewrite <name>.md from <name>.json")
+    args = ap.parse_args(argv)
+    if args.render_only:
+        data = load_results(args.name)
+        print("wrote", *write_results(args.name, data, full_markdown(data)))
+        return 0
+    return speed_main(args, argv)
 
 
 if __name__ == "__main__":
