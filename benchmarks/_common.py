@@ -271,8 +271,44 @@ def worker_entry(argv: Sequence[str], run: Callable[[dict[str, Any]], dict[str, 
     spec = json.loads(argv[1])
     preload_libraries()
     out = run(spec)
-    print(json.dumps(clean_json(out)), flush=True)
+    line = json.dumps(clean_json(out))
+    print(line, flush=True)
+    try:  # every result also goes to a run log, so an interrupted driver's rounds can be rebuilt
+        with open(runlog_path(sys.argv[0]), "a") as fh:
+            fh.write(json.dumps({"spec": clean_json(spec), "result": json.loads(line)}) + "\n")
+    except OSError:
+        pass
     return True
+
+
+def runlog_path(script: str | Path) -> Path:
+    """Where the workers of ``script`` append their results (``$WB_BENCH_RUNLOG_DIR``, default /tmp)."""
+    folder = Path(os.environ.get("WB_BENCH_RUNLOG_DIR", "/tmp"))
+    return folder / f"wb_ocp_{Path(script).stem}_runs.jsonl"
+
+
+def runs_from_log(script: str | Path, groups: Sequence[Sequence[dict[str, Any]]], rounds: int
+                  ) -> list[list[list[dict[str, Any]]]]:
+    """Rebuild :func:`interleaved`'s ``runs`` from the run log (specs matched by their label), keeping
+    the last ``rounds`` results of each spec; an interrupted run gives fewer rounds, never invented ones."""
+    by_label: dict[str, list[dict[str, Any]]] = {}
+    path = runlog_path(script)
+    for ln in path.read_text().splitlines() if path.exists() else []:
+        try:
+            rec = json.loads(ln)
+        except ValueError:
+            continue
+        by_label.setdefault(str(rec["spec"].get("label")), []).append(rec["result"] | {"verified":
+                                                                                       rec["spec"].get("verify")})
+    out = []
+    for g in groups:
+        row = []
+        for spec in g:
+            res = by_label.get(str(spec.get("label")), [])[-spec.get("rounds", rounds):]
+            res.sort(key=lambda r: not r.get("verified"))  # the verified round first (summarise_runs reads it)
+            row.append(res)
+        out.append(row)
+    return out
 
 
 def fmt_s(v: float | None, digits: int = 3) -> str:
@@ -283,3 +319,33 @@ def fmt_s(v: float | None, digits: int = 3) -> str:
 def fmt_ratio(v: float | None) -> str:
     """A ratio for a table (``-`` if missing)."""
     return "-" if v is None else f"{v:.2f}×"
+
+
+def last_logged(script: str | Path, method: str) -> dict[str, Any] | None:
+    """The last logged result of ``method`` (e.g. the profile worker) in ``script``'s run log."""
+    path = runlog_path(script)
+    found = None
+    for ln in path.read_text().splitlines() if path.exists() else []:
+        try:
+            rec = json.loads(ln)
+        except ValueError:
+            continue
+        if rec["spec"].get("method") == method:
+            found = rec["result"]
+    return found
+
+
+def stage_markdown(cases: Sequence[dict[str, Any]]) -> str:
+    """wb_ocp's stages per case (IPOPT iterations and solve time, from round 0): where its time goes."""
+    rows = []
+    for c in cases:
+        w = c["methods"].get("wb_ocp", {})
+        stages = (w.get("extra") or {}).get("stages") or []
+        if stages:
+            rows.append([c["move"], c["robust"], "; ".join(
+                f"{s.get('stage')}: {s.get('iterations')} it, {s.get('solve_time_s') or 0:.2f} s" for s in stages),
+                f"{w.get('cold_median_s') or 0:.2f}"])
+    if not rows:
+        return ""
+    return markdown_table(["move", "r", "wb_ocp stages (round 0: IPOPT iterations, solve time)", "cold median (s)"],
+                          rows)

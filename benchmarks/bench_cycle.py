@@ -51,6 +51,7 @@ from _common import (  # noqa: E402
     interleaved,
     markdown_table,
     ratio,
+    runs_from_log,
     summarise_runs,
     worker_entry,
     write_results,
@@ -336,7 +337,8 @@ def speed_main(args: argparse.Namespace, argv: list[str]) -> int:
         groups.append(g)
     t0 = time.perf_counter()
     env = environment()
-    runs = interleaved(Path(__file__), groups, rounds, timeout_s=1800,
+    runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
+        Path(__file__), groups, rounds, timeout_s=1800,
                        log=lambda s: print(s, file=sys.stderr, flush=True))
     variants = []
     for v, g, rr in zip(args.variants, groups, runs):
@@ -412,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--name", default="cycle")
+    ap.add_argument("--from-runlog", action="store_true",
+                    help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true", help="rewrite <name>.md from <name>.json")
     args = ap.parse_args(argv)
     if args.render_only:

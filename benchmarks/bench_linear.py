@@ -54,10 +54,13 @@ from _common import (  # noqa: E402
     fmt_ratio,
     fmt_s,
     interleaved,
+    last_logged,
     markdown_table,
     profile_markdown,
     profile_top,
     ratio,
+    runs_from_log,
+    stage_markdown,
     summarise_runs,
     time_cold_warm,
     worker_entry,
@@ -344,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     if worker_entry(argv, run_worker):
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="descent_first_bond only, 3 rounds (a few minutes)")
+    ap.add_argument("--quick", action="store_true", help="descent_first_bond only, 3 rounds, rockit 1 (a few minutes)")
     ap.add_argument("--rounds", type=int, help="interleaved rounds (default 5, quick 3)")
     ap.add_argument("--warm", type=int, default=3, help="warm re-solves per process")
     ap.add_argument("--moves", nargs="*", choices=MOVES)
@@ -352,6 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS)
     ap.add_argument("--rockit-rounds", type=int, default=2, help="rounds for rockit (its build takes ~10 s)")
     ap.add_argument("--name", default="linear")
+    ap.add_argument("--from-runlog", action="store_true",
+                    help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true", help="rewrite <name>.md from <name>.json")
     args = ap.parse_args(argv)
     if args.render_only:
@@ -360,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     moves = args.moves or (["descent_first_bond"] if args.quick else list(MOVES))
     rounds = args.rounds or (3 if args.quick else 5)
+    if args.quick:
+        args.rockit_rounds = 1
     t_start = time.perf_counter()
     groups, keys = [], []
     for m in moves:
@@ -373,7 +380,8 @@ def main(argv: list[str] | None = None) -> int:
         print(s, file=sys.stderr, flush=True)
 
     env = environment()
-    runs = interleaved(Path(__file__), groups, rounds, log=log)
+    runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
+        Path(__file__), groups, rounds, log=log)
     cases = []
     for (m, r), g, rr in zip(keys, groups, runs):
         row: dict[str, Any] = {"move": m, "robust": r, "methods": {}}
@@ -384,11 +392,14 @@ def main(argv: list[str] | None = None) -> int:
     log(f"profiling wb_ocp on {prof_case} ...")
     from _common import spawn_worker
 
-    profile = spawn_worker(Path(__file__), {"method": "profile", "move": prof_case[0], "robust": prof_case[1]}, 900)
+    profile = (last_logged(Path(__file__), "profile") if args.from_runlog
+               else spawn_worker(Path(__file__), {"method": "profile", "move": prof_case[0], "robust": prof_case[1],
+                                                  "label": "profile"}, 900))
     data = {
         "benchmark": "linear", "environment": env, "load_average_end": environment().get("load_average_1_5_15"),
         "rounds": rounds, "warm": args.warm, "quick": args.quick, "N_intervals": N_INTERVALS,
-        "rockit_version": _version("rockit-meco"), "invocation": "python benchmarks/bench_linear.py "
+        "rockit_version": _version("rockit-meco"),
+        "rockit_rounds": min(rounds, args.rockit_rounds), "invocation": "python benchmarks/bench_linear.py "
         + " ".join(argv), "cases": cases, "profile": profile, "wall_time_s": time.perf_counter() - t_start,
     }
     data["summary"] = summarise(cases)
@@ -492,13 +503,17 @@ def markdown(data: dict[str, Any]) -> str:
            f"{fmt_ratio(s['speedup_cold_max'])}, warm {fmt_ratio(s['speedup_warm_min'])} to "
            f"{fmt_ratio(s['speedup_warm_max'])}. Target (issue 11): ≥ {s['target']:g}× cold against the best "
            f"peer -- {'met' if s['target_met_cold'] else 'not met'}.\n"]
+    st = stage_markdown(data["cases"])
+    if st:
+        md += ["\n## Where wb_ocp's time goes\n", st]
     p = data.get("profile") or {}
     if p.get("cold"):
         md += [f"\n## Profile of wb_ocp ({p['case']})\n",
                f"Cold solve in a fresh process, {p['cold']['wall_s']:.3f} s under cProfile:\n",
                profile_markdown(p["cold"]), f"\nWarm re-solve, {p['warm']['wall_s']:.3f} s:\n",
                profile_markdown(p["warm"])]
-    md += ["\n## Notes\n", *[f"- {n}\n" for n in NOTES]]
+    md += ["\n## Notes\n", f"- rockit ran {data.get('rockit_rounds', 2)} round(s) per case (the others "
+           f"{data['rounds']}): its cold build takes 5-30 s here.\n", *[f"- {n}\n" for n in NOTES]]
     return "\n".join(md) + "\n"
 
 

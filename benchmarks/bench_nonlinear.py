@@ -49,11 +49,14 @@ from _common import (  # noqa: E402
     fmt_ratio,
     fmt_s,
     interleaved,
+    last_logged,
     markdown_table,
     profile_markdown,
     profile_top,
     ratio,
+    runs_from_log,
     spawn_worker,
+    stage_markdown,
     summarise_runs,
     time_cold_warm,
     worker_entry,
@@ -328,7 +331,7 @@ def main(argv: list[str] | None = None) -> int:
     if worker_entry(argv, run_worker):
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="the descent only, 3 rounds (a few minutes)")
+    ap.add_argument("--quick", action="store_true", help="the descent only, 3 rounds, rockit 1 (a few minutes)")
     ap.add_argument("--rounds", type=int, help="interleaved rounds (default 5, quick 3)")
     ap.add_argument("--warm", type=int, default=2, help="warm re-solves per process")
     ap.add_argument("--moves", nargs="*", choices=MOVES)
@@ -338,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rockit-moves", nargs="*", default=["descent_first_bond"], choices=MOVES,
                     help="moves rockit runs on (its cold build takes ~30 s on the loaded machine)")
     ap.add_argument("--name", default="nonlinear")
+    ap.add_argument("--from-runlog", action="store_true",
+                    help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true", help="rewrite <name>.md from <name>.json")
     args = ap.parse_args(argv)
     if args.render_only:
@@ -346,6 +351,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     moves = args.moves or (["descent_first_bond"] if args.quick else list(MOVES))
     rounds = args.rounds or (3 if args.quick else 5)
+    if args.quick:
+        args.rockit_rounds = 1
     t_start = time.perf_counter()
     groups, keys = [], []
     for m in moves:
@@ -359,14 +366,17 @@ def main(argv: list[str] | None = None) -> int:
         print(s, file=sys.stderr, flush=True)
 
     env = environment()
-    runs = interleaved(Path(__file__), groups, rounds, log=log)
+    runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
+        Path(__file__), groups, rounds, log=log)
     cases = []
     for (m, r), g, rr in zip(keys, groups, runs):
         cases.append({"move": m, "robust": r, "methods": {s["method"]: {**summarise_runs(x), "runs": x}
                                                           for s, x in zip(g, rr)}})
     prof = (moves[0], max(args.robust))
     log(f"profiling wb_ocp on {prof} ...")
-    profile = spawn_worker(Path(__file__), {"method": "profile", "move": prof[0], "robust": prof[1]}, 900)
+    profile = (last_logged(Path(__file__), "profile") if args.from_runlog
+               else spawn_worker(Path(__file__), {"method": "profile", "move": prof[0], "robust": prof[1],
+                                                  "label": "profile"}, 900))
     data = {"benchmark": "nonlinear", "environment": env, "load_average_end": environment().get("load_average_1_5_15"),
             "rounds": rounds, "warm": args.warm, "quick": args.quick, "N_intervals": N_INTERVALS,
             "rk_steps_per_interval": RK_STEPS, "rockit_version": _version("rockit-meco"),
@@ -484,6 +494,9 @@ def markdown(data: dict[str, Any]) -> str:
            f"{fmt_ratio(s['speedup_cold_max'])}, warm {fmt_ratio(s['speedup_warm_min'])} to "
            f"{fmt_ratio(s['speedup_warm_max'])}. Target (issue 11): ≥ {s['target']:g}× cold against the best "
            f"peer, with no longer move -- {'met' if s['target_met_cold'] else 'not met'}.\n"]
+    st = stage_markdown(data["cases"])
+    if st:
+        md += ["\n## Where wb_ocp's time goes\n", st]
     p = data.get("profile") or {}
     if p.get("cold"):
         md += [f"\n## Profile of wb_ocp ({p['case']})\n",
@@ -509,6 +522,10 @@ NOTES = [
     "The old strawman peer (an unscaled Opti with the equation of motion inlined 1600 times in MX and a "
     "u = 0 guess, 140-700 s per solve) is gone: the '25-90x vs plain Opti' claim it supported does not "
     "hold against the mapped-SX transcriptions here.",
+    "The previous version of this file also reported two non-speed results, the open-loop finding "
+    "(linear-designed vs nonlinear-designed robust bang-bang on the slider-crank) and the omega-scenario "
+    "design; they are not re-run here (`git show 4b519f6:benchmarks/results/nonlinear.md`); the same "
+    "finding on the whole cycle is in `cycle.md` (quality part).",
 ]
 
 

@@ -42,6 +42,7 @@ from _common import (  # noqa: E402
     fmt_s,
     interleaved,
     markdown_table,
+    runs_from_log,
     summarise_runs,
     worker_entry,
     write_results,
@@ -121,7 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, help="rounds (default 2, quick 1)")
     ap.add_argument("--benches", nargs="*", default=["linear", "nonlinear"], choices=["linear", "nonlinear"])
     ap.add_argument("--name", default="scaling")
+    ap.add_argument("--from-runlog", action="store_true",
+                    help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--timeout", type=float, default=900.0, help="per-process cap (s); a point over it is recorded")
     args = ap.parse_args(argv)
     if args.render_only:
         data = json.loads((RESULTS / f"{args.name}.json").read_text())
@@ -132,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     env = environment()
     pts = [(b, sw, v, specs) for b in args.benches for sw, v, specs in points(b, args.quick)]
     groups = [[{**s, "warm": 1, "label": f"{b} {sw}={v} {s['method']}"} for s in specs] for b, sw, v, specs in pts]
-    runs = interleaved(Path(__file__), groups, rounds, timeout_s=900,
+    runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
+        Path(__file__), groups, rounds, timeout_s=args.timeout,
                        log=lambda s: print(s, file=sys.stderr, flush=True))
     rows = []
     for (b, sw, v, _), g, rr in zip(pts, groups, runs):
@@ -142,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
                          **{k: s[k] for k in ("cold_median_s", "warm_median_s", "move_time_s", "iterations",
                                               "status")}, "runs": x})
     data = {"benchmark": "scaling", "environment": env, "load_average_end": environment().get("load_average_1_5_15"),
-            "rounds": rounds, "quick": args.quick, "move": MOVE, "rows": rows, "growth": analyse(rows),
+            "rounds": rounds, "quick": args.quick, "timeout_s": args.timeout, "move": MOVE, "rows": rows,
+            "growth": analyse(rows),
             "invocation": "python benchmarks/bench_scaling.py " + " ".join(argv),
             "wall_time_s": time.perf_counter() - t0}
     print("wrote", *write_results(args.name, data, markdown(data)))
@@ -160,7 +166,9 @@ def markdown(data: dict[str, Any]) -> str:
           f"{env['casadi']}, wb_ocp {env['wb_ocp']}); load average {env.get('load_average_1_5_15')} at start, "
           f"{data.get('load_average_end')} at the end; {data['rounds']} round(s); wall time "
           f"{data['wall_time_s'] / 60:.0f} min. Move: {data['move']} (linear: thesis linear model; nonlinear: "
-          "slider-crank). One parameter varies at a time; robust order 1 unless it is the varied one.\n",
+          "slider-crank). One parameter varies at a time; robust order 1 unless it is the varied one. "
+          f"Per-process cap {data.get('timeout_s', 900):g} s (a point over it is shown as a timeout)"
+          + ("; `--quick` points only." if data.get("quick") else ".") + "\n",
           "Each point is a fresh process: cold = build + first solve (imports excluded), warm = one re-solve. "
           "The machine was shared with other jobs: single points carry tens of percent of noise; the slopes "
           "over a sweep are what to read. Slope = least-squares slope of log(time) against log(parameter) "
@@ -185,7 +193,7 @@ def markdown(data: dict[str, Any]) -> str:
                     if r is None:
                         cells += ["-", "-"]
                     elif r["move_time_s"] is None:
-                        cells += [f"failed ({str(r['status'])[:30]})", "-"]
+                        cells += [f"failed ({str(r['status'])[:40]})", "-"]
                     else:
                         cells += [f"{fmt_s(r['cold_median_s'])} / {fmt_s(r['warm_median_s'])}",
                                   f"{r['move_time_s'] * 1e3:.4f}"]
