@@ -395,6 +395,7 @@ def speed_markdown(sp: dict[str, Any]) -> str:
         lines.append(f"Target (issue 11): the robust bond cycle (`problems/bond_cycle.toml`) cold in ≤ "
                      f"{sp['target_s']:g} s of solve time: {c:.1f} s here -- "
                      f"{'met' if c <= sp['target_s'] else 'not met'} (absolute time on a loaded machine).")
+    lines += [f"- {n}" for n in sp.get("notes", [])]
     lines += ["", "No peer on `robust, 20 kHz`: the file designs each move as a whole number of 50 µs drive "
               "samples (sampled-data minimum time); a free-T uniform grid solves a different problem there.", ""]
     return "\n".join(lines) + "\n"
