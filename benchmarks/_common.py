@@ -349,3 +349,33 @@ def stage_markdown(cases: Sequence[dict[str, Any]]) -> str:
         return ""
     return markdown_table(["move", "r", "wb_ocp stages (round 0: IPOPT iterations, solve time)", "cold median (s)"],
                           rows)
+
+
+def claim_markdown(cases: Sequence[dict[str, Any]], summary: dict[str, Any], peers: Sequence[str],
+                   exclude: Sequence[str] = ()) -> str:
+    """The headline, computed from the run: wb_ocp's speed against the fastest converged peer of each
+    case (cold and warm, as "x faster" or "x slower"), and how much longer the peers' moves are."""
+    per = summary.get("per_case", [])
+    cold = [c["speedup_cold_vs_best"] for c in per if c.get("speedup_cold_vs_best")]
+    warm = [c["speedup_warm_vs_best"] for c in per if c.get("speedup_warm_vs_best")]
+
+    def say(v: list[float]) -> str:
+        if not v:
+            return "no converged peer"
+        lo, med, hi = min(v), statistics.median(v), max(v)
+        if hi < 1:
+            return f"wb_ocp is {1 / hi:.1f}-{1 / lo:.1f}x slower (median {1 / med:.1f}x)"
+        if lo >= 1:
+            return f"wb_ocp is {lo:.1f}-{hi:.1f}x faster (median {med:.1f}x)"
+        return f"wb_ocp ranges from {1 / lo:.1f}x slower to {hi:.1f}x faster (median ratio {med:.2f})"
+
+    dts = []
+    for c in cases:
+        w = c["methods"].get("wb_ocp", {}).get("move_time_s")
+        for k, m in c["methods"].items():
+            if k in peers and k not in exclude and w is not None and m.get("move_time_s") is not None:
+                dts.append((m["move_time_s"] - w) * 1e6)
+    longer = (f" The peers' moves are {min(dts):+.2f} to {max(dts):+.2f} µs longer than wb_ocp's (their grid "
+              "quantises the switch times); every command was re-simulated independently.") if dts else ""
+    return (f"**Result of this run** (against the fastest converged peer of each case, {len(per)} cases): "
+            f"cold, {say(cold)}; warm, {say(warm)}.{longer}\n")

@@ -50,6 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (  # noqa: E402
     RESULTS,
     Outcome,
+    claim_markdown,
     environment,
     fmt_ratio,
     fmt_s,
@@ -461,6 +462,7 @@ def markdown(data: dict[str, Any]) -> str:
         f"wb_ocp {env['wb_ocp']}); load average {env.get('load_average_1_5_15')} at start, "
         f"{data.get('load_average_end')} at the end; {data['rounds']} interleaved rounds, "
         f"{data['warm']} warm re-solves per process; wall time {data['wall_time_s'] / 60:.0f} min.\n",
+        claim_markdown(data["cases"], data["summary"], PEERS),
         "**Read the ratios, not the absolute times.** The machine (2 cores) was shared with six other "
         "engineers' jobs, so absolute times are inflated and noisy; every ratio compares methods measured "
         "in the same interleaved rounds (one fresh process per method and round, methods of a case run "

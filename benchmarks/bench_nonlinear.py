@@ -45,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (  # noqa: E402
     RESULTS,
     Outcome,
+    claim_markdown,
     environment,
     fmt_ratio,
     fmt_s,
@@ -476,7 +477,7 @@ def markdown(data: dict[str, Any]) -> str:
           f"{env['python']}, casadi {env['casadi']}, rockit {data['rockit_version']}; wb_ocp {env['wb_ocp']}); "
           f"load average {env.get('load_average_1_5_15')} at start, {data.get('load_average_end')} at the end; "
           f"{data['rounds']} interleaved rounds, {data['warm']} warm re-solves per process; wall time "
-          f"{data['wall_time_s'] / 60:.0f} min.\n", PROTOCOL,
+          f"{data['wall_time_s'] / 60:.0f} min.\n", claim_markdown(data["cases"], data["summary"], PEERS), PROTOCOL,
           "## Every method\n", markdown_table(METHOD_HEAD, method_rows(data["cases"], LABELS))]
     rrows = []
     for c in data["cases"]:
