@@ -23,7 +23,8 @@ Every command is re-simulated (``wb_ocp.analysis.evaluate``, scipy DOP853) on th
 cycle times and worst residuals over omega +-5 %, J +-10 %, b +-10 % on the lagged and the lag-free
 plant, and the thesis-way closed-loop cases (Fig. 7.11-7.15).
 
-Run ``python benchmarks/bench_cycle.py`` (3 rounds) or ``--quick`` (1 round, no warm re-solve);
+Run ``python benchmarks/bench_cycle.py`` (3 rounds) or ``--quick`` (1 round, no warm re-solve, the
+peer on the nominal variant only);
 ``--render-only`` rewrites the Markdown; ``--quality`` (about 10-20 min) the quality study. The
 wb_ocp under test is whatever ``import wb_ocp`` gives (``PYTHONPATH=/path/to/checkout``).
 """
@@ -332,13 +333,13 @@ def speed_main(args: argparse.Namespace, argv: list[str]) -> int:
     groups = []
     for v in args.variants:
         g = [{"method": "wb_ocp", "variant": v, "warm": warm, "label": f"{v} wb_ocp"}]
-        if v in PEER_VARIANTS and not args.no_peer:
+        if v in PEER_VARIANTS and not args.no_peer and not (args.quick and v.startswith("robust")):
             g.append({"method": "peer", "variant": v, "warm": warm, "label": f"{v} peer"})
         groups.append(g)
     t0 = time.perf_counter()
     env = environment()
     runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
-        Path(__file__), groups, rounds, timeout_s=1800,
+        Path(__file__), groups, rounds, timeout_s=args.timeout,
                        log=lambda s: print(s, file=sys.stderr, flush=True))
     variants = []
     for v, g, rr in zip(args.variants, groups, runs):
@@ -409,11 +410,13 @@ def main(argv: list[str] | None = None) -> int:
         return quality_main(argv)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quality", action="store_true", help="run the front end x design plant study instead")
-    ap.add_argument("--quick", action="store_true", help="1 round, no warm re-solve")
+    ap.add_argument("--quick", action="store_true",
+                    help="1 round, no warm re-solve, the peer on the nominal variant only (its robust one is slow)")
     ap.add_argument("--rounds", type=int, help="interleaved rounds (default 3, quick 1)")
     ap.add_argument("--warm", type=int, default=1)
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     ap.add_argument("--no-peer", action="store_true")
+    ap.add_argument("--timeout", type=float, default=900.0, help="per-process cap (s); a run over it is recorded")
     ap.add_argument("--name", default="cycle")
     ap.add_argument("--from-runlog", action="store_true",
                     help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
