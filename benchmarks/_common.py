@@ -282,9 +282,13 @@ def worker_entry(argv: Sequence[str], run: Callable[[dict[str, Any]], dict[str, 
 
 
 def runlog_path(script: str | Path) -> Path:
-    """Where the workers of ``script`` append their results (``$WB_BENCH_RUNLOG_DIR``, default /tmp)."""
+    """Where the workers of ``script`` append their results (``$WB_BENCH_RUNLOG_DIR``, default /tmp): one
+    file per script path and ``PYTHONPATH`` (the wb_ocp under test), so checkouts do not mix."""
+    import hashlib
+
     folder = Path(os.environ.get("WB_BENCH_RUNLOG_DIR", "/tmp"))
-    return folder / f"wb_ocp_{Path(script).stem}_runs.jsonl"
+    key = f"{Path(script).resolve()}|{os.environ.get('PYTHONPATH', '')}"
+    return folder / f"wb_ocp_{Path(script).stem}_{hashlib.sha1(key.encode()).hexdigest()[:8]}_runs.jsonl"
 
 
 def runs_from_log(script: str | Path, groups: Sequence[Sequence[dict[str, Any]]], rounds: int
