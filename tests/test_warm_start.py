@@ -58,7 +58,8 @@ def test_warm_start_same_optimum(cold, saved, as_path):
     warm = solve(PLANT, MOVE, "bang-bang", robust=1, warm_start=str(saved) if as_path else cold)
     # Source: same NLP, same structure; IPOPT tol 1e-10 -> move time within 1e-9 relative
     assert warm.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)
-    assert [s["stage"] for s in warm.stats["stages"]] == ["bang-bang arcs (6)"]  # stage 1 skipped
+    # stage 1 skipped: Newton from the arcs (LTI fast path, issue 11), no LP and no grid stage
+    assert [s["stage"] for s in warm.stats["stages"]] == ["bang-bang LTI Newton (6 arcs)"]
     assert warm.iterations <= cold.iterations
 
 

@@ -22,7 +22,6 @@ import os
 import time
 from typing import Any
 
-from .analysis import evaluate
 from .errors import ProblemError
 from .front_ends import FrontEndResult, front_end_class, get_front_end
 from .io import load_solution
@@ -59,6 +58,8 @@ def _solution(fe: Any, res: FrontEndResult, move: Move, scenarios: list[Plant], 
 def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
     """Re-simulate a design at the drive rate with scipy (not its LP or RK4) on the nominal design plant:
     ``optimal`` only if the front end certified its minimum and the plant lands within the limits."""
+    from .analysis import evaluate  # lazy: scipy.integrate is not needed to design (issue 11 item 4)
+
     plant = from_spec({**ctx.plant.spec(), "robust_order": 0})
     rep, _ = evaluate(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit, start=ctx.move.start)
     ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit

@@ -50,7 +50,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from ..errors import ProblemError
 from ..plants.base import Plant, RigidBody
@@ -208,6 +207,8 @@ def pd_rest_angle(plant: Plant, kp: float, position: float, u_ff: float, tol: fl
     if kp <= 0:
         raise ProblemError("gains.kp: zero stiffness cannot hold the plant at rest")
     span = 2 * abs(imbalance(position)) / kp + 1e-12
+    from scipy.optimize import brentq  # lazy (issue 11 item 4)
+
     return brentq(imbalance, position - span, position + span, xtol=1e-15)
 
 

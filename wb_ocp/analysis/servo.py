@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..errors import ProblemError
 from ..plants.base import Plant
@@ -124,6 +123,8 @@ class _Stepper:
         f = self.f
         t_eval = t0 + self.Ts * np.arange(1, self.sub + 1) / self.sub
         scale = np.maximum(np.abs(x), 1.0)
+        from scipy.integrate import solve_ivp  # lazy (issue 11 item 4)
+
         r = solve_ivp(lambda t, y: np.asarray(f(y, u)).ravel(), (t0, t0 + self.Ts), x, method="DOP853",
                       t_eval=t_eval, rtol=1e-10, atol=1e-12 * scale)
         if not r.success:

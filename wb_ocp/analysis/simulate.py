@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..command import Command
 from ..errors import ProblemError
@@ -152,6 +151,8 @@ def simulate(
 
         n = max(2, int(math.ceil((b - a) / dt_out)) + 1)
         t_eval = np.linspace(a, b, n)
+        from scipy.integrate import solve_ivp  # lazy: ~0.4 s to import (issue 11 item 4)
+
         sol = solve_ivp(fun, (a, b), x, method="DOP853", t_eval=t_eval, rtol=rtol, atol=atol * scale)
         if not sol.success:
             raise ProblemError(f"simulation failed at t = {a:g} s: {sol.message}")

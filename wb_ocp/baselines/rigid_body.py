@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from ..command import Command
 from ..errors import ProblemError
@@ -103,6 +102,8 @@ def time_from_amplitude(amplitude: float, torque_limit: float, inertia: float, d
         hi *= 2.0
         if hi > 1e6 * t0:
             raise ProblemError("amplitude: not reachable with this torque and damping")
+    from scipy.optimize import brentq  # lazy (issue 11 item 4)
+
     t = brentq(lambda s: amplitude_from_time(s, Tm, J, b).amplitude - d, t0 * (1 - 1e-12), hi,
                xtol=1e-15 * t0, rtol=1e-14)  # relative: a 1e-7 rad move lasts microseconds
     return amplitude_from_time(t, Tm, J, b)

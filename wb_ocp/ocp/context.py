@@ -267,7 +267,9 @@ def move_time_scales(plant: Plant, move: Move, x_start: np.ndarray, x_end: np.nd
     t_rigid = rigid.move_time_s
     pi = plant.position_index
     v_unit = move.amplitude / t_rigid  # velocities below 1e-9 of the move's mean speed are rest
-    v = [float(np.asarray(plant.ode(x, 0.0)).ravel()[pi]) for x in (x_start, x_end)]
+    # LTI: xdot = A x directly (plant.ode builds a CasADi Function, ~1 ms for every new robust copy)
+    v = [float((plant.A @ x)[pi] if plant.is_lti else np.asarray(plant.ode(x, 0.0)).ravel()[pi])
+         for x in (x_start, x_end)]
     v = [vi if abs(vi) > 1e-9 * v_unit else 0.0 for vi in v]
     at_rest = v[0] == 0.0 and v[1] == 0.0
     guess = t_rigid

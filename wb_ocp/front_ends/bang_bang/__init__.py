@@ -48,11 +48,15 @@ GUESS_STRETCH = 1.1
 class BangBangOptions:
     intervals: int | None = option(None, "intervals of the stage-1 grid (default: the transcription's), 4..5000")
     refine: bool = option(True, "refine the switching times exactly (stage 2); false keeps the grid solution")
+    lti_fast: bool | None = option(None, "LTI plants: structure LP + exact Newton, IPOPT only if its checks "
+                                   "fail (default); false: always the IPOPT stages")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
             integer("front_end.intervals", self.intervals, 4, 5000)
         boolean("front_end.refine", self.refine)
+        if self.lti_fast is not None:
+            boolean("front_end.lti_fast", self.lti_fast)
 
 
 @dataclass(frozen=True)
@@ -140,6 +144,12 @@ class BangBang(FrontEnd):
                     ctx.build_time_s = cctx.build_time_s
 
             return design_on_grid(ctx, continuous, ctx.seed)
+        if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
+            from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
+
+            fast = design_lti(ctx, self.intervals or ctx.transcription.intervals)
+            if fast is not None:
+                return fast
         seed = ctx.seed
         if seed is not None:
             cold_solver = ctx.solver

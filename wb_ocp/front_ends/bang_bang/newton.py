@@ -7,21 +7,23 @@ time-optimal structure of an LTI plant has ``K == nx`` and the durations solve t
 
     F(d) = (x_K(d) - x_end) / x_scale = 0,    x_{j+1} = Phi(d_j) x_j + Gamma(d_j) s_j Tm,
 
-exact for LTI plants through the matrix exponential of ``[[A, B], [0, 0]] d_j`` (built
-symbolically once, with ``A`` and ``B`` as *parameters*, so changing omega, zeta, J or b does
-not rebuild anything), and through the transcription's own RK4 steps on the nonlinear plant
-(there the plant is baked in: a new plant builds a new Function once). The system is solved
-by damped Newton steps on one CasADi Function returning ``F`` and its Jacobian (exact and
-cheap for LTI: ``dx_K/dd_j`` is the later arcs' ``Phi`` times ``xdot`` at the end of arc ``j``),
-seeded with the old durations.
+exact for LTI plants through the matrix exponential of ``[[A, B], [0, 0]] d_j`` in plain numpy
+(:class:`~wb_ocp.front_ends.bang_bang.lti.ArcModel`: nothing is built, a new plant costs nothing),
+and through the transcription's own RK4 steps on the nonlinear plant (there the plant is baked
+into a CasADi Function, built once per plant). The system is solved by damped Newton steps on
+``F`` and its Jacobian (exact and cheap for LTI: ``dx_K/dd_j`` is the later arcs' ``Phi`` times
+``xdot`` at the end of arc ``j``), seeded with the old durations.
 
 With more arcs than end conditions (the nonlinear plant's optima often have ``K > nx``) Newton
-runs on the KKT conditions of ``min sum(d) s.t. F(d) = 0`` instead (exact Hessian by AD).
+runs on the KKT conditions of ``min sum(d) s.t. F(d) = 0`` instead (exact Hessian: by AD on the
+nonlinear plant, in closed form for LTI).
 
 The result is the NLP's optimum of the same structure (that optimum is the root of ``F``
-when ``K == nx``); whether the structure is still the optimal one is *not* re-checked (the
-switching function needs the NLP's multipliers): ``status`` is ``"newton"``. Use
-``solve(..., warm_start=solution)`` when the move is far from the old one.
+when ``K == nx``): ``status`` is ``"newton"``. On an LTI plant the switching function is evaluated
+too (the costate comes from the same Jacobian, :func:`~wb_ocp.front_ends.bang_bang.lti.extremal`)
+and reported in ``checks["switching_function"]``; the status stays ``"newton"`` either way. On the
+nonlinear plant the structure is not re-checked. Use ``solve(..., warm_start=solution)`` when the
+move is far from the old one.
 """
 
 from __future__ import annotations
@@ -38,7 +40,6 @@ from ...errors import ProblemError, SolveError
 from ...ocp.cache import CACHE
 from ...ocp.problem import Move, boundary_states, end_input
 from ...plants.base import Plant
-from ...plants.expm import balancing, expm_sx, hold_matrix
 from ..base import FrontEndResult
 
 #: Newton's tolerance on the scaled end-state residual (the NLP's own tolerance is 1e-10).
@@ -46,46 +47,6 @@ NEWTON_TOL = 1e-12
 NEWTON_MAX_ITER = 30
 #: Tolerance on the KKT residual (stationarity and scaled end residual) when arcs outnumber end conditions.
 KKT_TOL = 1e-10
-def _lti_key(plant: Plant, signs: tuple[int, ...], h_max: float) -> tuple[Any, ...]:
-    # A and B are parameters of the built Function: only the balancing and the squarings (one more
-    # than the plant needs, a margin for other parameters nearby) are part of the structure
-    t_diag, squarings = balancing(hold_matrix(plant.A, plant.B), h_max)
-    return ("newton", "lti", plant.nx, signs, squarings + 1, tuple(np.log2(t_diag).round().astype(int)))
-
-
-def _build_lti(nx: int, signs: tuple[int, ...], squarings: int, log2_T: tuple[int, ...]) -> ca.Function:
-    """Residual and exact Jacobian ``(z, p) -> (r, J)`` with ``p = [vec(A), B, x0, xf, limit, T_ref, x_scale]``
-    and ``d = z T_ref`` the arc durations."""
-    K = len(signs)
-    n1 = nx + 1
-    A = ca.SX.sym("A", nx, nx)
-    B = ca.SX.sym("B", nx)
-    x0, xf, xs = ca.SX.sym("x0", nx), ca.SX.sym("xf", nx), ca.SX.sym("x_scale", nx)
-    limit, t_ref = ca.SX.sym("limit"), ca.SX.sym("T_ref")
-    z = ca.SX.sym("z", K)
-    t_diag = 2.0 ** np.array(log2_T, float)
-    M = ca.SX.zeros(n1, n1)
-    M[:nx, :nx] = A
-    M[:nx, nx] = B
-    x = x0
-    Phi: list[ca.SX] = []
-    xdot_end: list[ca.SX] = []
-    for j in range(K):
-        E = expm_sx(M, z[j] * t_ref, t_diag, squarings)
-        Phi.append(E[:nx, :nx])
-        x = ca.mtimes(E[:nx, :nx], x) + E[:nx, nx] * (signs[j] * limit)
-        xdot_end.append(ca.mtimes(A, x) + B * (signs[j] * limit))
-    # exact Jacobian: d x_K / d d_j = Phi_{K-1} ... Phi_{j+1} xdot(end of arc j)
-    cols = [None] * K
-    P = ca.SX.eye(nx)
-    for j in range(K - 1, -1, -1):
-        cols[j] = ca.mtimes(P, xdot_end[j])
-        P = ca.mtimes(P, Phi[j])
-    jac = ca.diag(1.0 / xs) @ ca.horzcat(*cols) * t_ref
-    p = ca.vertcat(ca.vec(A), B, x0, xf, limit, t_ref, xs)
-    return ca.Function("end_residual", [z, p], [(x - xf) / xs, jac], ["z", "p"], ["r", "J"])
-
-
 def _build_nonlinear(plant: Plant, signs: tuple[int, ...], m: int, substeps: int, h_max: float) -> ca.Function:
     """Residual and Jacobian ``(z, p) -> (r, J)`` with ``p = [x0, xf, limit, T_ref, x_scale]`` (plant baked in)."""
     nx, K = plant.nx, len(signs)
@@ -208,9 +169,7 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     xs = np.abs(np.vstack([x0, xf] + ([solution.node_states] if solution.node_states.size else []))).max(axis=0)
     xs = np.maximum(xs, 1e-6 * max(xs.max(), 1e-12))
     if design.is_lti:
-        key = _lti_key(design, signs, h_max)
-        fn, hit = _cached(key, lambda: _build_lti(design.nx, signs, key[4], key[5]))
-        par = np.concatenate([design.A.ravel(order="F"), design.B, x0, xf, [move.design_torque_limit, t_ref], xs])
+        return _resolve_lti(design, move, signs, d0, x0, xf, xs, robust, wall)
     else:
         tr = solution.problem.get("transcription", {})
         m, sub = int(tr.get("nodes_per_segment", 1)), int(tr.get("substeps", 4))
@@ -244,3 +203,37 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     decision = BangBangDecision(signs=signs, durations_s=tuple(float(v) for v in d), warm_from_move_time_s=t_ref)
     checks = {"newton": {"switching_function_checked": False}}
     return FrontEndResult("newton", cmd, decision, stats=stats, checks=checks)
+
+
+def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarray, x0: np.ndarray,
+                 xf: np.ndarray, xs: np.ndarray, robust: int, wall: float) -> FrontEndResult:
+    """:func:`newton_resolve` on an LTI plant: numpy arcs (:mod:`.lti`), the switching function checked."""
+    from types import SimpleNamespace
+
+    from . import BangBangDecision
+    from .lti import ArcModel, extremal, refine_arcs
+
+    limit = move.design_torque_limit
+    model = ArcModel(design.A, design.B, limit, x0, xf)
+    t0 = time.perf_counter()
+    out = refine_arcs(model, list(signs), d0, xs)
+    newton_s = time.perf_counter() - t0
+    if out is None or not np.all(np.isfinite(out[0])):
+        raise SolveError("newton_resolve: Newton did not converge; use solve(..., warm_start=solution)",
+                         "newton_failed")
+    d, iters, res_norm = out
+    if np.any(d <= 0.0):
+        raise SolveError("newton_resolve: an arc shrank to zero (the switch structure changed); "
+                         "use solve(..., warm_start=solution)", "structure_changed")
+    ctx = SimpleNamespace(plant=design, limit=limit, hold_after=end_input(design, move),
+                          hold_before=design.hold_input(move.start), robust=robust)
+    ext = extremal(ctx, model, list(signs), d)
+    cmd = Command(ext["command"].knots_s, ext["command"].values, "zoh", ctx.hold_after, ctx.hold_before,
+                  label=f"bang-bang r={robust} (newton)")
+    stats = {"iterations": iters, "solve_time_s": time.perf_counter() - wall, "newton_time_s": newton_s,
+             "built": False, "return_status": "success", "solver": "newton", "end_residual": res_norm,
+             "stages": [{"stage": "newton switch times", "iterations": iters, "solve_time_s": newton_s}]}
+    decision = BangBangDecision(signs=signs, durations_s=tuple(float(v) for v in d),
+                                warm_from_move_time_s=float(d0.sum()))
+    checks = {"newton": {"switching_function_checked": True}, "switching_function": ext["switching_function"]}
+    return FrontEndResult("newton", cmd, decision, ext["costates"].node_times, ext["arcs"]["X"], checks, stats)

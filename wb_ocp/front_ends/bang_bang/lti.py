@@ -1,0 +1,485 @@
+"""Bang-bang on LTI plants without IPOPT: the arc structure from a condensed LP, the switch times by Newton.
+
+The minimum-time command of an LTI plant ``xdot = A x + B u``, ``|u| <= Tm``, from ``x0`` to ``xf``
+(robust copies included) is found in three cheap steps (issue 11, item 2):
+
+1. **Structure.** A condensed LP on a coarse grid of ``N`` zero-order-hold intervals at a trial time
+   ``T0`` (the rigid-body guess): ``max lambda`` s.t. ``G u = lambda (xf - Phi^N x0) / Tm``,
+   ``|u_k| <= 1``, with ``G`` the exact discretisation (``nx`` rows, ``N + 1`` columns, box bounds:
+   HiGHS dual simplex, about a millisecond at any robust order and grid size). Its vertex is
+   bang-bang with at most ``nx`` unsaturated intervals; each one holds a switch
+   (:func:`~wb_ocp.front_ends.bang_bang.switching.arcs_from_grid`). ``1 / lambda`` is the smallest
+   peak input that makes the move in ``T0``; ``lambda >= 1`` proves the move feasible in ``T0`` (an
+   upper bound on the minimum time). Arcs shorter than :data:`SLIVER` of the move are merged.
+2. **Exact switch times.** With ``K`` arcs of signs ``s_j`` and durations ``d_j``, the end state is
+   ``x_K(d)``, ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) s_j Tm`` through ``scipy.linalg.expm`` of the
+   balanced augmented matrix ``[[A, B], [0, 0]] d_j``, and the exact Jacobian is
+   ``d x_K / d d_j = Phi_{K-1} ... Phi_{j+1} xdot(end of arc j)``. ``K == nx``: damped Newton on
+   ``x_K(d) = xf``; ``K > nx``: Newton on the KKT conditions of ``min sum(d)`` s.t. ``x_K(d) = xf``,
+   with the exact Hessian (``Phi`` commutes with ``A``, so ``d^2 x_K / d d_j d d_k = A J_min(j,k)``).
+3. **Pontryagin's check, the same as the IPOPT path's.** The costate at the end of the move solves
+   ``J^T mu = 1`` (stationarity of ``sum(d)`` in each ``d_j``: the Hamiltonian vanishes), and the
+   multiplier of the ``k``-th continuity constraint is ``Phi_after_k^T mu``: exactly what the
+   multiple-shooting NLP's ``lam_g`` would be (up to its positive objective scale). The switching
+   function ``sigma = B^T lambda`` is then checked by
+   :func:`~wb_ocp.front_ends.bang_bang.switching.switching_function_check`; where its sign disagrees
+   with ``u`` an arc is inserted (:func:`~wb_ocp.front_ends.bang_bang.switching.insert_missing_arcs`),
+   where an arc shrinks to zero it is dropped, and Newton runs again.
+
+The result is accepted only if Newton converged (scaled end residual <= :data:`END_TOL`), every arc
+is positive, ``sign(sigma) == sign(u)`` at every sampled arc-interior point, ``|sigma|`` at the switches
+is <= :data:`SIGMA_TOL` of its maximum, the interior nodes lie inside the plant's position range (the
+IPOPT path's node bounds) and the move is not longer than an LP-proven upper bound. For LTI plants an
+extremal steering to a rest state (an equilibrium) is the time-optimal command (normal systems,
+Hermes & LaSalle), so these checks certify the minimum. Otherwise :func:`design_lti` returns ``None``
+and the front end runs its IPOPT stages, as it did before this path existed.
+
+It covers one LTI scenario ending exactly at a state (at rest, or in steady motion for a
+terminal-velocity move), with or without robust copies; several scenarios and vibration budgets
+(inequalities) take the IPOPT path.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from ...command import Command
+from ..base import FrontEndResult
+from .switching import arcs_from_grid, insert_missing_arcs, merge_arcs, switching_function_check
+
+log = logging.getLogger(__name__)
+
+#: Newton's tolerance on the end residual scaled by the states' magnitudes (IPOPT's stage uses 1e-10).
+END_TOL = 1e-12
+#: Tolerance on the KKT stationarity residual when arcs outnumber end conditions.
+KKT_TOL = 1e-10
+#: Pontryagin: ``|sigma|`` at a switch, relative to ``max |sigma|``, must be below this.
+SIGMA_TOL = 1e-6
+#: LP arcs shorter than this fraction of the move are merged into their neighbours before Newton.
+SLIVER = 1e-3
+#: Refined arcs shorter than this fraction of the move are dropped (as the IPOPT path's ``ZERO_ARC``).
+ZERO_ARC = 1e-7
+#: Rounds of structure repair (dropped zero arcs, arcs inserted from the switching function).
+MAX_ROUNDS = 6
+#: Newton steps of the square system (from an LP structure it converges in about 5) and of the KKT system.
+NEWTON_MAX_ITER = 15
+KKT_MAX_ITER = 30
+#: Step halvings of the damped Newton, and the steps after which a residual still above 1e-3 of the
+#: first one means a wrong structure (give up: the next LP or the IPOPT stages).
+HALVINGS = 8
+STALL_ITER = 8
+#: Trial times of the LP beyond the first (a secant on the peak input) when Newton fails from the first.
+MAX_LP = 4
+#: A first LP needing a peak input above this (in units of the limit) is too far below the minimum
+#: time to trust its arcs first.
+FAR_PEAK = 1.05
+#: Relative slack of the LP-proven upper bound (the LP is exact; this is round-off room).
+BOUND_SLACK = 1e-9
+
+
+class ArcModel:
+    """Exact arcs of one LTI plant: ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) u_j`` and their derivatives.
+
+    Parameters
+    ----------
+    A : (nx, nx) array
+    B : (nx,) array
+    limit : input magnitude ``Tm`` of every arc
+    x0, xf : (nx,) start and end states
+    """
+
+    def __init__(self, A: np.ndarray, B: np.ndarray, limit: float, x0: np.ndarray, xf: np.ndarray) -> None:
+        from scipy.linalg import matrix_balance
+
+        from ...plants.expm import hold_matrix
+
+        self.A = np.asarray(A, float)
+        self.B = np.asarray(B, float).ravel()
+        self.n = self.A.shape[0]
+        self.limit = float(limit)
+        self.x0 = np.asarray(x0, float)
+        self.xf = np.asarray(xf, float)
+        # balance once: omega^2 entries would otherwise cost expm digits (as plants.expm.zoh_discretize)
+        Mb, T = matrix_balance(hold_matrix(self.A, self.B), permute=False, separate=False)
+        self._Mb = Mb
+        self._norm1 = float(np.abs(Mb).sum(axis=0).max())
+        t = np.diag(T)
+        self._ratio = t[:, None] / t[None, :]
+
+    def step(self, d: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(Phi, Gamma)`` of one zero-order-hold step of length ``d`` (any sign)."""
+        from scipy.linalg import expm
+
+        E = expm(self._Mb * d) * self._ratio
+        return E[: self.n, : self.n], E[: self.n, self.n]
+
+    def steps(self, d: np.ndarray) -> np.ndarray:
+        """``exp(M d_j)`` of every step at once, (K, nx+1, nx+1): Taylor series of order
+        ``TAYLOR_ORDER`` on the balanced matrix scaled to norm <= ``SCALED_NORM``, then squarings
+        (the same rule as :mod:`wb_ocp.plants.expm`; 1e-14 relative), batched over the arcs: one
+        stacked matrix product per term, not one scipy ``expm`` call per arc."""
+        from ...plants.expm import SCALED_NORM, TAYLOR_ORDER
+
+        d = np.asarray(d, float)
+        norm = self._norm1 * np.abs(d)
+        with np.errstate(divide="ignore"):
+            sq = np.maximum(0, np.ceil(np.log2(norm / SCALED_NORM))).astype(int)  # per arc
+        X = self._Mb[None] * (d / 2.0**sq)[:, None, None]
+        E = np.eye(self.n + 1)[None] + X
+        term = X
+        for k in range(2, TAYLOR_ORDER + 1):
+            term = term @ X / k
+            E = E + term
+        for i in range(int(sq.max(initial=0))):
+            more = sq > i
+            E[more] = E[more] @ E[more]
+        return E * self._ratio
+
+    def arcs(self, signs: np.ndarray, d: np.ndarray) -> dict[str, Any]:
+        """Node states ``X`` (K+1, nx), ``J = d x_K / d d`` (nx, K), ``P[j] = Phi_{K-1} ... Phi_{j+1}``
+        and ``xdot`` at the end of each arc."""
+        K, n = len(signs), self.n
+        X = np.empty((K + 1, n))
+        X[0] = self.x0
+        phis, xdots = [], []
+        E = self.steps(d)
+        for j in range(K):
+            Phi, Gam = E[j, :n, :n], E[j, :n, n]
+            u = signs[j] * self.limit
+            X[j + 1] = Phi @ X[j] + Gam * u
+            phis.append(Phi)
+            xdots.append(self.A @ X[j + 1] + self.B * u)
+        J = np.empty((self.n, K))
+        P = np.eye(self.n)
+        after = [None] * K
+        for j in range(K - 1, -1, -1):
+            after[j] = P
+            J[:, j] = P @ xdots[j]
+            P = P @ phis[j]
+        return {"X": X, "J": J, "after": after}
+
+    def end_costate(self, J: np.ndarray) -> tuple[np.ndarray, float]:
+        """``mu`` with ``J^T mu = 1`` (least squares when ``K > nx``) and the relative stationarity residual."""
+        ones = np.ones(J.shape[1])
+        mu = np.linalg.lstsq(J.T, ones, rcond=None)[0]
+        return mu, float(np.abs(J.T @ mu - ones).max())
+
+
+def damped_newton(fn: Any, z0: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int, float]:
+    """Damped Newton on ``fn(z) -> (r, J)``: ``(z, iterations, max |r|)``. Gives up early on a wrong
+    structure: a step that no halving (of :data:`HALVINGS`) makes decrease ``max |r|``, or a residual
+    still above 1e-3 of the first after :data:`STALL_ITER` steps."""
+    z = np.asarray(z0, float).copy()
+    r, J = fn(z)
+    norm = norm0 = float(np.abs(r).max())
+    it = 0
+    while norm > tol and it < max_iter and np.isfinite(norm):
+        it += 1
+        try:
+            step = np.linalg.solve(J, r)
+        except np.linalg.LinAlgError:
+            break
+        t = 1.0
+        for _ in range(HALVINGS):
+            zn = z - t * step
+            rn, Jn = fn(zn)
+            nn = float(np.abs(rn).max())
+            if np.isfinite(nn) and nn < norm:
+                break
+            t *= 0.5
+        else:
+            break
+        z, r, J, norm = zn, rn, Jn, nn
+        if it >= STALL_ITER and norm > 1e-3 * norm0:
+            break
+    return z, it, norm
+
+
+def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
+                x_scale: np.ndarray) -> tuple[np.ndarray, int, float] | None:
+    """Exact durations of the arcs ``signs`` from the guess ``d0`` (Newton; KKT Newton if ``K > nx``).
+
+    Returns ``(d, iterations, residual)`` or ``None`` if Newton did not converge or ``K < nx``.
+    """
+    K, n = len(signs), model.n
+    if K < n:
+        return None
+    s = np.asarray(signs, float)
+    t_ref = float(np.sum(d0))
+    inv = 1.0 / x_scale
+
+    def fn(z):
+        a = model.arcs(s, z * t_ref)
+        return (a["X"][-1] - model.xf) * inv, inv[:, None] * a["J"] * t_ref
+
+    if K == n:
+        z, it, res = damped_newton(fn, d0 / t_ref, END_TOL, NEWTON_MAX_ITER)
+        return (z * t_ref, it, res) if res <= END_TOL and np.all(np.isfinite(z)) else None
+
+    def kkt(y):
+        z, nu = y[:K], y[K:]
+        a = model.arcs(s, z * t_ref)
+        Jz = inv[:, None] * a["J"] * t_ref
+        r = (a["X"][-1] - model.xf) * inv
+        # d^2 x_K / d d_j d d_k = A J_min(j,k): Phi(d) commutes with A
+        w = (nu * inv) @ model.A @ a["J"] * t_ref**2
+        H = w[np.minimum.outer(np.arange(K), np.arange(K))]
+        G = np.concatenate([1.0 + Jz.T @ nu, r])
+        DG = np.block([[H, Jz.T], [Jz, np.zeros((n, n))]])
+        return G, DG
+
+    r0, J0 = fn(d0 / t_ref)
+    nu0 = np.linalg.lstsq(J0.T, -np.ones(K), rcond=None)[0]
+    y, it, res = damped_newton(kkt, np.concatenate([d0 / t_ref, nu0]), KKT_TOL, KKT_MAX_ITER)
+    z = y[:K]
+    r_end = float(np.abs(fn(z)[0]).max())
+    ok = res <= KKT_TOL and r_end <= END_TOL * 100 and np.all(np.isfinite(z))
+    return (z * t_ref, it, max(res, r_end)) if ok else None
+
+
+def grid_lp(model: ArcModel, T: float, N: int) -> dict[str, Any] | None:
+    """The condensed LP at trial time ``T`` on ``N`` intervals: ``max lambda`` s.t. ``G u = lambda b``,
+    ``|u| <= 1`` (``u`` in units of the limit). Returns ``u`` (N,), ``peak = 1 / lambda`` (the smallest
+    peak input, in units of the limit, that makes the move in ``T``) and HiGHS's iterations."""
+    n = model.n
+    Phi, Gam = model.step(T / N)
+    G = np.empty((n, N))
+    v = Gam * model.limit
+    for k in range(N - 1, -1, -1):
+        G[:, k] = v
+        v = Phi @ v
+    x = model.x0
+    for _ in range(N):  # Phi^N x0 by N steps: the same products as the grid's
+        x = Phi @ x
+    b = model.xf - x
+    scale = np.maximum(np.abs(G).max(axis=1), np.abs(b))
+    scale[scale == 0.0] = 1.0
+    A_eq = np.hstack([G / scale[:, None], -(b / scale)[:, None]])
+    c = np.zeros(N + 1)
+    c[-1] = -1.0
+    bounds = np.empty((N + 1, 2))
+    bounds[:N] = (-1.0, 1.0)
+    bounds[N] = (0.0, np.inf)
+    try:
+        x, it = _highs(c, A_eq, bounds)
+    except (ImportError, AttributeError, TypeError):  # another scipy: its public linprog (same HiGHS)
+        from scipy.optimize import linprog
+
+        res = linprog(c, A_eq=A_eq, b_eq=np.zeros(n), bounds=bounds, method="highs-ds")
+        x, it = (res.x, int(res.nit)) if res.status == 0 else (None, int(res.nit))
+    if x is None or not x[-1] > 0:
+        return None
+    return {"u": x[:N], "peak": 1.0 / float(x[-1]), "iterations": it, "T": T, "N": N}
+
+
+def _highs(c: np.ndarray, A_eq: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray | None, int]:
+    """``min c x`` s.t. ``A_eq x = 0``, bounds; HiGHS called directly (scipy's bundled binding): the
+    same solver as ``linprog(method="highs-ds")`` without its ~3 ms of option checking per call.
+    Returns ``(x or None, simplex iterations)``."""
+    from scipy.optimize._highspy import _core
+
+    n, m = A_eq.shape
+    h = _core._Highs()
+    h.setOptionValue("output_flag", False)
+    lp = _core.HighsLp()
+    lp.num_col_, lp.num_row_ = m, n
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = c, bounds[:, 0], bounds[:, 1]
+    lp.row_lower_ = lp.row_upper_ = np.zeros(n)
+    a = lp.a_matrix_
+    a.format_ = _core.MatrixFormat.kColwise
+    a.start_ = np.arange(0, n * m + 1, n)
+    a.index_ = np.tile(np.arange(n), m)
+    a.value_ = A_eq.T.ravel()
+    a.num_col_, a.num_row_ = m, n
+    h.passModel(lp)
+    h.run()
+    it = int(h.getInfo().simplex_iteration_count)
+    if h.modelStatusToString(h.getModelStatus()) != "Optimal":
+        return None, it
+    return np.array(h.getSolution().col_value), it
+
+
+def _structure(lp: dict[str, Any]) -> tuple[list[int], np.ndarray]:
+    """Arcs of an LP grid input, slivers merged, durations rescaled to the time the full limit needs."""
+    signs, d = arcs_from_grid(lp["u"], lp["T"] / lp["N"], 1.0)
+    keep = d > SLIVER * d.sum()
+    if not keep.all():
+        signs, d = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+    # the LP's vertex makes the move with peak input `peak` in T: with the full limit the move is
+    # shorter, about sqrt(peak) (a rigid body's time goes as 1/sqrt of its force)
+    return signs, d * np.sqrt(min(lp["peak"], 4.0))
+
+
+def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
+    """The fast exact path of the bang-bang front end on one LTI scenario, or ``None`` (not applicable,
+    or a check failed: then the caller runs the IPOPT stages).
+
+    Parameters
+    ----------
+    ctx : :class:`~wb_ocp.ocp.context.DesignContext` (its ``seed``, from a warm start, replaces the LP)
+    intervals : grid intervals of the structure LP
+    """
+    if len(ctx.scenarios) != 1 or not ctx.plant.is_lti or ctx.end_mode != "rest":
+        return None
+    model = ArcModel(ctx.plant.A, ctx.plant.B, ctx.limit, ctx.x_start[0], ctx.x_end[0])
+    seed = ctx.seed
+    lps: list[dict[str, Any]] = []
+    upper = np.inf
+
+    def lp_at(T: float) -> dict[str, Any] | None:
+        nonlocal upper
+        t0 = time.perf_counter()
+        lp = grid_lp(model, T, intervals)
+        ctx.solve_log.append({"stage": f"bang-bang LTI structure LP ({intervals})", "solve_time_s":
+                              time.perf_counter() - t0, "iterations": 0 if lp is None else lp["iterations"],
+                              "return_status": "lp_failed" if lp is None else "optimal", "success": lp is not None})
+        if lp is not None:
+            lps.append(lp)
+            if lp["peak"] <= 1.0:
+                upper = min(upper, T)
+        return lp
+
+    def attempt(signs: list[int], d0: np.ndarray) -> FrontEndResult | None:
+        return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper)
+
+    out = None
+    if seed is not None and "signs" in seed:
+        out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float))
+    T = float(ctx.t_guess)
+    while out is None and len(lps) < MAX_LP:
+        lp = lp_at(T)
+        if lp is None:
+            return None
+        T = _next_time(lps)
+        first = list(_candidates(lp, model.n))
+        if len(lps) == 1 and (len(first[0][0]) != model.n or lp["peak"] > FAR_PEAK):
+            # the first trial time is well below the minimum (more arcs than end conditions, or a peak
+            # input well above the limit): the next trial time, nearer the minimum, usually shows
+            # the structure; the first one's arcs are tried after it
+            lp2 = lp_at(T)
+            if lp2 is not None:
+                T = _next_time(lps)
+                first = list(_candidates(lp2, model.n)) + first
+        for signs, d0 in first:
+            out = attempt(signs, d0)
+            if out is not None:
+                break
+    if out is None:
+        log.info("LTI fast path: no certified extremal; running the IPOPT stages")
+        return None
+    out.checks["lti_fast"]["lp"] = [{"T_s": q["T"], "intervals": q["N"], "peak_fraction": q["peak"]} for q in lps]
+    return out
+
+
+def _candidates(lp: dict[str, Any], nx: int):
+    """Arc structures of an LP grid input to refine, most faithful first: its arcs (slivers merged), and,
+    if they outnumber the end conditions, the same with the shortest arcs merged away down to ``nx``
+    (extra arcs of a coarse grid or of a trial time below the minimum)."""
+    signs, d = _structure(lp)
+    yield signs, d
+    while len(signs) > nx:
+        j = int(np.argmin(d[1:-1])) + 1 if len(signs) > 2 else int(np.argmin(d))
+        keep = np.ones(len(signs), bool)
+        keep[j] = False
+        signs, d = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+        if len(signs) <= nx:
+            yield signs, d
+
+
+def _next_time(lps: list[dict[str, Any]]) -> float:
+    a = lps[-1]
+    if len(lps) >= 2 and abs(lps[-2]["peak"] - a["peak"]) > 1e-12:
+        b = lps[-2]
+        la, lb = np.log(a["peak"]), np.log(b["peak"])
+        T = a["T"] - la * (a["T"] - b["T"]) / (la - lb)
+        if np.isfinite(T) and T > 0:
+            return float(T)
+    return float(a["T"] * np.sqrt(max(a["peak"], 1e-3)))
+
+
+def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
+                    upper: float) -> FrontEndResult | None:
+    """Newton from ``(signs, d0)``, structure repairs, then every check; ``None`` if any fails."""
+    from . import BangBangDecision
+
+    # per-state scale: the largest magnitude along the guess and at the ends (as the NLP's state scale)
+    guess = model.arcs(np.asarray(signs, float), np.asarray(d0, float))["X"]
+    x_scale = np.abs(np.vstack([guess, model.x0, model.xf])).max(axis=0)
+    x_scale = np.maximum(x_scale, 1e-6 * max(x_scale.max(), 1e-12))
+    t0 = time.perf_counter()
+    iters = 0
+    checks: dict[str, Any] = {}
+    for _ in range(MAX_ROUNDS):
+        d0 = np.maximum(np.asarray(d0, float), 1e-3 * float(np.sum(d0)) / len(d0))
+        out = refine_arcs(model, signs, d0, x_scale)
+        if out is None:
+            break
+        d, it, res = out
+        iters += it
+        keep = d > ZERO_ARC * d.sum()
+        if not keep.all():  # a zero (or negative) arc: the structure has fewer arcs
+            signs, d0 = merge_arcs([s for s, k in zip(signs, keep) if k], np.abs(d[keep]))
+            continue
+        ext = extremal(ctx, model, signs, d)
+        a, res_ns, cmd, stat = ext["arcs"], ext["costates"], ext["command"], ext["stationarity"]
+        checks = {"switching_function": ext["switching_function"]}
+        sw = checks["switching_function"]
+        if sw["sign_agreement"] < 1.0:
+            new = insert_missing_arcs([ctx.plant], res_ns, signs, d)
+            if new is None:
+                break
+            signs, d0 = new
+            continue
+        T = float(d.sum())
+        ok = sw["sigma_at_switches"] <= SIGMA_TOL and stat <= 1e-8 and T <= upper * (1.0 + BOUND_SLACK)
+        ok = ok and _inside_range(ctx.plant, a["X"])
+        newton_s = time.perf_counter() - t0
+        ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "iterations": iters,
+                              "solve_time_s": newton_s, "return_status": "converged" if ok else "check_failed",
+                              "success": bool(ok)})
+        if not ok:
+            log.info("LTI fast path: checks failed (sigma at switches %.3g, stationarity %.3g, T %.6g vs "
+                     "LP bound %.6g)", sw["sigma_at_switches"], stat, T, upper)
+            return None
+        checks["lti_fast"] = {"newton_iterations": iters, "end_residual": res, "stationarity": stat,
+                              "lp_upper_bound_s": None if not np.isfinite(upper) else upper}
+        decision = BangBangDecision(signs=tuple(int(v) for v in signs), durations_s=tuple(float(v) for v in d))
+        return FrontEndResult("optimal", cmd, decision, res_ns.node_times, a["X"], checks)
+    ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "iterations": iters,
+                          "solve_time_s": time.perf_counter() - t0, "return_status": "not_converged",
+                          "success": False})
+    return None
+
+
+def extremal(ctx: Any, model: ArcModel, signs: list[int], d: np.ndarray) -> dict[str, Any]:
+    """Pontryagin's check of arcs ``(signs, d)`` that reach the end state.
+
+    The costate at the end solves ``J^T mu = 1`` (``H = 1`` on every arc, the minimum-time Hamiltonian
+    of the IPOPT convention ``L = T + mu^T (x_{k+1} - F(x_k))``); the multiplier of arc ``k``'s
+    continuity constraint is ``Phi_after_k^T mu``, as the NLP's ``lam_g`` would be. Returns the arcs
+    (:meth:`ArcModel.arcs`), the ``costates`` (``node_times``, ``lam_dyn`` as an NLP result has them),
+    the ``command``, the ``stationarity`` residual of ``J^T mu = 1`` and the ``switching_function``
+    check (:func:`~wb_ocp.front_ends.bang_bang.switching.switching_function_check`).
+    """
+    a = model.arcs(np.asarray(signs, float), np.asarray(d, float))
+    mu, stat = model.end_costate(a["J"])
+    costates = SimpleNamespace(node_times=np.concatenate([[0.0], np.cumsum(d)]),
+                               lam_dyn=[np.array([P.T @ mu for P in a["after"]])])
+    cmd = Command(costates.node_times, np.asarray(signs, float) * ctx.limit, "zoh", ctx.hold_after,
+                  ctx.hold_before, label=f"bang-bang r={ctx.robust}")
+    return {"arcs": a, "costates": costates, "command": cmd, "stationarity": stat,
+            "switching_function": switching_function_check([ctx.plant], costates, cmd, 1)}
+
+
+def _inside_range(plant: Any, X: np.ndarray) -> bool:
+    """Interior nodes inside the position range (the IPOPT path's node bounds)."""
+    rng = plant.position_range()
+    if rng is None or len(X) <= 2:
+        return True
+    p = X[1:-1, plant.position_index]
+    return bool(np.all(p >= rng[0]) and np.all(p <= rng[1]))
