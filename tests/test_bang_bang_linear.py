@@ -98,10 +98,11 @@ def test_double_integrator_textbook(problems_dir):
 def test_solver_is_reused_for_a_second_move():
     from wb_ocp.ocp.cache import CACHE
 
+    # the IPOPT stages' built solvers (the LTI fast path builds none: lti_fast=False selects the stages)
     p = LinearWireBonder(inertia_factor=1.15)
-    solve(p, Move(0.0, 0.25), robust=1)
+    solve(p, Move(0.0, 0.25), robust=1, lti_fast=False)
     hits = CACHE.hits
-    s2 = solve(p, Move(0.0, 0.26), robust=1)
+    s2 = solve(p, Move(0.0, 0.26), robust=1, lti_fast=False)
     assert CACHE.hits > hits
     assert s2.stats["build_time_s"] == 0.0
 

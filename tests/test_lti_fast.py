@@ -178,3 +178,15 @@ def test_scenarios_and_budgets_take_the_ipopt_path():
     assert len(shared.scenarios) == 2
     assert lti.design_lti(shared, 100) is None and lti.design_lti(budget, 100) is None
     assert not shared.solve_log and not budget.solve_log  # declined before any work
+
+
+def test_terminal_velocity_move_takes_the_fast_path():
+    # SPEC 5.3 terminal velocity: arrive at -5 rad/s in steady motion; the end state is fixed, so the same
+    # Newton and costate apply. Source: the IPOPT path on the same move, 1e-9 relative.
+    from wb_ocp.plants import LinearWireBonder
+
+    plant, move = LinearWireBonder(inertia_factor=1.08), Move(0.5288, 0.0, terminal_velocity=-5.0)
+    fast, ipopt = solve(plant, move), solve(plant, move, lti_fast=False)
+    assert _fast(fast) and fast.status == "optimal"
+    assert fast.move_time_s == pytest.approx(ipopt.move_time_s, rel=1e-9)
+    assert fast.checks["switching_function"]["sign_agreement"] == 1.0

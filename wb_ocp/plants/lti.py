@@ -247,15 +247,20 @@ class LTIPlant(Plant):
     # --- modes and robust copies --------------------------------------------------
     def flexible_modes(self) -> list[tuple[float, float]]:
         """``(omega_n rad/s, zeta)`` of the lightly damped complex modes of the base plant."""
+        cached = self.base.__dict__.get("_flexible_modes")
+        if cached is not None:  # computed once per base plant (make_context asks on every solve)
+            return list(cached)
         modes = []
+        top = lam_max(self.base.A)
         for lam in balanced_eigvals(self.base.A):
-            if lam.imag > MODE_TOL * lam_max(self.base.A):  # a double zero splits into +-1e-8 j
+            if lam.imag > MODE_TOL * top:  # a double zero splits into +-1e-8 j
                 wn = abs(lam)
                 z = -lam.real / wn
                 if abs(z) < MODE_TOL:  # round-off of an undamped mode (it gave zeta = +-1e-17)
                     z = 0.0
                 if z < FLEXIBLE_DAMPING_MAX:
                     modes.append((float(wn), float(z)))
+        self.base.__dict__["_flexible_modes"] = tuple(sorted(modes))
         return sorted(modes)
 
     def robustified(self, order: int) -> "LTIPlant":
