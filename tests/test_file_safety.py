@@ -28,6 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # The textbook double integrator (problems/double_integrator.toml): t_f = 2 s, one switch at 1 s
 # (Kirk 1970, Example 5.4-1); it solves in well under a second.
 DOUBLE_INTEGRATOR = (ROOT / "problems" / "double_integrator.toml").read_text()
+# the same solved by the IPOPT stages (the LTI fast path runs no IPOPT, so it would print no IPOPT log)
+IPOPT_DOUBLE_INTEGRATOR = DOUBLE_INTEGRATOR.replace('kind = "bang-bang"', 'kind = "bang-bang"\nlti_fast = false')
 BOND_CYCLE = (ROOT / "problems" / "bond_cycle.toml").read_text()
 
 
@@ -204,7 +206,7 @@ def test_ipopt_log_goes_to_stderr_and_json_stays_clean(tmp_path: Path) -> None:
     """``print_level = 5`` with ``--json``: stdout is one JSON object (t_f = 2 s, Kirk 1970), the
     IPOPT log is on stderr. A subprocess, so stdout is file descriptor 1 as for a user."""
     prob = tmp_path / "p.toml"
-    prob.write_text(DOUBLE_INTEGRATOR + "\n[solver]\nprint_level = 5\n")
+    prob.write_text(IPOPT_DOUBLE_INTEGRATOR + "\n[solver]\nprint_level = 5\n")
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     run = subprocess.run([sys.executable, "-m", "wb_ocp.cli", "solve", str(prob), "--json"], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=120)
@@ -215,7 +217,7 @@ def test_ipopt_log_goes_to_stderr_and_json_stays_clean(tmp_path: Path) -> None:
 
 
 def test_ipopt_log_in_process_goes_to_stderr(problem: Path, capsys: pytest.CaptureFixture) -> None:
-    problem.write_text(DOUBLE_INTEGRATOR + "\n[solver]\nprint_level = 5\n")
+    problem.write_text(IPOPT_DOUBLE_INTEGRATOR + "\n[solver]\nprint_level = 5\n")
     assert main(["solve", str(problem), "--json"]) == 0
     cap = capsys.readouterr()
     assert json.loads(cap.out)["move_time_s"] == pytest.approx(2.0, rel=1e-6)
