@@ -93,7 +93,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
             t0 = time.perf_counter()
             solve(prob.plant, prob.move, robust=r, **kw)
             warm.append(time.perf_counter() - t0)
-        out["warm_s"] = _median(warm)
+        out["warm_s"], out["warm_min_s"] = _median(warm), min(warm)
         near_move = prob.move.replace(end=prob.move.end + math.copysign(math.radians(1.0), prob.move.end
                                                                          - prob.move.start))
         for key, call in (("warm_start_s", lambda: solve(prob.plant, prob.move, robust=r, warm_start=sol, **kw)),
@@ -109,6 +109,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
                     break
                 ts.append(time.perf_counter() - t0)
             out[key] = _median(ts)
+            out[key.replace("_s", "_min_s")] = min(ts) if ts else None
             if key == "warm_start_s" and ts:
                 out["warm_start_move_time_s"] = res.move_time_s
         out.update(move_time_s=sol.move_time_s, status=sol.status, iterations=sol.iterations,
@@ -200,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             agg = {k: _median([x.get(k) for x in ok]) for k in
                    ("cold_s", "warm_s", "warm_start_s", "nearby_s", "resolve_s") if any(x.get(k) for x in ok)}
+            agg.update({k: min(x[k] for x in ok if x.get(k)) for k in
+                        ("warm_min_s", "warm_start_min_s", "nearby_min_s", "resolve_min_s")
+                        if any(x.get(k) for x in ok)} if method == "wb_ocp" else {})
+            agg["cold_min_s"] = min(x["cold_s"] for x in ok)
             agg.update({k: ok[0].get(k) for k in ("move_time_s", "status", "iterations", "fast", "stages",
                                                    "switching_function") if k in ok[0]})
             agg["runs"] = len(ok)
@@ -250,6 +255,16 @@ def markdown(data: dict[str, Any]) -> str:
             "—" if rw is None else f"{rw:.1f}×",
             "—" if wb.get("move_time_s") is None else f"{1e3 * wb['move_time_s']:.6f}",
             "—" if rel is None else f"{rel:+.1e}", "fast" if wb.get("fast") else "IPOPT fallback"]) + " |")
+    lines += ["", "Least-disturbed runs (the minimum over rounds and repeats; with a load average far above the core "
+              "count, medians include time slices lost to other processes):", "",
+              "| case | wb_ocp cold min | warm min | warm start (same) min | nearby min | resolve min | "
+              "best peer cold min |", "|---|---|---|---|---|---|---|"]
+    for key, row in data["cases"].items():
+        wb = row.get("wb_ocp", {})
+        peer = [row[p]["cold_min_s"] for p in PEERS if "cold_min_s" in row.get(p, {})]
+        lines.append("| " + " | ".join([key, _ms(wb.get("cold_min_s")), _ms(wb.get("warm_min_s")),
+                                         _ms(wb.get("warm_start_min_s")), _ms(wb.get("nearby_min_s")),
+                                         _ms(wb.get("resolve_min_s")), _ms(min(peer) if peer else None)]) + " |")
     ip_rows = [(k, r["wb_ocp_ipopt"]) for k, r in data["cases"].items() if "cold_s" in r.get("wb_ocp_ipopt", {})]
     if ip_rows:
         lines += ["", "Today's IPOPT path (`lti_fast = false`, one round, reference answers):", "",

@@ -86,7 +86,8 @@ def test_cli_toml_exit_2_one_line_nothing_written(case, tmp_path, capsys):
 
 def test_failing_solve_writes_no_file(tmp_path, capsys):
     prob = tmp_path / "p.toml"
-    prob.write_text(GOOD + "\n[solver]\nmax_iter = 1\n")  # IPOPT stops after one iteration: a solver failure
+    # IPOPT stops after one iteration: a solver failure (the IPOPT stages: the LTI fast path runs no IPOPT)
+    prob.write_text(GOOD.replace("robust = 0", "robust = 0\nlti_fast = false") + "\n[solver]\nmax_iter = 1\n")
     out, plot = tmp_path / "sol.json", tmp_path / "fig.png"
     assert main(["solve", str(prob), "--out", str(out), "--plot", str(plot)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
