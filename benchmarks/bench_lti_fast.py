@@ -109,7 +109,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
                     break
                 ts.append(time.perf_counter() - t0)
             out[key] = _median(ts)
-            out[key.replace("_s", "_min_s")] = min(ts) if ts else None
+            out[key[:-2] + "_min_s"] = min(ts) if ts else None
             if key == "warm_start_s" and ts:
                 out["warm_start_move_time_s"] = res.move_time_s
         out.update(move_time_s=sol.move_time_s, status=sol.status, iterations=sol.iterations,
