@@ -175,6 +175,11 @@ def damped_newton(fn: Any, z0: np.ndarray, tol: float, max_iter: int) -> tuple[n
     structure: a step that no halving (of :data:`HALVINGS`) makes decrease ``max |r|``, or a residual
     still above 1e-3 of the first after :data:`STALL_ITER` steps."""
     z = np.asarray(z0, float).copy()
+    with np.errstate(over="ignore", invalid="ignore"):  # a trial step may overflow: it is rejected below
+        return _damped_newton(fn, z, tol, max_iter)
+
+
+def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int, float]:
     r, J = fn(z)
     norm = norm0 = float(np.abs(r).max())
     it = 0
