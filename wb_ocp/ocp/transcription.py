@@ -1,4 +1,4 @@
-"""Multiple-shooting transcription of the minimum-time OCP (SPEC 5.3), with free final time.
+"""Multiple-shooting transcription of the minimum-time OCP, with free final time (thesis section 6.1).
 
 A front end describes its command as a *schedule*: a sequence of segments, each with a
 duration (an expression of the front end's decision vector; several segments may share

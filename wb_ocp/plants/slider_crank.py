@@ -1,4 +1,4 @@
-"""Nonlinear slider-crank model of the wire-bonder Z-axis (thesis sections 4.2-4.5; SPEC 3.3).
+"""Nonlinear slider-crank model of the wire-bonder Z-axis (thesis sections 4.2-4.5).
 
 The crank (angle ``theta``, rad) drives the bond head (slider, mass ``mP``) through a connecting
 rod; ``x_P(theta)`` is the slider's distance below the crank pivot (m, positive downwards,
@@ -15,7 +15,7 @@ model (see :meth:`NonlinearWireBonder.linearize`).
 
 State ``[theta, theta_dot, y, y_dot]`` (rad, rad/s, m, m/s), plus ``torque_acting`` (N*m) with
 the amplifier lag ``1/(tau s + 1)``, plus ``mode0_copyK``, ``mode0_copyK_rate`` (m, m/s) for the
-robust copies of SPEC 3.2. Input: motor torque (N*m). At rest the motor holds the gravity torque
+robust copies of thesis eq. 6.26. Input: motor torque (N*m). At rest the motor holds the gravity torque
 :meth:`NonlinearWireBonder.hold_input`.
 """
 
@@ -164,7 +164,7 @@ class NonlinearWireBonder(Plant):
         return np.array(x, dtype=float)
 
     def moving_state(self, position: float, velocity: float) -> np.ndarray:
-        """Arrival state of a terminal-velocity move (SPEC 5.3): crank at ``position`` turning at ``velocity``.
+        """Arrival state of a terminal-velocity move (thesis 8.2): crank at ``position``, turning at ``velocity``.
 
         The slider-crank has no exact steady motion (``x_P`` is not linear in ``theta``), so the
         arrival state is defined as: ``theta = position``, ``theta_dot = velocity``, and every mode
@@ -310,7 +310,7 @@ class NonlinearWireBonder(Plant):
 
     # --- variants ----------------------------------------------------------------------
     def robustified(self, order: int) -> NonlinearWireBonder:
-        """Plant with ``order`` extra copies of the flexible mode in series (SPEC 3.2), all resting on the slider."""
+        """``order`` extra copies of the flexible mode in series (thesis eq. 6.26), all resting on the slider."""
         order = integer("robust", order, 0, MAX_ROBUST_ORDER)
         plant = NonlinearWireBonder(self.params, self.amplifier_lag, **self.scales)
         plant.robust_order = order

@@ -1,4 +1,4 @@
-"""Bang-bang front end (SPEC 5.4): time-optimal ``u = +-Tm`` with exact switch times.
+"""Bang-bang front end (thesis sections 6.2-6.4): time-optimal ``u = +-Tm`` with exact switch times.
 
 Stage 1 solves the minimum-time OCP with a piecewise-constant input on a uniform grid of
 ``intervals`` steps and free ``t_f`` (the switch structure, quantised to the grid). Stage 2

@@ -1,4 +1,4 @@
-"""Sampled-data minimum time: the shortest command the drive can play (SPEC 8).
+"""Sampled-data minimum time: the shortest command the drive can play (README "From a design to a drive").
 
 A drive plays a torque table with a zero-order hold at its sample period ``Ts = 1 / drive_rate_hz``.
 The design here is made on that grid: ``u`` is constant on ``[k Ts, (k+1) Ts)``, ``t_f = N Ts``, and

@@ -1,4 +1,4 @@
-"""The sampled-data NLP of a non-LTI plant with block-structured exact derivatives (SPEC 8).
+"""The sampled-data NLP of a non-LTI plant with block-structured exact derivatives (README "From a design to a drive").
 
 The problem of :func:`wb_ocp.front_ends.bang_bang.sampled._nlp_solve`, for one sample count ``N``:
 
