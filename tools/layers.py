@@ -24,7 +24,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("front ends", ("wb_ocp.front_ends",)),
     ("evaluation", ("wb_ocp.analysis",)),
     ("files", ("wb_ocp.io",)),
-    ("orchestrator", ("wb_ocp.design", "wb_ocp.cycle", "wb_ocp.sweep", "wb_ocp.identification")),
+    ("orchestrator", ("wb_ocp.design", "wb_ocp.cycle", "wb_ocp.sweep", "wb_ocp.identification",
+                      "wb_ocp.robustness")),
     ("presentation", ("wb_ocp.plotting", "wb_ocp.demo", "wb_ocp.cli")),
 ]
 

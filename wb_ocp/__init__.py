@@ -35,6 +35,8 @@ _API: dict[str, tuple[str, str | None]] = {
     **{n: ("wb_ocp.plants", n) for n in ("LinearWireBonder", "LTIPlant", "NonlinearWireBonder", "TwoMassPlant",
                                          "from_spec")},
     "Solution": ("wb_ocp.solution", "Solution"),
+    "Box": ("wb_ocp.ocp.box", "Box"),
+    "solve_box": ("wb_ocp.robustness", "solve_box"),
     "solve_cycle": ("wb_ocp.cycle", "solve_cycle"),
     "sensitivity": ("wb_ocp.analysis.sensitivity", None),
     "closed_loop": ("wb_ocp.analysis.closed_loop", None),

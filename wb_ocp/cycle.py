@@ -102,7 +102,14 @@ class CycleMove:
             "vibration_limit_m_s2": rep.vibration_limit_m_s2,
             "within_limit": rep.within_limit,
             "evaluation_plant": rep.plant,
+            **({"box": _box_summary(self.solution.checks["box"])} if "box" in self.solution.checks else {}),
         }
+
+
+def _box_summary(info: dict[str, Any]) -> dict[str, Any]:
+    """The box design's report in a move's JSON (:func:`wb_ocp.robustness.solve_box`'s ``checks["box"]``)."""
+    return {k: info[k] for k in ("budget_m_s2", "n_scenarios", "exchanges", "worst_point", "worst_residual_m_s2",
+                                 "scenarios") if k in info}
 
 
 @dataclass
@@ -197,6 +204,7 @@ class CycleResult:
             "front_end": self.front_end,
             "robust_order": self.robust,
             "scenarios": [dict(s) for s in self.scenarios],
+            **({"robustness": self.meta["robustness"]} if "robustness" in self.meta else {}),
             "design_plant": self.moves[0].design_plant.name if self.moves else "",
             "evaluation_plant": self.evaluation_plant.name,
             "solve_time_s": self.solve_time_s,
@@ -303,6 +311,7 @@ def solve_cycle(
     front_end: Any = None,
     robust: int | None = None,
     scenarios: Any = None,
+    robustness: Any = None,
     evaluation_plant: Plant | None = None,
     transcription: MultipleShooting | None = None,
     solver: SolverOptions | None = None,
@@ -322,6 +331,8 @@ def solve_cycle(
     cycle : the :class:`Cycle` (default: the problem's)
     front_end : front-end name or instance (default: the problem's, else ``"bang-bang"``)
     robust : robust order (SPEC 3.2); scenarios : scale dicts sharing each command
+    robustness : a :class:`~wb_ocp.ocp.box.Box`: every move robust over the whole box (default: the
+        problem's; :func:`wb_ocp.robustness.solve_box`)
     evaluation_plant : plant the moves are judged on (default: the problem's, else the design plant)
     warm_start : a directory of solution files ``<index>_<name>.json``, a list with one solution
         (or path, or None) per move, or one solution for every move
@@ -344,6 +355,7 @@ def solve_cycle(
             front_end_options = front_end_options or dict(prob.front_end_options)
         robust = prob.robust if robust is None else robust
         scenarios = list(prob.scenarios) if scenarios is None else scenarios
+        robustness = prob.robustness if robustness is None else robustness
         evaluation_plant = evaluation_plant or prob.evaluation_plant
         transcription = transcription or prob.transcription
         solver = solver or prob.solver
@@ -366,7 +378,7 @@ def solve_cycle(
         if ws is not None and not _same_direction(ws, move):
             ws = None
         jobs.append(dict(index=i, move=move, plant=pl, warm_start=ws, front_end=front_end, robust=robust,
-                         scenarios=list(scenarios or []) or None,
+                         scenarios=list(scenarios or []) or None, robustness=robustness,
                          transcription=default_transcription(pl, transcription),
                          solver=solver, evaluation_plant=evaluation_plant or pl, options=dict(front_end_options)))
     moves: list[CycleMove] = []
@@ -385,8 +397,11 @@ def solve_cycle(
     else:
         _design_parallel(jobs, min(workers, n), done)
     moves.sort(key=lambda m: m.index)
-    return CycleResult(cycle, moves, evaluation_plant or plants[0], fe_name, robust,
-                       validate_scenarios(scenarios), time.perf_counter() - wall)
+    result = CycleResult(cycle, moves, evaluation_plant or plants[0], fe_name, robust,
+                         validate_scenarios(scenarios), time.perf_counter() - wall)
+    if robustness is not None:
+        result.meta["robustness"] = robustness.to_dict()
+    return result
 
 
 def _design_move(job: dict[str, Any]) -> CycleMove:
@@ -397,7 +412,7 @@ def _design_move(job: dict[str, Any]) -> CycleMove:
     try:
         sol = solve(pl, job["move"], job["front_end"], robust=job["robust"], scenarios=job["scenarios"],
                     transcription=job["transcription"], solver=job["solver"], warm_start=job["warm_start"],
-                    **job["options"])
+                    robustness=job.get("robustness"), **job["options"])
     except SolveError as exc:  # name the move: a cycle has five
         raise SolveError(f"move {job['index']} ({job['move'].name}): {exc}", exc.status) from None
     rep, _ = evaluate_move(sol, pl, job["evaluation_plant"])

@@ -101,6 +101,7 @@ def solve(
     solver: SolverOptions | None = None,
     warm_start: Any = None,
     drive_rate_hz: float | None = None,
+    robustness: Any = None,
     **front_end_options: Any,
 ) -> Solution:
     """Design the minimum-time command of ``move`` on ``plant``.
@@ -119,12 +120,21 @@ def solve(
     warm_start : a :class:`Solution` (or path to a solution file) to seed from
     drive_rate_hz : the drive's sample rate (Hz; sets ``move.drive_rate_hz``): design the sampled-data
         minimum time on its grid (:mod:`wb_ocp.front_ends.bang_bang.sampled`), re-simulated here
+    robustness : a :class:`~wb_ocp.ocp.box.Box`: the residual must stay within its budget over the
+        whole box (scenario exchange, :func:`wb_ocp.robustness.solve_box`); ``scenarios`` are then
+        designed for from the start
     **front_end_options : passed to the front end when ``front_end`` is a name
 
     Returns
     -------
     Solution
     """
+    if robustness is not None:
+        from .robustness import solve_box
+
+        return solve_box(plant, move, front_end, robustness, robust=robust, scenarios=scenarios,
+                         transcription=transcription, solver=solver, warm_start=warm_start,
+                         drive_rate_hz=drive_rate_hz, **front_end_options)
     wall = time.perf_counter()
     fe = get_front_end(front_end, **front_end_options)
     warm = load_warm_start(warm_start)
@@ -167,7 +177,8 @@ def solve_problem(problem: Problem, *, warm_start: Any = None, **overrides: Any)
     except TypeError as exc:
         raise ProblemError(f"problem: {exc}") from None
     return solve(p.plant, p.move, p.front_end, robust=p.robust, scenarios=list(p.scenarios) or None,
-                 transcription=p.transcription, solver=p.solver, warm_start=warm_start, **p.front_end_options)
+                 transcription=p.transcription, solver=p.solver, warm_start=warm_start, robustness=p.robustness,
+                 **p.front_end_options)
 
 
 def resolve(solution: Any, plant: Plant | None = None, move: Move | None = None) -> Solution:

@@ -297,7 +297,14 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
     kind, options, robust = parse_front_end(_table(doc, "front_end"))
     transcription = parse_transcription(_table(doc, "transcription"))
     solver = parse_solver(_table(doc, "solver"))
-    scenarios = parse_scenarios(_table(doc, "robustness"))
+    robustness_t = _table(doc, "robustness")
+    robustness = None
+    if "box" in robustness_t:  # [robustness] box = {omega_scale = [lo, hi], ...}: robust over the whole box
+        from .ocp.box import Box
+
+        robustness, scenarios = Box.from_table(robustness_t), ()
+    else:
+        scenarios = parse_scenarios(robustness_t)
     ev = _table(doc, "evaluation")
     evaluation_plant = None
     if ev:
@@ -307,7 +314,7 @@ def parse_problem(doc: dict, source: str = "") -> Problem:
 
         check_evaluation_plant(plant, evaluation_plant, "evaluation.plant")  # refused at load, before solving
     return Problem(plant=plant, move=move, front_end=kind, front_end_options=options, robust=robust,
-                   scenarios=scenarios, transcription=transcription, solver=solver,
+                   scenarios=scenarios, robustness=robustness, transcription=transcription, solver=solver,
                    evaluation_plant=evaluation_plant, cycle=cycle, source=source)
 
 

@@ -85,13 +85,31 @@ def modal_rows(A: np.ndarray, c: np.ndarray, n: int) -> tuple[list[np.ndarray], 
     return real, cplx
 
 
+def real_tip_rows(A: np.ndarray, c: np.ndarray, n: int) -> list[np.ndarray]:
+    """``(c v_k) w_k`` of each non-oscillatory mode of ``xdot = A x`` (first ``n`` states, tip row ``c``):
+    its tip-acceleration contribution to the free response from the end error ``d`` (real)."""
+    lam, V = np.linalg.eig(A[:n, :n])
+    W = np.linalg.inv(V)
+    return [np.real((c[:n] @ V[:, k]) * W[k]) for k, lk in enumerate(lam)
+            if abs(lk.imag) < 1e-9 * max(1.0, abs(lk))]
+
+
 @dataclass
 class EndWithinBudget(Constraint):
     """Residual vibration at most the budget; ``targets`` are the numeric end states per scenario
-    (the non-LTI plants are linearised there, so they are part of the structure)."""
+    (the non-LTI plants are linearised there, so they are part of the structure). ``free_rigid[s]``:
+    scenario ``s`` (an inertia or damping error) need not land on the target (one command cannot land
+    plants of other inertia at the same angle; the servo loop holds the position): its non-oscillatory
+    modes are left free and their tip-acceleration contributions (:func:`real_tip_rows`: a crank still
+    coasting accelerates the tip) join the amplitudes summed within the budget."""
 
     targets: list[np.ndarray]
+    free_rigid: tuple[bool, ...] = ()
     key: str = "budget"
+
+    def __post_init__(self) -> None:
+        if any(self.free_rigid):
+            self.key = "budget-free" + "".join("1" if f else "0" for f in self.free_rigid)
 
     def expressions(self, plant, s, X, x_end, budget):
         """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
@@ -104,18 +122,24 @@ class EndWithinBudget(Constraint):
         """
         A, c, n = plant.linearization(self.targets[s])
         real, cplx = modal_rows(A, c, n)
+        free = s < len(self.free_rigid) and self.free_rigid[s]
+        if free:
+            real = []
         d = (X[:, -1] - x_end)[:n]
         g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
         amp = 0
         for co in cplx:
             re, im = ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)
             amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
+        for r in real_tip_rows(A, c, n) if free else []:
+            amp = amp + ca.sqrt(ca.mtimes(ca.DM(r).T, d) ** 2 + 1e-12)
         n_zero = len(g)
         g.append(amp - budget)
         return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)
 
 
-def end_constraints(budget_targets: list[np.ndarray] | None) -> list[Constraint]:
-    """The constraint list of a design: rest/steady end, or the budget when ``budget_targets`` are given."""
-    end: Constraint = EndWithinBudget(budget_targets) if budget_targets is not None else FixedEnd()
+def end_constraints(budget_targets: list[np.ndarray] | None, free_rigid: tuple[bool, ...] = ()) -> list[Constraint]:
+    """The constraint list of a design: rest/steady end, or the budget when ``budget_targets`` are given
+    (``free_rigid``: see :class:`EndWithinBudget`)."""
+    end: Constraint = EndWithinBudget(budget_targets, tuple(free_rigid)) if budget_targets is not None else FixedEnd()
     return [FixedStart(), end, PositionRange()]

@@ -46,6 +46,8 @@ SCENARIO_BUDGET_FRACTION = 0.8
 #: Shooting nodes per segment (bang-bang arc) on non-LTI plants when no transcription is given:
 #: with 4 RK4 substeps each, 48 steps per arc re-simulate to within 0.1 m/s^2 (benchmarks/bench_nonlinear.py).
 NONLINEAR_NODES_PER_SEGMENT = 12
+#: Scales that move a scenario's rigid body: under one command it ends off the target (free rigid end).
+RIGID_SCALE_KEYS = ("inertia_scale", "damping_scale")
 
 
 def default_transcription(plant: Plant, transcription: MultipleShooting | None = None) -> MultipleShooting:
@@ -92,6 +94,8 @@ class DesignContext:
     guess_time_s: float = 0.0
     time_scale_s: float = 0.0
     at_rest: bool = True
+    #: per scenario: its rigid body may end elsewhere (an inertia or damping error; budget designs only)
+    free_rigid_end: tuple[bool, ...] = ()
     build_time_s: float = 0.0
     solve_log: list[dict[str, Any]] = field(default_factory=list)
 
@@ -116,7 +120,7 @@ class DesignContext:
 
     def constraints(self) -> list[Constraint]:
         """Path and terminal constraints of this design (:func:`~wb_ocp.ocp.constraints.end_constraints`)."""
-        return end_constraints(self.x_end if self.end_mode == "budget" else None)
+        return end_constraints(self.x_end if self.end_mode == "budget" else None, self.free_rigid_end)
 
     @property
     def hold_after(self) -> float:
@@ -236,7 +240,9 @@ def make_context(
     plant.check_position(move.end, "move.end")
     design = plant.robustified(robust)
     scales = validate_scenarios(scenarios)
-    plants = [design] + [design.scaled(**sc) for sc in scales if any(v != 1.0 for v in sc.values())]
+    kept = [sc for sc in scales if any(v != 1.0 for v in sc.values())]
+    plants = [design] + [design.scaled(**sc) for sc in kept]
+    free_rigid = (False,) + tuple(any(sc.get(k, 1.0) != 1.0 for k in RIGID_SCALE_KEYS) for sc in kept)
     if len(plants) > 1 and move.vibration_budget is None:
         # several scenarios cannot all end exactly at rest under one command without a much
         # longer move: each must end within the vibration limit instead (with a margin for
@@ -252,6 +258,7 @@ def make_context(
         plant=design, scenarios=plants, move=move, x_start=x_start, x_end=x_end, rigid=rigid,
         transcription=default_transcription(plant, transcription), solver=solver or SolverOptions(),
         robust=robust, scenario_scales=scales, guess_time_s=guess, time_scale_s=scale, at_rest=at_rest,
+        free_rigid_end=free_rigid if any(free_rigid) else (),
     )
 
 

@@ -188,6 +188,8 @@ class Problem:
     front_end : front-end name; ``front_end_options`` its options
     robust : robust order (SPEC 3.2)
     scenarios : extra plant scenarios sharing the command (scale dicts)
+    robustness : a :class:`~wb_ocp.ocp.box.Box` (``[robustness] box``): robust over the whole box by
+        scenario exchange (:mod:`wb_ocp.robustness`), or ``None``
     transcription, solver : settings
     evaluation_plant : plant the result is judged on (default: the design plant)
     cycle : the bond cycle, if the file has a ``[cycle]`` table
@@ -201,6 +203,7 @@ class Problem:
     robust: int = 0
     scenarios: tuple[dict[str, float], ...] = ()
     transcription: Any = None
+    robustness: Any = None
     solver: SolverOptions = field(default_factory=SolverOptions)
     evaluation_plant: Any = None
     cycle: Any = None

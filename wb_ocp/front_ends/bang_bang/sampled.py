@@ -57,7 +57,7 @@ from scipy.optimize import linprog
 
 from ...command import Command
 from ...errors import InfeasibleMoveError, ProblemError, SolveError
-from ...ocp.constraints import EndWithinBudget, modal_rows
+from ...ocp.constraints import EndWithinBudget, modal_rows, real_tip_rows
 from ..base import FrontEndResult
 
 log = logging.getLogger(__name__)
@@ -227,19 +227,24 @@ class _LTIGrid:
             scale = np.maximum(peak, 1e-9 * max(peak.max(), 1e-300))
             self.mats.append({"plant": p, "Phi": Phi, "Gamma": Gam, "x0": x0, "xe": xe, "scale": scale,
                               "cols": [Gam], "free": [x0]})
+        for m, free in zip(self.mats, ctx.free_rigid_end):
+            m["free_rigid"] = free  # an inertia/damping scenario: only its flexible amplitude is bounded
         self.n_alpha = 0
         if self.budget is not None:
             for m in self.mats:
                 self._modal_rows(m)
-                self.n_alpha += len(m["complex"])
+                self.n_alpha += len(m["complex"]) + len(m["real_tip"])
 
     def _modal_rows(self, m: dict[str, Any]) -> None:
         """Budget rows of :class:`~wb_ocp.ocp.constraints.EndWithinBudget` on the end error ``d``."""
         p = m["plant"]
         real, cplx = modal_rows(p.A, p.tip_row, p.base.nx)
         pad = p.nx - p.base.nx  # the robust copies are left free
-        m["real"] = [np.pad(np.real(r), (0, pad)) for r in real]
+        m["real"] = [] if m.get("free_rigid") else [np.pad(np.real(r), (0, pad)) for r in real]
         m["complex"] = [np.pad(co, (0, pad)) for co in cplx]
+        # an inertia/damping scenario's rigid body ends off the target: its tip contribution is bounded instead
+        m["real_tip"] = [np.pad(r, (0, pad)) for r in real_tip_rows(p.A, p.tip_row, p.base.nx)] \
+            if m.get("free_rigid") else []
 
     def _grow(self, m: dict[str, Any], N: int) -> None:
         while len(m["cols"]) < N:
@@ -281,8 +286,16 @@ class _LTIGrid:
                     Aub.append(row[None])
                     bub.append(np.array([-(w @ f)]))
                 ia += 1
+            for r in m["real_tip"]:  # |r d| <= amplitude
+                for sgn in (1.0, -1.0):
+                    row = np.zeros(nv)
+                    row[:N] = sgn * (r @ G) / self.budget
+                    row[ia] = -1.0
+                    Aub.append(row[None])
+                    bub.append(np.array([-sgn * (r @ f) / self.budget]))
+                ia += 1
             row = np.zeros(nv)
-            row[ia - len(m["complex"]):ia] = 1.0
+            row[ia - len(m["complex"]) - len(m["real_tip"]):ia] = 1.0
             Aub.append(row[None])
             bub.append(np.array([1.0]))
         def cat(a: list[np.ndarray], w: int) -> np.ndarray:
@@ -372,6 +385,7 @@ class _LTIGrid:
             modal = np.linalg.solve(V, d[:n])
             amp = float(np.sum(np.abs((p.tip_row[:n] @ V) * modal)))
             out.append({"end_error": d.tolist(), "end_position_error": float(d[p.position_index]),
+                        "free_rigid_end": bool(m.get("free_rigid", False)),
                         "tip_amplitude_m_s2": amp,
                         "robust_copies_error": float(np.abs(d[n:] / m["scale"][n:]).max()) if p.nx > n else 0.0})
         return {"scenarios": out}
@@ -428,7 +442,8 @@ def _end_ok(ctx: Any, checks: dict[str, Any]) -> bool:
                else REST_TIP_FRACTION * ctx.move.vibration_limit)
     pos_tol = 1e-9 * max(ctx.move.amplitude, 1e-300)
     for sc in checks["scenarios"]:
-        if sc["tip_amplitude_m_s2"] > amp_max or abs(sc["end_position_error"]) > pos_tol:
+        pos_err = 0.0 if sc.get("free_rigid_end") else abs(sc["end_position_error"])
+        if sc["tip_amplitude_m_s2"] > amp_max or pos_err > pos_tol:
             return False
         if ctx.end_mode == "rest" and sc["robust_copies_error"] > 1e-8:
             return False
@@ -464,7 +479,8 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
     opti.subject_to(opti.bounded(-1.0, V, 1.0))
     opti.set_initial(V, np.clip(u_guess / limit, -1, 1)[None])
     states = []
-    for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
+    free_rigid = list(ctx.free_rigid_end) or [False] * len(ctx.scenarios)
+    for p, x0, xe, free in zip(ctx.scenarios, ctx.x_start, ctx.x_end, free_rigid):
         F = p.discretize("zoh", sub, h)
         Xg = _propagate(F, x0, u_guess, h)
         s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
@@ -475,7 +491,7 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
         opti.subject_to(((Fm(X[:, :-1], U, U, h) - X[:, 1:]) / ca.repmat(ca.DM(s), 1, N)) == 0)
         opti.subject_to(Xs[:, 0] == x0 / s)
         if ctx.end_mode == "budget":
-            g, lb, ub = EndWithinBudget([xe]).expressions(p, 0, X, ca.DM(xe), ctx.move.vibration_budget)
+            g, lb, ub = EndWithinBudget([xe], (free,)).expressions(p, 0, X, ca.DM(xe), ctx.move.vibration_budget)
             for i in range(g.shape[0]):
                 if lb[i] == ub[i]:
                     opti.subject_to(g[i] == lb[i])

@@ -1,0 +1,155 @@
+"""The worst residual vibration of a command over a box of plant-parameter errors (SPEC 9).
+
+:func:`box_residuals` evaluates the residual at many points of the box (scale dicts for the plant's
+:meth:`~wb_ocp.plants.base.Plant.scaled`); :func:`worst_in_box` searches the box for its maximum:
+
+1. a coarse tensor grid (:meth:`~wb_ocp.ocp.box.Box.grid`);
+2. from the ``starts`` worst grid points, a bounded pattern search (compass search): try a step up
+   and down along every axis, move to the best point that raises the residual, halve the steps when
+   none does, stop after ``halvings`` halvings. The neighbours of one iterate are evaluated together.
+
+Evaluation. On LTI plants all points at once, by the modal propagation of
+:mod:`wb_ocp.analysis.sensitivity` (one batched eigendecomposition; exact for piecewise-constant
+and piecewise-linear inputs), sampled during the move and for three periods after it. On other plants
+(the nonlinear slider-crank) one :func:`~wb_ocp.analysis.simulate.simulate` per point (scipy DOP853)
+over the move and :data:`SEARCH_AFTER_PERIODS` periods of the slowest flexible mode after it: the free
+response of a damped mode is largest right after the move, so the full settling window (tens of
+periods) is left to the final, independent check. The search finds a local maximum near the grid's
+worst points; a design is judged on a denser grid it never saw (tests, ``benchmarks/bench_robustness.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..command import Command
+from ..errors import ProblemError
+from ..ocp.box import Box
+from ..plants.base import Plant
+from .sensitivity import _matrices, _modal_curve
+from .simulate import simulate
+from .vibration import residual_vibration
+
+#: Periods of the slowest flexible mode simulated after the move by the non-LTI search.
+SEARCH_AFTER_PERIODS = 3
+#: Worst grid points a local search starts from, and step halvings of each search.
+DEFAULT_STARTS = 2
+DEFAULT_HALVINGS = 3
+
+
+@dataclass
+class WorstCase:
+    """Result of :func:`worst_in_box`.
+
+    Attributes
+    ----------
+    point : the worst scales found, ``{key: scale}``
+    residual_m_s2 : residual vibration there
+    grid_worst_point, grid_worst_m_s2 : the worst point of the coarse grid and its residual
+    evaluations : residual evaluations spent (grid + local search)
+    method : ``"modal"`` (vectorised LTI) or ``"simulate"``
+    """
+
+    point: dict[str, float]
+    residual_m_s2: float
+    grid_worst_point: dict[str, float]
+    grid_worst_m_s2: float
+    evaluations: int
+    method: str
+    grid: list[tuple[dict[str, float], float]] = field(default_factory=list, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"point": dict(self.point), "residual_m_s2": self.residual_m_s2,
+                "grid_worst_point": dict(self.grid_worst_point), "grid_worst_m_s2": self.grid_worst_m_s2,
+                "evaluations": self.evaluations, "method": self.method}
+
+
+def _command(command: Any) -> Command:
+    cmd = command if isinstance(command, Command) else getattr(command, "command", None)
+    if not isinstance(cmd, Command):
+        raise ProblemError(f"command: expected a Command or a solution, got {type(command).__name__}")
+    return cmd
+
+
+def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *, start: float | None = None,
+                  after_s: float | None = None) -> np.ndarray:
+    """Residual vibration (m/s^2) of ``command`` on ``plant.scaled(**p)`` for every ``p`` in ``points``.
+
+    ``start``: the move's start position (default: the solution's move start, else 0); ``after_s``:
+    time simulated after the move on non-LTI plants (default :data:`SEARCH_AFTER_PERIODS` periods of
+    the slowest flexible mode). Returns ``(len(points),)``.
+    """
+    cmd = _command(command)
+    move = getattr(command, "move", None)
+    start = (move.start if move is not None else 0.0) if start is None else float(start)
+    if not points:
+        return np.zeros(0)
+    plants = [plant.scaled(**p) for p in points]
+    if plant.is_lti:
+        residual, _ = _modal_curve(cmd, _matrices(plants, start))
+        return np.asarray(residual, float)
+    out = np.empty(len(plants))
+    for i, pl in enumerate(plants):
+        after = after_s
+        if after is None:
+            w = [m[0] for m in pl.flexible_modes() if m[0] > 0]
+            after = SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
+        out[i] = residual_vibration(simulate(cmd, pl, start=start, after_s=after))
+    return out
+
+
+def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = None,
+                 grid: list[dict[str, float]] | None = None, starts: int = DEFAULT_STARTS,
+                 halvings: int = DEFAULT_HALVINGS) -> WorstCase:
+    """Search ``box`` for the largest residual vibration of ``command`` on ``plant`` (see the module doc).
+
+    ``grid``: the coarse points (default ``box.grid()``); ``starts`` local searches from the worst
+    grid points, each ending after ``halvings`` step halvings.
+    """
+    pts = box.grid() if grid is None else [box.clip(p) for p in grid]
+    res = box_residuals(command, plant, pts, start=start)
+    n_eval = len(pts)
+    order = np.argsort(-res)
+    axes = box.axes
+    free = [k for k, (lo, hi) in axes.items() if hi > lo]
+    # initial step: one grid spacing's half along each axis
+    spacing = {k: (axes[k][1] - axes[k][0]) / max(1, len({p[k] for p in pts}) - 1) for k in free}
+    seen: dict[tuple[float, ...], float] = {tuple(round(p[k], 12) for k in axes): float(r) for p, r in zip(pts, res)}
+    best_pt, best_r = dict(pts[int(order[0])]), float(res[order[0]])
+    for idx in order[:max(0, starts)]:
+        x, rx = dict(pts[int(idx)]), float(res[idx])
+        step = {k: 0.5 * spacing[k] for k in free}
+        for _ in range(max(0, halvings) + 1):
+            while True:
+                cand = []
+                for k in free:
+                    for sgn in (-1.0, 1.0):
+                        c = box.clip({**x, k: x[k] + sgn * step[k]})
+                        key = tuple(round(c[j], 12) for j in axes)
+                        if c != x and key not in seen:
+                            cand.append((key, c))
+                if cand:
+                    r = box_residuals(command, plant, [c for _, c in cand], start=start)
+                    n_eval += len(cand)
+                    for (key, _), ri in zip(cand, r):
+                        seen[key] = float(ri)
+                # the best neighbour (seen before or new) that raises the residual
+                nbrs = [box.clip({**x, k: x[k] + sgn * step[k]}) for k in free for sgn in (-1.0, 1.0)]
+                vals = [seen[tuple(round(c[j], 12) for j in axes)] for c in nbrs if c != x]
+                nb = [c for c in nbrs if c != x]
+                if not vals or max(vals) <= rx:
+                    break
+                j = int(np.argmax(vals))
+                x, rx = nb[j], vals[j]
+            step = {k: 0.5 * s for k, s in step.items()}
+        if rx > best_r:
+            best_pt, best_r = x, rx
+    gi = int(order[0])
+    return WorstCase(point=best_pt, residual_m_s2=best_r, grid_worst_point=dict(pts[gi]),
+                     grid_worst_m_s2=float(res[gi]), evaluations=n_eval,
+                     method="modal" if plant.is_lti else "simulate",
+                     grid=[(p, float(r)) for p, r in zip(pts, res)])

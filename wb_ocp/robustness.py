@@ -1,0 +1,159 @@
+"""Minimum-time designs robust over a whole box of plant-parameter errors (SPEC 9), by scenario exchange.
+
+A :class:`~wb_ocp.ocp.box.Box` (e.g. omega +-5 %, J +-10 %, b +-10 %) is the specification: the
+residual vibration must stay within the budget at **every** point of it. :func:`solve_box` meets it
+by the exchange method of semi-infinite programming:
+
+1. design on a small scenario set -- the nominal plant and the two omega edges
+   (:meth:`Box.initial_scenarios`) -- every scenario ending within ``design_fraction`` of the budget
+   (the scenario design of :func:`wb_ocp.solve`, :class:`~wb_ocp.ocp.constraints.EndWithinBudget`);
+2. search the box for the worst residual of that command on the nominal plant
+   (:func:`~wb_ocp.analysis.worst_case.worst_in_box`: a coarse grid, vectorised on LTI plants, then a
+   local pattern search from the worst grid points);
+3. if the worst is within ``budget * (1 + tol)``, stop; else add the worst point as a scenario and
+   re-solve, warm-started from the last design. After ``max_exchanges`` additions it is a
+   :class:`~wb_ocp.errors.SolveError` naming the worst point and its residual, never a result.
+
+Every front end and plant works (the exchange only adds scenarios; the sub-designs are the ordinary
+scenario designs, the amplifier lag and the drive-rate grid included). Built solvers are reused through
+the solver cache of :mod:`wb_ocp.ocp.cache`: each scenario set is one structure (the plants enter the
+NLP as its structure, not as parameters), so an exchange builds one new solver and a repeated design
+(a cycle's second move of the same shape, a re-run) reuses it.
+
+If the search finds the worst point among the scenarios already designed for (the linearised end
+constraint let it exceed the budget there), the scenarios' design budget is tightened by
+:data:`TIGHTEN` instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from typing import Any
+
+from .analysis.worst_case import worst_in_box
+from .errors import ProblemError, SolveError
+from .ocp.box import Box
+from .ocp.problem import Move, validate_scenarios
+from .plants.base import Plant
+from .solution import Solution
+
+log = logging.getLogger(__name__)
+
+#: Factor applied to the scenarios' design budget when the worst point is one of them already.
+TIGHTEN = 0.9
+
+__all__ = ["Box", "solve_box", "format_point"]
+
+
+def format_point(point: dict[str, float]) -> str:
+    """``omega x1.05, inertia x0.9`` (the scales of a box point)."""
+    return ", ".join(f"{k.removesuffix('_scale')} x{v:.4g}" for k, v in point.items())
+
+
+def _same(a: dict[str, float], b: dict[str, float], keys: Any) -> bool:
+    return all(abs(a.get(k, 1.0) - b.get(k, 1.0)) <= 1e-9 for k in keys)
+
+
+def solve_box(
+    plant: Plant,
+    move: Move,
+    front_end: Any = "bang-bang",
+    box: Box | None = None,
+    *,
+    robust: int = 0,
+    scenarios: Any = None,
+    warm_start: Any = None,
+    **solve_options: Any,
+) -> Solution:
+    """Design ``move`` on ``plant`` so that the residual stays within ``box``'s budget over the whole box.
+
+    Parameters
+    ----------
+    plant, move, front_end, robust : as for :func:`wb_ocp.solve` (``plant`` is the nominal plant; the box
+        scales it, and the worst case is searched on it, robust copies excluded)
+    box : the :class:`Box`
+    scenarios : extra scale dicts designed for from the start (besides :meth:`Box.initial_scenarios`)
+    warm_start : seed of the first design (later designs are seeded by the previous one)
+    **solve_options : ``transcription``, ``solver``, ``drive_rate_hz`` and front-end options for
+        :func:`wb_ocp.solve`
+
+    Returns
+    -------
+    Solution
+        The last design; ``checks["box"]`` and ``stats["box"]`` hold the budget, the scenarios used,
+        the worst point and residual found, the number of exchanges and the history.
+
+    Raises
+    ------
+    SolveError
+        The worst residual is still above ``budget * (1 + tol)`` after ``box.max_exchanges`` exchanges
+        (the message names the worst point and residual), or a sub-design failed.
+    """
+    from .design import solve
+
+    if not isinstance(box, Box):
+        raise ProblemError(f"robustness: expected a wb_ocp Box, got {type(box).__name__}")
+    if not isinstance(move, Move):
+        raise ProblemError(f"move: expected a wb_ocp Move, got {type(move).__name__}")
+    wall = time.perf_counter()
+    budget = box.budget_for(move)
+    design_budget = box.design_fraction * budget
+    keys = list(box.axes)
+    scen = [dict(s) for s in validate_scenarios(scenarios)] + box.initial_scenarios()
+    history: list[dict[str, Any]] = []
+    warm = warm_start
+    seeded_by = "warm start" if warm_start is not None else None
+    if warm is None and box.seed_robust_order > robust:
+        # a cold scenario design from the rigid guess often fails (IPOPT's iteration limit on the grid
+        # stage); a robust-order design is insensitive to omega errors too and seeds it well
+        try:
+            seed = solve(plant, move, front_end, robust=box.seed_robust_order, **solve_options)
+            warm = seed.replace(plant_spec={**seed.plant_spec, "robust_order": robust}, scenario_specs=[])
+            seeded_by = f"robust order {box.seed_robust_order} ({seed.move_time_s * 1e3:.4f} ms)"
+        except SolveError as exc:
+            log.info("box design: the robust-order seed failed (%s); solving cold", exc)
+    exchanges = 0
+    while True:
+        design_move = move.replace(vibration_budget=design_budget)
+        try:
+            sol = solve(plant, design_move, front_end, robust=robust, scenarios=scen, warm_start=warm,
+                        **solve_options)
+        except SolveError as exc:
+            raise SolveError(f"box design, exchange {exchanges} ({len(scen) + 1} scenarios): {exc}",
+                             exc.status) from None
+        t0 = time.perf_counter()
+        wc = worst_in_box(sol, plant, box, start=move.start)
+        history.append({"exchange": exchanges, "scenarios": len(scen) + 1, "move_time_s": sol.move_time_s,
+                        "design_budget_m_s2": design_budget, "status": sol.status,
+                        "worst_point": dict(wc.point), "worst_residual_m_s2": wc.residual_m_s2,
+                        "search_evaluations": wc.evaluations, "search_time_s": time.perf_counter() - t0})
+        log.info("box exchange %d: %.4f ms, worst %.3g m/s^2 at %s", exchanges, sol.move_time_s * 1e3,
+                 wc.residual_m_s2, format_point(wc.point))
+        if wc.residual_m_s2 <= budget * (1.0 + box.tol):
+            break
+        if exchanges >= box.max_exchanges:
+            raise SolveError(
+                f"box design did not converge in {box.max_exchanges} exchanges: worst residual "
+                f"{wc.residual_m_s2:.4g} m/s^2 > budget {budget:g} m/s^2 at {format_point(wc.point)} "
+                f"(move time {sol.move_time_s * 1e3:.4f} ms, {len(scen) + 1} scenarios)", "box_not_converged")
+        exchanges += 1
+        if any(_same(wc.point, s, keys) for s in scen) or _same(wc.point, {}, keys):
+            design_budget *= TIGHTEN  # the linearised end constraint let a designed scenario exceed the budget
+        else:
+            scen.append(dict(wc.point))
+        warm = sol
+    info = {
+        "box": box.to_dict(), "budget_m_s2": budget, "design_budget_m_s2": design_budget,
+        "scenarios": [{}] + [dict(s) for s in scen], "n_scenarios": len(scen) + 1, "exchanges": exchanges,
+        "worst_point": dict(wc.point), "worst_residual_m_s2": wc.residual_m_s2,
+        "grid_worst_point": dict(wc.grid_worst_point), "grid_worst_m_s2": wc.grid_worst_m_s2,
+        "search_method": wc.method, "converged": True, "seeded_by": seeded_by, "history": history,
+    }
+    stats = {**sol.stats, "box": {"exchanges": exchanges, "n_scenarios": len(scen) + 1,
+                                  "wall_time_s": time.perf_counter() - wall,
+                                  "search_time_s": sum(h["search_time_s"] for h in history)},
+             "solve_time_s": time.perf_counter() - wall}
+    problem = {**sol.problem, "box": box.to_dict()}
+    return dataclasses.replace(sol, checks={**sol.checks, "box": info}, stats=stats, problem=problem)
