@@ -1,0 +1,160 @@
+"""Robust over a parameter box (issue 13, SPEC 9): the Box spec, the worst-residual search, the exchange.
+
+The designs are on the linear model (thesis descent to first bond, 0.5288 rad at 1.08 J, SPEC 4.1) at a
+20 kHz drive rate (each sampled design is an LP, fast and certain), box omega +-5 %, J +-10 %, b +-10 %,
+budget 10 m/s^2 (the limit). Every residual that judges a design is re-simulated by
+:func:`wb_ocp.analysis.evaluate` (scipy DOP853), not by the LP's exact discretisation that designed it,
+nor by the modal propagation that searched the box.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+import wb_ocp
+from wb_ocp import Box, LinearWireBonder, Move, ProblemError, SolveError, loads_problem
+from wb_ocp.analysis import evaluate
+from wb_ocp.analysis.worst_case import box_residuals, worst_in_box
+
+PLANT = LinearWireBonder(inertia_factor=1.08)
+MOVE = Move(0.5288, 0.0)  # SPEC 4.1: descent to first bond
+RATE = 20000.0
+BOX = Box(omega_scale=(0.95, 1.05), inertia_scale=(0.9, 1.1), damping_scale=(0.9, 1.1))
+LIMIT = MOVE.vibration_limit
+#: The check grid of the issue: 9 omegas x 3 inertias x 3 dampings over the box. The design's own search
+#: grid has 7 omegas, so the 7 interior omegas here (all but the edges) are points it never evaluated.
+CHECK_GRID = [dict(omega_scale=w, inertia_scale=j, damping_scale=b) for w, j, b in itertools.product(
+    np.linspace(0.95, 1.05, 9), (0.9, 1.0, 1.1), (0.9, 1.1, 1.0))]
+
+
+def grid_residuals(sol) -> np.ndarray:
+    """Residual of ``sol`` on every CHECK_GRID plant, simulated by scipy (3 mode periods after the move:
+    the free response of the damped mode is largest right after it; the window is 3 ms)."""
+    return np.array([evaluate(sol, PLANT.scaled(**p), after_s=3e-3)[0].residual_vibration_m_s2 for p in CHECK_GRID])
+
+
+@pytest.fixture(scope="module")
+def box_design():
+    return wb_ocp.solve(PLANT, MOVE, "bang-bang", robustness=BOX, drive_rate_hz=RATE)
+
+
+def test_box_design_within_budget_on_an_unseen_grid(box_design):
+    sol = box_design
+    info = sol.checks["box"]
+    assert sol.status == "optimal" and info["converged"]
+    assert info["budget_m_s2"] == LIMIT  # default: the move's vibration_limit
+    res = grid_residuals(sol)
+    # every point of the 9 x 3 x 3 grid within the budget (scipy vs the search's modal propagation: 1e-3)
+    assert res.max() <= LIMIT * (1 + 1e-3), (res.max(), CHECK_GRID[int(res.argmax())])
+    # and the search's worst is what scipy measures there
+    rep, _ = evaluate(sol, PLANT.scaled(**info["worst_point"]), after_s=3e-3)
+    assert rep.residual_vibration_m_s2 == pytest.approx(info["worst_residual_m_s2"], rel=1e-3)
+    # the design lands the nominal plant at the target (SPEC 6: rest, |u| <= Tm)
+    nominal, _ = evaluate(sol, PLANT)
+    assert abs(nominal.end_position_error) <= 1e-6 * MOVE.amplitude
+    assert sol.peak_torque_Nm <= MOVE.torque_limit * (1 + 1e-12)
+    # reported: scenarios used (nominal first), exchanges, worst point and residual
+    assert info["n_scenarios"] == len(info["scenarios"]) == 3 + info["exchanges"] - sum(
+        h["design_budget_m_s2"] < info["history"][0]["design_budget_m_s2"] for h in info["history"])
+    assert sol.stats["box"]["exchanges"] == info["exchanges"] >= 1
+    assert set(info["worst_point"]) == {"omega_scale", "inertia_scale", "damping_scale"}
+
+
+def test_scenario_list_design_at_the_same_time_exceeds_the_budget_in_the_box(box_design):
+    # the exchange's own start: the omega edges as a scenario list, designed to the same scenario budget
+    first = box_design.checks["box"]["history"][0]
+    scen = [{"omega_scale": 0.95}, {"omega_scale": 1.05}]
+    # seeded by the box design (the LP search for the fewest samples is certain whatever the seed; a cold
+    # continuous seed of three scenarios hits IPOPT's iteration limit)
+    sol = wb_ocp.solve(PLANT, MOVE.replace(vibration_budget=first["design_budget_m_s2"]), "bang-bang",
+                       scenarios=scen, drive_rate_hz=RATE, warm_start=box_design)
+    assert sol.status == "optimal" and sol.checks["drive_rate"]["certified"]
+    assert sol.move_time_s == pytest.approx(box_design.move_time_s, abs=0.5 / RATE)  # the same sample count
+    res = grid_residuals(sol)
+    # within the budget at its scenarios (omega edges, J and b nominal) ...
+    for i, p in enumerate(CHECK_GRID):
+        if p["inertia_scale"] == 1.0 and p["damping_scale"] == 1.0 and p["omega_scale"] in (0.95, 1.05):
+            assert res[i] <= first["design_budget_m_s2"] * (1 + 1e-3)
+    # ... but not over the box (measured 12.7 m/s^2 at omega x1.05, J x0.9, b x1.1): the reason for the exchange
+    assert res.max() > LIMIT * 1.1
+
+
+def test_worst_case_search_matches_scipy_and_beats_its_grid(box_design):
+    sol = box_design
+    pts = [dict(omega_scale=0.97, inertia_scale=0.93, damping_scale=1.04), dict(omega_scale=1.05)]
+    fast = box_residuals(sol, PLANT, pts)
+    slow = [evaluate(sol, PLANT.scaled(**p), after_s=3e-3)[0].residual_vibration_m_s2 for p in pts]
+    np.testing.assert_allclose(fast, slow, rtol=1e-3)  # modal propagation vs DOP853
+    wc = worst_in_box(sol, PLANT, BOX)
+    assert wc.method == "modal"
+    assert wc.residual_m_s2 >= max(r for _, r in wc.grid) == wc.grid_worst_m_s2
+    assert all(BOX.axes[k][0] <= v <= BOX.axes[k][1] for k, v in wc.point.items())
+
+
+def test_exchange_that_does_not_converge_is_a_solve_error_naming_the_worst_point():
+    # no exchange allowed: the omega-edge design rings above the budget at a corner (measured 12.7 m/s^2)
+    box = Box(omega_scale=(0.95, 1.05), inertia_scale=(0.9, 1.1), damping_scale=(0.9, 1.1), max_exchanges=0)
+    with pytest.raises(SolveError, match=r"did not converge in 0 exchanges: worst residual 1\d\.\d+ m/s\^2 > "
+                                         r"budget 10 m/s\^2 at omega x[\d.]+, inertia x0\.9, damping x"):
+        wb_ocp.solve(PLANT, MOVE, "bang-bang", robustness=box, drive_rate_hz=RATE)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(omega_scale=(0.0, 1.05)), r"robustness\.box\.omega_scale: bound 0 outside the valid range \[0\.5, 2\]"),
+    (dict(inertia_scale=(-1, 1.1)), r"robustness\.box\.inertia_scale: bound -1 outside the valid range"),
+    (dict(omega_scale=(1.05, 0.95)), r"robustness\.box\.omega_scale: lower bound 1\.05 above the upper bound 0\.95"),
+    (dict(damping_scale=(0.9,)), r"robustness\.box\.damping_scale: expected \[lower, upper\]"),
+    (dict(), r"robustness\.box: empty box; give at least one of omega_scale"),
+    (dict(omega_scale=(1.0, 1.0)), r"robustness\.box: every interval is \[1, 1\]"),
+    (dict(omega_scale=(0.95, 1.05), vibration_budget=0.0), r"robustness\.vibration_budget: must be > 0"),
+    (dict(omega_scale=(0.95, 1.05), max_exchanges=-1), r"robustness\.max_exchanges: must be an integer in \[0, 50\]"),
+])
+def test_bad_boxes_name_the_key_and_the_range(kwargs, match):
+    with pytest.raises(ProblemError, match=match):
+        Box(**kwargs)
+
+
+TOML = """
+[plant]
+kind = "wire-bonder-linear"
+inertia_factor = 1.08
+[move]
+start = 0.5288
+end = 0.0
+unit = "rad"
+[robustness]
+{robustness}
+"""
+
+
+def test_problem_file_box_and_its_errors():
+    prob = loads_problem(TOML.format(robustness='box = { omega_scale = [0.95, 1.05], inertia_scale = [0.9, 1.1] }\n'
+                                                'vibration_budget = 8.0'))
+    assert prob.robustness == Box(omega_scale=(0.95, 1.05), inertia_scale=(0.9, 1.1), vibration_budget=8.0)
+    assert prob.scenarios == ()
+    for text, match in [
+        ("box = { omega = [0.95, 1.05] }", r"robustness\.box: unknown key 'omega'; valid: omega_scale"),
+        ("box = {}", r"robustness\.box: empty box"),
+        ("box = { omega_scale = [0.95, 1.05] }\nomega_scale = [0.9]", r"robustness: unknown key 'omega_scale' beside"),
+        ("box = { omega_scale = [0.95, 3.0] }", r"robustness\.box\.omega_scale: bound 3 outside the valid range"),
+        ("box = [0.95, 1.05]", r"robustness\.box: expected a table"),
+    ]:
+        with pytest.raises(ProblemError, match=match):
+            loads_problem(TOML.format(robustness=text))
+    # a box and the shipped cycle file
+    from pathlib import Path
+
+    cyc = wb_ocp.load_problem(Path(__file__).resolve().parent.parent / "problems" / "bond_cycle_box.toml")
+    assert cyc.robustness.axes == {"omega_scale": (0.95, 1.05), "inertia_scale": (0.9, 1.1),
+                                   "damping_scale": (0.9, 1.1)}
+    assert cyc.robustness.budget_for(cyc.move) == 10.0 and cyc.move.drive_rate_hz == 20000.0
+
+
+def test_solution_file_keeps_the_box_report(box_design, tmp_path):
+    path = wb_ocp.save_solution(box_design, tmp_path / "box.json")
+    back = wb_ocp.load_solution(path)
+    assert back.checks["box"]["worst_point"] == box_design.checks["box"]["worst_point"]
+    assert Box.from_dict(back.problem["box"]) == BOX
