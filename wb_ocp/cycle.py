@@ -44,6 +44,7 @@ from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
 from .ocp.transcription import MultipleShooting
 from .parallel import process_pool, worth_a_pool
 from .plants.base import Plant
+from .robustness import box_summary
 from .solution import Solution
 from .validation import integer
 
@@ -102,14 +103,8 @@ class CycleMove:
             "vibration_limit_m_s2": rep.vibration_limit_m_s2,
             "within_limit": rep.within_limit,
             "evaluation_plant": rep.plant,
-            **({"box": _box_summary(self.solution.checks["box"])} if "box" in self.solution.checks else {}),
+            **({"box": box_summary(self.solution)} if "box" in self.solution.checks else {}),
         }
-
-
-def _box_summary(info: dict[str, Any]) -> dict[str, Any]:
-    """The box design's report in a move's JSON (:func:`wb_ocp.robustness.solve_box`'s ``checks["box"]``)."""
-    return {k: info[k] for k in ("budget_m_s2", "n_scenarios", "exchanges", "worst_point", "worst_residual_m_s2",
-                                 "scenarios") if k in info}
 
 
 @dataclass

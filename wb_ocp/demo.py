@@ -9,7 +9,11 @@ the nonlinear plant with the amplifier lag:
 2. **in the loop**: bang-bang on the nonlinear slider-crank plant with the amplifier lag, robust
    order 2 (insensitive to omega errors; checked over omega +-5 %), as the problem file says.
 
-It prints both cycle times beside the thesis's Table 7.6/7.7 and saves the solutions and
+A third row, **robust over a box** (``problems/bond_cycle_box.toml``: the same machine, every move within
+the limit over omega +-5 %, J +-10 %, b +-10 % by scenario exchange, :mod:`wb_ocp.robustness`), is shown
+when its cycle is shorter than robust order 2's (not in ``fast`` mode: the exchange takes minutes).
+
+It prints the cycle times beside the thesis's Table 7.6/7.7 and saves the solutions and
 figures (torque profiles, tip acceleration with the 10 m/s^2 band, a cycle timeline) into a
 folder. ``fast=True`` uses a coarser transcription (the CI test; same code path).
 
@@ -86,8 +90,11 @@ def _servo_worst(res: CycleResult, rate: float) -> tuple[float, float]:
 
 
 def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: bool = False,
-             workers: int = 2, drive_rate_hz: float | None = None) -> dict[str, Any]:
+             workers: int = 2, drive_rate_hz: float | None = None, box: bool | None = None) -> dict[str, Any]:
     """Design the bond cycle the thesis's way and in the loop; returns ``{"text", "json"}``.
+
+    ``box``: also design ``problems/bond_cycle_box.toml`` (robust over a parameter box) and show it when
+    it is faster than robust order 2 (default: not in ``fast`` mode).
 
     ``drive_rate_hz``: the drive's sample rate the moves are designed for (default: the problem
     file's ``[move] drive_rate_hz``, else :data:`DEFAULT_DRIVE_RATE_HZ`).
@@ -103,7 +110,8 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     prob = dataclasses.replace(prob, cycle=dataclasses.replace(
         prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves)))
     ev = prob.evaluation_plant
-    bar = progress_bar(2 * len(prob.cycle.moves), "demo: designing moves", disable=not progress)
+    with_box = (not fast) if box is None else bool(box)
+    bar = progress_bar((3 if with_box else 2) * len(prob.cycle.moves), "demo: designing moves", disable=not progress)
     tick = (lambda k, n, cm: bar.update(1)) if progress else None
     designs: dict[str, CycleResult] = {}
     try:
@@ -112,13 +120,19 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
             workers=workers, progress=tick)
         designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, workers=workers,
                                                                                     progress=tick)
+        if with_box:
+            boxed = _box_design(rate, workers, tick)
+            order2 = designs[f"in the loop: nonlinear + lag, robust {prob.robust}"]
+            if boxed.cycle_time_s < order2.cycle_time_s:
+                designs["in the loop: nonlinear + lag, robust over a box"] = boxed
     finally:
         bar.close()
     rows = []
     for label, res in designs.items():
         worst_res, worst_cycle = _omega_worst(res)
         servo_res, servo_sat = _servo_worst(res, rate)
-        folder = out / ("thesis_way" if label.startswith("thesis") else "in_the_loop")
+        folder = out / ("thesis_way" if label.startswith("thesis") else "in_the_box" if label.endswith("box")
+                        else "in_the_loop")
         res.save(folder)
         continuous = sum(m.solution.decision.get("continuous", {}).get("move_time_s", m.move_time_s)
                          for m in res.moves)
@@ -140,6 +154,14 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
                                    "drive_rate_hz": rate,
                                    "figures": [str(f) for f in figures],
                                    "wall_time_s": wall, "fast": fast}}
+
+
+def _box_design(rate: float, workers: int, tick: Any) -> CycleResult:
+    """``problems/bond_cycle_box.toml`` at the demo's drive rate: every move robust over its box."""
+    prob = load_problem(problem_dir() / "bond_cycle_box.toml")
+    prob = dataclasses.replace(prob, cycle=dataclasses.replace(
+        prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves)))
+    return solve_cycle(prob, workers=workers, progress=tick)
 
 
 def _table(rows: list[dict[str, Any]], plant: str, limit: float, rate: float) -> str:

@@ -44,12 +44,22 @@ log = logging.getLogger(__name__)
 #: Factor applied to the scenarios' design budget when the worst point is one of them already.
 TIGHTEN = 0.9
 
-__all__ = ["Box", "solve_box", "format_point"]
+__all__ = ["Box", "solve_box", "format_point", "box_summary"]
 
 
 def format_point(point: dict[str, float]) -> str:
     """``omega x1.05, inertia x0.9`` (the scales of a box point)."""
     return ", ".join(f"{k.removesuffix('_scale')} x{v:.4g}" for k, v in point.items())
+
+
+def box_summary(solution: Solution) -> dict[str, Any] | None:
+    """The box design's report of ``solution`` (its ``checks["box"]``) for JSON output, or None:
+    budget, scenarios used (the nominal one first), exchanges, worst point and residual found."""
+    info = solution.checks.get("box")
+    if not info:
+        return None
+    return {k: info[k] for k in ("budget_m_s2", "n_scenarios", "exchanges", "worst_point", "worst_residual_m_s2",
+                                 "scenarios", "seeded_by") if k in info}
 
 
 def _same(a: dict[str, float], b: dict[str, float], keys: Any) -> bool:
@@ -129,8 +139,9 @@ def solve_box(
                         "design_budget_m_s2": design_budget, "status": sol.status,
                         "worst_point": dict(wc.point), "worst_residual_m_s2": wc.residual_m_s2,
                         "search_evaluations": wc.evaluations, "search_time_s": time.perf_counter() - t0})
-        log.info("box exchange %d: %.4f ms, worst %.3g m/s^2 at %s", exchanges, sol.move_time_s * 1e3,
-                 wc.residual_m_s2, format_point(wc.point))
+        log.info("box exchange %d: %.4f ms (%d scenarios, design %.1f s), worst %.3g m/s^2 at %s (search %.1f s)",
+                 exchanges, sol.move_time_s * 1e3, len(scen) + 1, sol.solve_time_s, wc.residual_m_s2,
+                 format_point(wc.point), history[-1]["search_time_s"])
         if wc.residual_m_s2 <= budget * (1.0 + box.tol):
             break
         if exchanges >= box.max_exchanges:

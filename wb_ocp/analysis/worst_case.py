@@ -11,10 +11,12 @@
 Evaluation. On LTI plants all points at once, by the modal propagation of
 :mod:`wb_ocp.analysis.sensitivity` (one batched eigendecomposition; exact for piecewise-constant
 and piecewise-linear inputs), sampled during the move and for three periods after it. On other plants
-(the nonlinear slider-crank) one :func:`~wb_ocp.analysis.simulate.simulate` per point (scipy DOP853)
-over the move and :data:`SEARCH_AFTER_PERIODS` periods of the slowest flexible mode after it: the free
-response of a damped mode is largest right after the move, so the full settling window (tens of
-periods) is left to the final, independent check. The search finds a local maximum near the grid's
+(the nonlinear slider-crank) one fixed-step RK4 run per point (the plant's own step Function in one
+CasADi ``mapaccum`` call, :data:`RK4_STEPS_PER_PERIOD` steps per mode period; about 100 times faster
+than scipy's DOP853 through Python callbacks, which ``method="simulate"`` still offers) over the move
+and :data:`SEARCH_AFTER_PERIODS` periods of the slowest flexible mode after it: the free response of a
+damped mode is largest right after the move, so the full settling window (tens of periods) is left to
+the final, independent check. The search finds a local maximum near the grid's
 worst points; a design is judged on a denser grid it never saw (tests, ``benchmarks/bench_robustness.py``).
 """
 
@@ -36,6 +38,9 @@ from .vibration import residual_vibration
 
 #: Periods of the slowest flexible mode simulated after the move by the non-LTI search.
 SEARCH_AFTER_PERIODS = 3
+#: RK4 steps per period of the fastest flexible mode in the non-LTI search (error of the sampled
+#: peak 1 - cos(pi/48) = 0.2 %; the step's own error is ~(omega h)^5/120 = 1e-6 per step).
+RK4_STEPS_PER_PERIOD = 48
 #: Worst grid points a local search starts from, and step halvings of each search.
 DEFAULT_STARTS = 2
 DEFAULT_HALVINGS = 3
@@ -76,12 +81,13 @@ def _command(command: Any) -> Command:
 
 
 def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *, start: float | None = None,
-                  after_s: float | None = None) -> np.ndarray:
+                  after_s: float | None = None, method: str = "rk4") -> np.ndarray:
     """Residual vibration (m/s^2) of ``command`` on ``plant.scaled(**p)`` for every ``p`` in ``points``.
 
     ``start``: the move's start position (default: the solution's move start, else 0); ``after_s``:
     time simulated after the move on non-LTI plants (default :data:`SEARCH_AFTER_PERIODS` periods of
-    the slowest flexible mode). Returns ``(len(points),)``.
+    the slowest flexible mode); ``method`` on non-LTI plants: ``"rk4"`` (fixed-step RK4, fast) or
+    ``"simulate"`` (scipy DOP853). Returns ``(len(points),)``.
     """
     cmd = _command(command)
     move = getattr(command, "move", None)
@@ -98,8 +104,43 @@ def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *,
         if after is None:
             w = [m[0] for m in pl.flexible_modes() if m[0] > 0]
             after = SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
-        out[i] = residual_vibration(simulate(cmd, pl, start=start, after_s=after))
+        out[i] = _rk4_residual(cmd, pl, start, after) if method == "rk4" else \
+            residual_vibration(simulate(cmd, pl, start=start, after_s=after))
     return out
+
+
+def _rk4_residual(cmd: Command, plant: Plant, start: float, after_s: float) -> float:
+    """Residual of ``cmd`` on a non-LTI ``plant`` by fixed-step RK4 (the plant's own step Function, run by
+    ``mapaccum`` in one CasADi call): :data:`RK4_STEPS_PER_PERIOD` steps per period of the fastest mode,
+    every command knot a step boundary; max |tip acceleration| at the steps after the move."""
+    w = max((m[0] for m in plant.flexible_modes() if m[0] > 0), default=2 * math.pi / cmd.duration_s * 20)
+    dt = 2 * math.pi / w / RK4_STEPS_PER_PERIOD
+    k = cmd.knots_s
+    H, UA, UB = [], [], []
+    for j, (a, b) in enumerate(zip(k[:-1], k[1:])):
+        if b <= a:
+            continue
+        n = max(1, int(math.ceil((b - a) / dt)))
+        s = np.linspace(a, b, n + 1)
+        H.append(np.diff(s))
+        if cmd.hold == "zoh":
+            UA.append(np.full(n, cmd.values[j]))
+            UB.append(np.full(n, cmd.values[j]))
+        else:
+            u = cmd.values[j] + (cmd.values[j + 1] - cmd.values[j]) * (s - a) / (b - a)
+            UA.append(u[:-1])
+            UB.append(u[1:])
+    n_move = sum(h.size for h in H)
+    n_after = max(1, int(math.ceil(after_s / dt)))
+    H.append(np.full(n_after, after_s / n_after))
+    UA.append(np.full(n_after, cmd.hold_after))
+    UB.append(np.full(n_after, cmd.hold_after))
+    h, ua, ub = (np.concatenate(v)[None, :] for v in (H, UA, UB))
+    n = h.shape[1]
+    F = plant.discretize(cmd.hold, 1, float(h.max())).mapaccum(n)
+    X = np.array(F(plant.rest_state(start), ua, ub, h))
+    tip = np.asarray(plant.tip_acceleration.map(n_after)(X[:, n_move:], ub[:, n_move:])).ravel()
+    return float(np.max(np.abs(tip)))
 
 
 def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = None,
@@ -151,5 +192,5 @@ def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = 
     gi = int(order[0])
     return WorstCase(point=best_pt, residual_m_s2=best_r, grid_worst_point=dict(pts[gi]),
                      grid_worst_m_s2=float(res[gi]), evaluations=n_eval,
-                     method="modal" if plant.is_lti else "simulate",
+                     method="modal" if plant.is_lti else "rk4",
                      grid=[(p, float(r)) for p, r in zip(pts, res)])

@@ -27,6 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from ..cycle import solve_cycle
     from ..errors import ProblemError
     from ..parallel import progress_bar
+    from ..robustness import format_point
     from .common import check_output_paths
 
     # --out is a folder here: check --plot as the other commands do, and that --out is not a file
@@ -78,5 +79,8 @@ def run(args: argparse.Namespace) -> int:
             ("settling", fmt_ms(out["settling_time_total_s"])),
             ("dwell", fmt_ms(out["dwell_total_s"])),
             ("cycle time", f"{fmt_ms(out['cycle_time_s'])} on {out['evaluation_plant']}"),
+            *[(f"{m['index']} box", f"worst {m['box']['worst_residual_m_s2']:.3g} m/s^2 at "
+               f"{format_point(m['box']['worst_point'])}; {m['box']['n_scenarios']} scenarios, "
+               f"{m['box']['exchanges']} exchanges") for m in out["moves"] if m.get("box")],
         ])
     return 0

@@ -44,6 +44,11 @@ def run(args: argparse.Namespace) -> int:
         from ..plotting import plot_solution
 
         plot_solution(sol, args.plot, plant=prob.evaluation_plant)
+    box = sol.checks.get("box")
+    if box:  # robust over a parameter box (wb_ocp.robustness)
+        from ..robustness import box_summary, format_point
+
+        report["box"] = box_summary(sol)
     if args.json:
         print_json(report)
     elif not args.quiet:
@@ -59,5 +64,8 @@ def run(args: argparse.Namespace) -> int:
             ("peak torque", f"{sol.peak_torque_Nm:.4f}"),
             ("residual vibration", f"{report['residual_vibration_m_s2']:.3g} m/s^2 on {report['evaluation_plant']}"),
             ("solve time", f"{sol.solve_time_s:.3f} s, {sol.iterations} iterations"),
+            *([("box", f"worst {box['worst_residual_m_s2']:.3g} m/s^2 <= {box['budget_m_s2']:g} at "
+                       f"{format_point(box['worst_point'])}; {box['n_scenarios']} scenarios, "
+                       f"{box['exchanges']} exchanges")] if box else []),
         ])
     return 0
