@@ -57,8 +57,10 @@ def test_box_design_within_budget_on_an_unseen_grid(box_design):
     assert abs(nominal.end_position_error) <= 1e-6 * MOVE.amplitude
     assert sol.peak_torque_Nm <= MOVE.torque_limit * (1 + 1e-12)
     # reported: scenarios used (nominal first), exchanges, worst point and residual
-    assert info["n_scenarios"] == len(info["scenarios"]) == 3 + info["exchanges"] - sum(
-        h["design_budget_m_s2"] < info["history"][0]["design_budget_m_s2"] for h in info["history"])
+    # the nominal plant, the omega edges, then at most BOX.points_per_exchange points per exchange
+    assert info["n_scenarios"] == len(info["scenarios"]) and info["scenarios"][0] == {}
+    assert 3 < info["n_scenarios"] <= 3 + BOX.points_per_exchange * info["exchanges"]
+    assert len(info["history"]) == info["exchanges"] + 1
     assert sol.stats["box"]["exchanges"] == info["exchanges"] >= 1
     assert set(info["worst_point"]) == {"omega_scale", "inertia_scale", "damping_scale"}
 
@@ -158,3 +160,22 @@ def test_solution_file_keeps_the_box_report(box_design, tmp_path):
     back = wb_ocp.load_solution(path)
     assert back.checks["box"]["worst_point"] == box_design.checks["box"]["worst_point"]
     assert Box.from_dict(back.problem["box"]) == BOX
+
+
+def test_nonlinear_search_rk4_matches_scipy():
+    # the non-LTI search integrates by fixed-step RK4 in one CasADi call; scipy's DOP853 (simulate) is the
+    # independent reference. The rigid-body bang-bang of the descent to first bond (SPEC 4.2: 30.3 -> 0 deg)
+    # on the nonlinear plant with the lag: it rings (~10^2 m/s^2) and the crank ends near the target.
+    from wb_ocp.baselines.rigid_body import time_from_amplitude
+
+    plant = wb_ocp.NonlinearWireBonder(amplifier_lag=True)
+    start = np.radians(30.3)
+    rb = plant.rigid_body()
+    rigid = time_from_amplitude(start, 1.6949, rb.inertia, rb.damping).command(-1.0)
+    cmd = wb_ocp.Command(rigid.knots_s, rigid.values, "zoh", hold_after=plant.hold_input(0.0),
+                         hold_before=plant.hold_input(start))
+    pts = [dict(omega_scale=1.05, inertia_scale=0.9, damping_scale=1.1), dict(omega_scale=0.96)]
+    fast = box_residuals(cmd, plant, pts, start=start)
+    slow = box_residuals(cmd, plant, pts, start=start, method="simulate")
+    assert slow.min() > 10.0  # a ringing command: the comparison is not of two zeros
+    np.testing.assert_allclose(fast, slow, rtol=3e-3)  # 48 RK4 steps per mode period: sampled peak within 0.2 %

@@ -10,8 +10,9 @@ by the exchange method of semi-infinite programming:
 2. search the box for the worst residual of that command on the nominal plant
    (:func:`~wb_ocp.analysis.worst_case.worst_in_box`: a coarse grid, vectorised on LTI plants, then a
    local pattern search from the worst grid points);
-3. if the worst is within ``budget * (1 + tol)``, stop; else add the worst point as a scenario and
-   re-solve, warm-started from the last design. After ``max_exchanges`` additions it is a
+3. if the worst is within ``budget * (1 + tol)``, stop; else add the worst point as a scenario (and
+   up to ``points_per_exchange - 1`` other local maxima above the budget) and re-solve, warm-started
+   from the last design. After ``max_exchanges`` additions it is a
    :class:`~wb_ocp.errors.SolveError` naming the worst point and its residual, never a result.
 
 Every front end and plant works (the exchange only adds scenarios; the sub-designs are the ordinary
@@ -152,8 +153,13 @@ def solve_box(
         exchanges += 1
         if any(_same(wc.point, s, keys) for s in scen) or _same(wc.point, {}, keys):
             design_budget *= TIGHTEN  # the linearised end constraint let a designed scenario exceed the budget
-        else:
-            scen.append(dict(wc.point))
+        else:  # the worst point, and other local maxima over the budget (fewer re-solves)
+            added = 0
+            for pt, r in [(wc.point, wc.residual_m_s2)] + wc.local_maxima:
+                if added < box.points_per_exchange and r > budget * (1.0 + box.tol) and \
+                        not any(_same(pt, s, keys) for s in scen) and not _same(pt, {}, keys):
+                    scen.append(dict(pt))
+                    added += 1
         warm = sol
     info = {
         "box": box.to_dict(), "budget_m_s2": budget, "design_budget_m_s2": design_budget,

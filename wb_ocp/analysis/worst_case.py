@@ -42,7 +42,7 @@ SEARCH_AFTER_PERIODS = 3
 #: peak 1 - cos(pi/48) = 0.2 %; the step's own error is ~(omega h)^5/120 = 1e-6 per step).
 RK4_STEPS_PER_PERIOD = 48
 #: Worst grid points a local search starts from, and step halvings of each search.
-DEFAULT_STARTS = 2
+DEFAULT_STARTS = 3
 DEFAULT_HALVINGS = 3
 
 
@@ -66,6 +66,8 @@ class WorstCase:
     evaluations: int
     method: str
     grid: list[tuple[dict[str, float], float]] = field(default_factory=list, repr=False)
+    #: the end point of every local search, ``(point, residual)``, worst first
+    local_maxima: list[tuple[dict[str, float], float]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {"point": dict(self.point), "residual_m_s2": self.residual_m_s2,
@@ -139,7 +141,9 @@ def _rk4_residual(cmd: Command, plant: Plant, start: float, after_s: float) -> f
     n = h.shape[1]
     F = plant.discretize(cmd.hold, 1, float(h.max())).mapaccum(n)
     X = np.array(F(plant.rest_state(start), ua, ub, h))
-    tip = np.asarray(plant.tip_acceleration.map(n_after)(X[:, n_move:], ub[:, n_move:])).ravel()
+    # states from the end of the move (column n_move - 1: after the move's last step) on
+    after = X[:, n_move - 1:]
+    tip = np.asarray(plant.tip_acceleration.map(after.shape[1])(after, np.full((1, after.shape[1]), cmd.hold_after)))
     return float(np.max(np.abs(tip)))
 
 
@@ -161,6 +165,7 @@ def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = 
     spacing = {k: (axes[k][1] - axes[k][0]) / max(1, len({p[k] for p in pts}) - 1) for k in free}
     seen: dict[tuple[float, ...], float] = {tuple(round(p[k], 12) for k in axes): float(r) for p, r in zip(pts, res)}
     best_pt, best_r = dict(pts[int(order[0])]), float(res[order[0]])
+    maxima: list[tuple[dict[str, float], float]] = []
     for idx in order[:max(0, starts)]:
         x, rx = dict(pts[int(idx)]), float(res[idx])
         step = {k: 0.5 * spacing[k] for k in free}
@@ -187,10 +192,12 @@ def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = 
                 j = int(np.argmax(vals))
                 x, rx = nb[j], vals[j]
             step = {k: 0.5 * s for k, s in step.items()}
+        maxima.append((x, rx))
         if rx > best_r:
             best_pt, best_r = x, rx
     gi = int(order[0])
     return WorstCase(point=best_pt, residual_m_s2=best_r, grid_worst_point=dict(pts[gi]),
                      grid_worst_m_s2=float(res[gi]), evaluations=n_eval,
                      method="modal" if plant.is_lti else "rk4",
-                     grid=[(p, float(r)) for p, r in zip(pts, res)])
+                     grid=[(p, float(r)) for p, r in zip(pts, res)],
+                     local_maxima=sorted(maxima, key=lambda m: -m[1]))

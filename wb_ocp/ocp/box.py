@@ -22,7 +22,8 @@ from .problem import SCENARIO_KEYS
 #: Valid range of a box bound (the same as a scenario scale in a problem file).
 SCALE_RANGE = (0.5, 2.0)
 #: Keys of a ``[robustness]`` table with a ``box`` (besides ``box`` itself): the :class:`Box` options.
-OPTION_KEYS = ("vibration_budget", "design_fraction", "tol", "max_exchanges", "grid_points", "seed_robust_order")
+OPTION_KEYS = ("vibration_budget", "design_fraction", "tol", "max_exchanges", "grid_points", "seed_robust_order",
+               "points_per_exchange")
 
 
 def _interval(key: str, v: Any) -> tuple[float, float] | None:
@@ -57,6 +58,8 @@ class Box:
     tol : the exchange stops when the worst residual over the box is ``<= budget * (1 + tol)``
     max_exchanges : at most this many worst points are added; then the design is a ``SolveError``
     grid_points : points per axis of the coarse search grid (``omega_scale``: twice as many plus one)
+    points_per_exchange : an exchange adds the worst point and up to this many minus one other local
+        maxima above the budget (distinct local searches), which saves re-solves
     seed_robust_order : without a warm start the first scenario design is seeded by the design of this
         robust order (SPEC 3.2; insensitive to omega errors, so near the box design); 0: solved cold
     """
@@ -71,6 +74,7 @@ class Box:
     max_exchanges: int = 6
     grid_points: int = 3
     seed_robust_order: int = 2
+    points_per_exchange: int = 2
 
     def __post_init__(self) -> None:
         for k in SCENARIO_KEYS:
@@ -91,6 +95,7 @@ class Box:
         integer("robustness.max_exchanges", self.max_exchanges, 0, 50)
         integer("robustness.grid_points", self.grid_points, 2, 15)
         integer("robustness.seed_robust_order", self.seed_robust_order, 0, 4)
+        integer("robustness.points_per_exchange", self.points_per_exchange, 1, 10)
 
     @property
     def axes(self) -> dict[str, tuple[float, float]]:
