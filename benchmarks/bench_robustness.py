@@ -106,9 +106,9 @@ def summary(res: Any) -> dict[str, Any]:
     return d
 
 
-def run(quick: bool, widths: list[float], progress: bool = True) -> dict[str, Any]:
+def run(quick: bool, widths: list[float], progress: bool = True, workers: int = 1) -> dict[str, Any]:
     prob = load_problem(PROBLEMS / "bond_cycle.toml")
-    kw: dict[str, Any] = {}
+    kw: dict[str, Any] = {"workers": workers}
     if quick:  # the linear model, one Table 7.3 inertia per move, judged on itself
         prob = dataclasses.replace(prob, evaluation_plant=None)
         kw["plants"] = table_7_3_plants()
@@ -127,6 +127,13 @@ def run(quick: bool, widths: list[float], progress: bool = True) -> dict[str, An
     for r in (1, 2):
         fixed[r] = solve_cycle(prob, robust=r, scenarios=[], **kw)
         log(f"robust order {r}: {fixed[r].cycle_time_s * 1e3:.2f} ms")
+        data["fixed_designs_done"] = r  # an interrupted run keeps these: judged at every width
+        data.setdefault("partial_points", [])
+        for w in widths:
+            data["partial_points"].append({"omega_half_width": w, f"robust order {r}":
+                                           {**summary(fixed[r]), **judge(fixed[r], w, quick)}})
+        write(data)
+    data.pop("partial_points", None)
     seeds = [relabel(m.solution) for m in fixed[2].moves]
     for w in widths:
         point: dict[str, Any] = {"omega_half_width": w}
@@ -146,6 +153,7 @@ def run(quick: bool, widths: list[float], progress: bool = True) -> dict[str, An
             point["box"] = {"error": f"{type(exc).__name__}: {exc}"}
         log(f"w={w:g}: box {point['box'].get('cycle_time_s', float('nan')) * 1e3:.2f} ms")
         data["points"].append(point)
+        data.pop("partial_points", None)
         data["wall_time_s"] = time.perf_counter() - t_all
         write(data)
     data["complete"] = True
@@ -198,6 +206,17 @@ def markdown(data: dict[str, Any]) -> str:
         if "box" in b:
             text.append(f"- +-{100 * p['omega_half_width']:g} %: " + ", ".join(
                 f"{x['n_scenarios']} sc./{x['exchanges']} ex." for x in b["box"]))
+    if data.get("partial_points"):
+        text += ["", "**Partial run** -- designs finished before the run was stopped, judged over each box:", ""]
+        prow = []
+        for p in data["partial_points"]:
+            for m, d in p.items():
+                if m != "omega_half_width":
+                    prow.append([f"+-{100 * p['omega_half_width']:g} %", m, f"{d['cycle_time_s'] * 1e3:.2f}",
+                                 f"{d['worst_residual_m_s2']:.1f}", f"{d['worst_residual_scipy_m_s2']:.1f}",
+                                 "yes" if d["within_limit"] else "**no**"])
+        text += [markdown_table(["omega half-width", "method", "cycle (ms)", "worst residual (grid)",
+                                 "worst point, scipy", "within limit"], prow)]
     text += ["", f"Figure: `{name}.png`.", ""]
     return "\n".join(text)
 
@@ -247,9 +266,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="linear model, Table 7.3 inertias (minutes, not hours)")
     ap.add_argument("--widths", help="comma-separated omega half-widths in percent (default 0,1,2.5,5,7.5,10)")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--workers", type=int, default=1, help="processes designing a cycle's moves (default 1)")
     args = ap.parse_args(argv)
     widths = [float(x) / 100 for x in args.widths.split(",")] if args.widths else list(WIDTHS)
-    data = run(args.quick, widths, progress=not args.quiet)
+    data = run(args.quick, widths, progress=not args.quiet, workers=args.workers)
     print(markdown(data))
     return 0
 
