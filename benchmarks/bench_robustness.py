@@ -162,6 +162,33 @@ def run(quick: bool, widths: list[float], progress: bool = True, workers: int = 
     return data
 
 
+def judge_saved(directory: Path, w: float) -> dict[str, Any]:
+    """Judge a saved cycle (``wb-ocp cycle problems/bond_cycle_box.toml --out DIR``) over the box of
+    half-width ``w``: the check grid (as for the designs here) and, independently, every point of a
+    9 x 3 x 3 grid simulated by scipy (DOP853, the full settling window) for every move."""
+    from wb_ocp import load_solution
+    from wb_ocp.cycle import CycleMove, CycleResult
+
+    prob = load_problem(PROBLEMS / "bond_cycle_box.toml")
+    ev = prob.evaluation_plant
+    moves = []
+    for i, mv in enumerate(prob.cycle.moves, 1):
+        sol = load_solution(directory / f"{i}_{mv.name}.json")
+        rep, _ = evaluate_move(sol, prob.plant, ev)
+        moves.append(CycleMove(i, sol, rep, prob.plant))
+    res = CycleResult(prob.cycle, moves, ev, "bang-bang", 0)
+    out = {**summary(res), **judge(res, w), "solutions": str(directory)}
+    grid = [dict(omega_scale=a, inertia_scale=b, damping_scale=c) for a, b, c in itertools.product(
+        np.linspace(1 - w, 1 + w, 9), (1 - JB, 1.0, 1 + JB), (1 - JB, 1.0, 1 + JB))]
+    worst = []
+    for m in res.moves:
+        r = [evaluate_move(m.solution, m.design_plant, ev.scaled(**p))[0].residual_vibration_m_s2 for p in grid]
+        worst.append({"move": m.name, "worst_residual_scipy_m_s2": max(r), "at": grid[int(np.argmax(r))]})
+    out["scipy_9x3x3"] = worst
+    out["within_limit_scipy_9x3x3"] = bool(max(x["worst_residual_scipy_m_s2"] for x in worst) <= 10.0)
+    return out
+
+
 def stops(data: dict[str, Any], method: str) -> str:
     """The first half-width at which ``method`` no longer meets the limit over the box."""
     for p in sorted(data["points"], key=lambda p: p["omega_half_width"]):
@@ -217,6 +244,18 @@ def markdown(data: dict[str, Any]) -> str:
                                  "yes" if d["within_limit"] else "**no**"])
         text += [markdown_table(["omega half-width", "method", "cycle (ms)", "worst residual (grid)",
                                  "worst point, scipy", "within limit"], prow)]
+    if data.get("box_cycle_file"):
+        b = data["box_cycle_file"]
+        text += ["", "`problems/bond_cycle_box.toml` (the box design at omega +-5 %, saved by `wb-ocp cycle ... "
+                 f"--out`, judged here): cycle {b['cycle_time_s'] * 1e3:.2f} ms, moves "
+                 + ", ".join(f"{t * 1e3:.2f}" for t in b["move_times_s"]) + " ms; worst residual over the "
+                 f"check grid {b['worst_residual_m_s2']:.2f} m/s^2 ({b['worst_move']}), scipy at that point "
+                 f"{b['worst_residual_scipy_m_s2']:.2f}; scipy on a 9 x 3 x 3 grid per move: "
+                 + ", ".join(f"{x['move']} {x['worst_residual_scipy_m_s2']:.2f}" for x in b["scipy_9x3x3"])
+                 + f" m/s^2 ({'all within' if b['within_limit_scipy_9x3x3'] else '**not all within**'} the limit)."]
+        if "box" in b:
+            text.append("Per move: " + ", ".join(f"{x['n_scenarios']} scenarios/{x['exchanges']} exchanges"
+                                                  for x in b["box"]) + ".")
     text += ["", f"Figure: `{name}.png`.", ""]
     return "\n".join(text)
 
@@ -267,7 +306,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--widths", help="comma-separated omega half-widths in percent (default 0,1,2.5,5,7.5,10)")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--workers", type=int, default=1, help="processes designing a cycle's moves (default 1)")
+    ap.add_argument("--judge", metavar="DIR", help="only judge the saved box cycle in DIR (problems/"
+                    "bond_cycle_box.toml's solutions) over omega +-5 %% and add it to the results")
     args = ap.parse_args(argv)
+    if args.judge:
+        import json
+
+        path = RESULTS / "robustness.json"
+        data = json.loads(path.read_text()) if path.exists() else {
+            "quick": False, "problem": "problems/bond_cycle.toml", "design_plant": "nonlinear + lag",
+            "drive_rate_hz": 20000.0, "jb_half_width": JB, "check_grid": [CHECK_OMEGA, CHECK_JB, CHECK_JB],
+            "environment": environment(), "points": [], "complete": False}
+        data["box_cycle_file"] = judge_saved(Path(args.judge), 0.05)
+        write(data)
+        print(markdown(data))
+        return 0
     widths = [float(x) / 100 for x in args.widths.split(",")] if args.widths else list(WIDTHS)
     data = run(args.quick, widths, progress=not args.quiet, workers=args.workers)
     print(markdown(data))
