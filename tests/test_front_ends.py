@@ -30,7 +30,7 @@ def clamp():
 def test_registered():
     assert {"bang-bang", "ramped-sinusoid", "s-curve"} <= set(FRONT_ENDS)
     assert isinstance(get_front_end("ramped-sinusoid", harmonics=6), RampedSinusoid)
-    assert isinstance(get_front_end("s-curve", ramps="shared", coast=True), SCurve)
+    assert isinstance(get_front_end("s-curve", structure="two-pulse", ramps="shared", coast=True), SCurve)
 
 
 @pytest.mark.parametrize("bad", [{"harmonics": 0}, {"band": 2.0}, {"band_points": 0}])
