@@ -115,7 +115,7 @@ def methods(prob: Any, quick: bool) -> dict[str, Any]:
         "bang-bang r1": ocp("bang-bang", 1),
         "ramped-sinusoid": ocp("ramped-sinusoid", 0),
         "s-curve": ocp("s-curve", 0),
-        "s-curve shared": ocp_opts("s-curve", 0, ramps="shared"),
+        "s-curve shared": ocp_opts("s-curve", 0, structure="two-pulse", ramps="shared"),
         "zv": timed(lambda: shaped_bang_bang(plant, a, b, Tm, "zv")),
         "zvd": timed(lambda: shaped_bang_bang(plant, a, b, Tm, "zvd")),
         "ei": timed(lambda: shaped_bang_bang(plant, a, b, Tm, "ei")),
@@ -313,9 +313,9 @@ def markdown(data: dict[str, Any]) -> str:
               "160.88/162.68/163.03 ms, i.e. it adds settling to the dwell; our `cycle ms` column adds the dwell "
               "only (designed moves end at rest: settling is 0 on the design model), `cycle + settling` adds both.",
               "- **Baselines without a thesis column** (ZV/ZVD/EI shapers, S-curve, LSQ, non-robust bang-bang) are "
-              "not in Table 7.7. `s-curve` frees the four ramp times (the default), `s-curve shared` is the classic "
-              "one-ramp-time S-curve; `lsq r1` is the thesis's discrete least squares (0.1 ms samples) on the "
-              "robust design model.", ""]
+              "not in Table 7.7. `s-curve` is the default (the bang-bang design's arcs with ramps, no rate limit), "
+              "`s-curve shared` is the classic two-pulse, one-ramp-time S-curve; `lsq r1` is the thesis's discrete "
+              "least squares (0.1 ms samples) on the robust design model.", ""]
     ml = data.get("matching_level", {})
     if ml:
         lines += ["## Table 7.5: which level reproduces the thesis's insensitivity widths", "",

@@ -211,9 +211,12 @@ class SCurve(FrontEnd):
         checks = command_checks(cmd, ctx.limit, self.torque_rate_limit)
         checks["solver"] = {"return_status": res.return_status, "converged": bool(res.success)}
         ok = res.success and checks["torque"]["ok"] and checks["torque_rate"]["ok"]
+        if not math.isfinite(checks["torque_rate"]["peak_Nm_s"]):  # a step (files hold finite numbers only)
+            checks["torque_rate"]["peak_Nm_s"] = None
         dec = SCurveDecision(
             ramps=self.ramps, structure=self.structure, segment_durations_s=tuple(float(v) for v in seg_d),
-            move_time_s=float(seg_d.sum()), torque_rate_limit_Nm_s=self.torque_rate_limit,
+            move_time_s=float(seg_d.sum()),
+            torque_rate_limit_Nm_s=None if self.torque_rate_limit is None else float(self.torque_rate_limit),
             peak_torque_rate_Nm_s=checks["torque_rate"]["peak_Nm_s"], **decision)
         return FrontEndResult("optimal" if ok else "unverified", cmd, dec, res.node_times, res.x[0], checks)
 
@@ -239,6 +242,8 @@ class SCurve(FrontEnd):
         bctx = dataclasses.replace(ctx, seed=None)
         try:
             res = BangBang().design(bctx)
+        except SolveError as exc:
+            raise SolveError(f"s-curve: the bang-bang design it starts from failed: {exc}", exc.status) from exc
         finally:  # the stages went into the shared log; the build time into the copy
             ctx.build_time_s = bctx.build_time_s
         dec = res.decision
@@ -492,8 +497,8 @@ class SCurve(FrontEnd):
 
 def command_checks(cmd: Command, torque_limit: float, rate_limit: float | None,
                    rtol: float = CHECK_RTOL) -> dict[str, Any]:
-    """``|u| <= torque_limit`` and ``|du/dt| <= rate_limit`` on a first-order-hold command's knots (exact for
-    piecewise-linear commands), and the step to ``hold_after`` at its end.
+    """``|u| <= torque_limit`` and ``|du/dt| <= rate_limit`` on a command's knots (exact for piecewise-linear
+    commands; a step, as in a zero-order hold, is an infinite rate), and the step to ``hold_after`` at its end.
 
     Returns
     -------
@@ -502,12 +507,18 @@ def command_checks(cmd: Command, torque_limit: float, rate_limit: float | None,
         "step_after_move_Nm", "ok"}}``
     """
     k, v = np.asarray(cmd.knots_s, float), np.asarray(cmd.values, float)
-    dt, dv = np.diff(k), np.diff(v)
-    pos = dt > 0.0
-    peak_rate = float(np.max(np.abs(dv[pos]) / dt[pos])) if pos.any() else 0.0
+    scale = max(abs(torque_limit), 1e-300)
     peak = float(np.max(np.abs(v)))
     step = abs(float(cmd.hold_after) - float(v[-1]))
-    scale = max(abs(torque_limit), 1e-300)
+    if cmd.hold == "zoh":  # steps: an infinite rate wherever the value changes
+        jumps = np.abs(np.diff(np.concatenate([[cmd.hold_before], v])))
+        peak_rate = math.inf if np.any(jumps > rtol * scale) else 0.0
+    else:
+        dt, dv = np.diff(k), np.diff(v)
+        pos = dt > 0.0
+        peak_rate = float(np.max(np.abs(dv[pos]) / dt[pos])) if pos.any() else 0.0
+        if abs(float(v[0]) - float(cmd.hold_before)) > rtol * scale:
+            peak_rate = math.inf
     rate_ok = rate_limit is None or (peak_rate <= rate_limit * (1.0 + rtol) and step <= rtol * scale)
     return {"torque": {"peak_Nm": peak, "limit_Nm": float(torque_limit), "ok": bool(peak <= torque_limit * (1 + rtol))},
             "torque_rate": {"peak_Nm_s": peak_rate, "limit_Nm_s": rate_limit, "step_after_move_Nm": step,
