@@ -68,10 +68,11 @@ def _design(prob: Any, front_end: str, robust: int, **options: Any) -> dict[str,
 
 
 def run_plant(plant: str, moves: list[str], orders: tuple[int, ...], two_pulse: bool) -> dict[str, Any]:
+    """Rows ``"<move> r=<order>"`` of one plant; each is merged into the saved results as soon as it is done."""
     rows: dict[str, Any] = {}
-    for name in moves:
-        prob = load_problem(ROOT / "problems" / PLANTS[plant] / f"{name}.toml")
-        for r in orders:
+    for r in orders:
+        for name in moves:
+            prob = load_problem(ROOT / "problems" / PLANTS[plant] / f"{name}.toml")
             row: dict[str, Any] = {"bang-bang": _design(prob, "bang-bang", r),
                                    "ramped-sinusoid": _design(prob, "ramped-sinusoid", r),
                                    "s-curve": _design(prob, "s-curve", r)}
@@ -81,9 +82,28 @@ def run_plant(plant: str, moves: list[str], orders: tuple[int, ...], two_pulse: 
             if two_pulse:
                 row["s-curve two-pulse"] = _design(prob, "s-curve", r, structure="two-pulse")
             rows[f"{name} r={r}"] = row
+            save({plant: {f"{name} r={r}": row}})
             times = "  ".join(f"{k} {v['move_time_s'] * 1e3:.4f}" for k, v in row.items())
             print(f"{plant:9s} {name:20s} r={r} {times}", file=sys.stderr, flush=True)
     return rows
+
+
+def save(rows: dict[str, dict[str, Any]] | None = None, swept: dict[str, Any] | None = None) -> str:
+    """Merge ``{plant: {row: ...}}`` and the sweep into ``benchmarks/results/s_curve.{json,md}`` (runs of one
+    plant or order each may go side by side); returns the Markdown."""
+    path = RESULTS / "s_curve.json"
+    data = json.loads(path.read_text()) if path.exists() else {"plants": {}}
+    for plant, new in (rows or {}).items():
+        data["plants"].setdefault(plant, {}).update(new)
+        done = data["plants"][plant]
+        data["plants"][plant] = {f"{m} r={r}": done[f"{m} r={r}"] for m in MOVES for r in range(5)
+                                 if f"{m} r={r}" in done}
+    if swept is not None:
+        data["sweep"] = swept
+    data["environment"] = environment()
+    md = markdown(data)
+    write_results("s_curve", data, md)
+    return md
 
 
 def sweep() -> dict[str, Any]:
@@ -160,21 +180,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-two-pulse", action="store_true", help="skip the classic two-pulse column")
     ap.add_argument("--no-sweep", action="store_true", help="skip the rate-limit sweep")
     args = ap.parse_args(argv)
-    t0 = time.perf_counter()
-    new = {plant: run_plant(plant, args.moves, tuple(args.orders), not args.no_two_pulse)
-           for plant in (("linear", "nonlinear") if args.plant == "both" else (args.plant,))}
-    swept = None if args.no_sweep else sweep()
-    # merged into the saved results at the end (runs of one plant each may go side by side)
-    path = RESULTS / "s_curve.json"
-    data = json.loads(path.read_text()) if path.exists() else {"plants": {}}
-    for plant, rows in new.items():
-        data["plants"].setdefault(plant, {}).update(rows)
-        data.setdefault("wall_time_s", {})[plant] = time.perf_counter() - t0
-    if swept is not None:
-        data["sweep"] = swept
-    data["environment"] = environment()
-    md = markdown(data)
-    write_results("s_curve", data, md)
+    for plant in (("linear", "nonlinear") if args.plant == "both" else (args.plant,)):
+        run_plant(plant, args.moves, tuple(args.orders), not args.no_two_pulse)
+    md = save(swept=None if args.no_sweep else sweep())
     print(md)
     return 0
 
