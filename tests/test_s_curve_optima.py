@@ -176,3 +176,13 @@ def test_solution_file_round_trip_and_warm_start(clamp, tmp_path):
     assert json.loads((tmp_path / "s.json").read_text())["decision"]["structure"] == "bang-bang"
     warm = solve(prob.plant, prob.move, "s-curve", robust=1, torque_rate_limit=3e4, warm_start=back)
     assert warm.stats["warm_start"] == "used" and warm.move_time_s <= sol.move_time_s * (1 + 1e-6)
+
+
+def test_no_local_optimum_at_robust_order_0():
+    # benchmarks/bench_s_curve.py found 4.4506 ms here (bang-bang 3.8816 ms) before the pulse solve kept IPOPT
+    # near its bang-bang start (small initial barrier): the gap is again at most the total ramp time
+    prob = load_problem(CLAMP)
+    bb = solve(prob.plant, prob.move, "bang-bang")
+    sol = solve(prob.plant, prob.move, "s-curve")
+    assert sol.status == "optimal"
+    assert bb.move_time_s * (1 - 1e-9) <= sol.move_time_s <= bb.move_time_s + sum(sol.decision["ramp_times_s"])

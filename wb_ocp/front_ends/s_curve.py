@@ -328,7 +328,14 @@ class SCurve(FrontEnd):
         K = len(signs)
         fe, seg_groups = self._pulse_nlp(signs)
         R = 1 if self.ramps == "shared" else K + 1
-        tr = ctx.transcription_for(fe, len(seg_groups))
+        from .bang_bang import warm_solver_options
+
+        cold = ctx.solver
+        ctx.solver = warm_solver_options(cold)  # near the bang-bang optimum: stay there (a small barrier)
+        try:
+            tr = ctx.transcription_for(fe, len(seg_groups))
+        finally:
+            ctx.solver = cold
         t_max = ctx.t_bounds[1]
         Tm = ctx.limit
         rate = self.torque_rate_limit
