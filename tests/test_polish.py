@@ -377,9 +377,7 @@ def test_demo_table_columns_have_units():
 
 #: Docstrings that still cite SPEC.md sections (not shipped to users), in files other engineers own this
 #: session; the lead replaces them after merging (the texts are in the polish report). No other may cite it.
-SPEC_PENDING = {"wb_ocp/cycle.py", "wb_ocp/plants/slider_crank.py", "wb_ocp/io.py", "wb_ocp/front_ends/s_curve.py",
-                "wb_ocp/front_ends/bang_bang/__init__.py", "wb_ocp/front_ends/bang_bang/sampled.py",
-                "wb_ocp/ocp/problem.py", "wb_ocp/ocp/transcription.py"}
+SPEC_PENDING: set[str] = set()  # every docstring now cites the thesis or the README
 
 
 def test_no_docstring_cites_the_unshipped_spec():

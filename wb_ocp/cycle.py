@@ -1,4 +1,4 @@
-"""The bond cycle (SPEC 4.2): design every move of a closed cycle and its cycle time.
+"""The bond cycle (thesis section 3.1.1, Tables 7.6, 7.7): design every move of a closed cycle and its cycle time.
 
 :func:`solve_cycle` designs the moves between consecutive waypoints (each move starts where
 the last ended, so a closed cycle returns to its first waypoint), evaluates each on the
@@ -94,7 +94,7 @@ class CycleMove:
         return self.report.settling_time_s
 
     def to_dict(self) -> dict[str, Any]:
-        """SPEC 7 keys of the move plus its evaluation (``settling_time_s`` included)."""
+        """The README's ``--json`` keys of the move plus its evaluation (``settling_time_s`` included)."""
         rep = self.report
         return {
             **self.solution.summary(),
@@ -148,7 +148,7 @@ class CycleResult:
 
     @property
     def cycle_time_s(self) -> float:
-        """Sum of move times + sum of settling times + dwell (SPEC 4.2); inf if a move never settles."""
+        """Sum of move times + sum of settling times + dwell (thesis Table 7.7); inf if a move never settles."""
         return self.move_time_total_s + self.settling_time_total_s + self.dwell_s
 
     @property
@@ -331,7 +331,7 @@ def solve_cycle(
         design plant per move (e.g. the linear model with Table 7.3 inertias)
     cycle : the :class:`Cycle` (default: the problem's)
     front_end : front-end name or instance (default: the problem's, else ``"bang-bang"``)
-    robust : robust order (SPEC 3.2); scenarios : scale dicts sharing each command
+    robust : robust order (thesis eq. 6.26); scenarios : scale dicts sharing each command
     robustness : a :class:`~wb_ocp.ocp.box.Box`: every move robust over the whole box (default: the
         problem's; :func:`wb_ocp.robustness.solve_box`)
     evaluation_plant : plant the moves are judged on (default: the problem's, else the design plant)

@@ -329,7 +329,7 @@ def read_text(p: Path, what: str, error: type[ProblemError]) -> str:
 
 
 def load_problem(path: str | os.PathLike, plant_file: str | os.PathLike | None = None) -> Problem:
-    """Load a TOML problem file (SPEC 7); errors name the key.
+    """Load a TOML problem file (README "Problem files"); errors name the key.
 
     ``plant_file``: a TOML file whose ``[plant]`` table replaces the problem's (e.g. the
     fitted plant of ``wb-ocp identify --out``), see :func:`replace_plant_table`.

@@ -38,7 +38,8 @@ def input_label(unit: str) -> str:
 
 
 def _time_scale(duration_s: float) -> tuple[float, str]:
-    return (1e3, "ms") if duration_s < 2.0 else (1.0, "s")
+    """Milliseconds for moves under a second (the wire bonder's), seconds for longer ones."""
+    return (1e3, "ms") if duration_s < 1.0 else (1.0, "s")
 
 
 def _limit_lines(ax: Any, limit: float, band: bool) -> None:

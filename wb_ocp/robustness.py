@@ -1,4 +1,4 @@
-"""Minimum-time designs robust over a whole box of plant-parameter errors (SPEC 9), by scenario exchange.
+"""Minimum-time designs robust over a whole box of plant-parameter errors, by scenario exchange.
 
 A :class:`~wb_ocp.ocp.box.Box` (e.g. omega +-5 %, J +-10 %, b +-10 %) is the specification: the
 residual vibration must stay within the budget at **every** point of it. :func:`solve_box` meets it

@@ -1,4 +1,4 @@
-"""The worst residual vibration of a command over a box of plant-parameter errors (SPEC 9).
+"""The worst residual vibration of a command over a box of plant-parameter errors (README: "Robust over a box").
 
 :func:`box_residuals` evaluates the residual at many points of the box (scale dicts for the plant's
 :meth:`~wb_ocp.plants.base.Plant.scaled`); :func:`worst_in_box` searches the box for its maximum:

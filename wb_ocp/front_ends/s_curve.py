@@ -1,4 +1,4 @@
-"""S-curve front end (SPEC 5.4, after Meckl & Arestides): trapezoidal torque pulses with ramps.
+"""S-curve front end (after Meckl & Arestides; README "How it works"): trapezoidal torque pulses with ramps.
 
 The torque is applied and removed gradually instead of switched: every piece of the command is a
 hold or a linear ramp, so it is a first-order hold (exact on LTI plants), and ``|u| <= Tm`` and

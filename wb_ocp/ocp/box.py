@@ -1,4 +1,4 @@
-"""A box of plant-parameter errors as a robustness specification (SPEC 9).
+"""A box of plant-parameter errors as a robustness specification (README: "Robust over a box").
 
 :class:`Box` is pure data: an interval of scales for some of ``omega_scale``, ``zeta_scale``,
 ``inertia_scale``, ``damping_scale`` (the keys of a plant's :meth:`~wb_ocp.plants.base.Plant.scaled`)
@@ -61,7 +61,7 @@ class Box:
     points_per_exchange : an exchange adds the worst point and up to this many minus one other local
         maxima above the budget (distinct local searches), which saves re-solves
     seed_robust_order : without a warm start the first scenario design is seeded by the design of this
-        robust order (SPEC 3.2; insensitive to omega errors, so near the box design); 0: solved cold
+        robust order (thesis eq. 6.26; insensitive to omega errors, so near the box design); 0: solved cold
     """
 
     omega_scale: tuple[float, float] | None = None

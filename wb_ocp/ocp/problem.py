@@ -1,4 +1,4 @@
-"""What the user asks for: a move (SPEC 4, 5.3) and a problem bundling plant, move and method."""
+"""What the user asks for: a move (thesis section 6.1) and a problem bundling plant, move and method."""
 
 from __future__ import annotations
 
@@ -186,7 +186,7 @@ class Problem:
     plant : nominal design plant (without robust copies; ``robust`` adds them)
     move : the move (for a cycle problem: the first move; see ``cycle``)
     front_end : front-end name; ``front_end_options`` its options
-    robust : robust order (SPEC 3.2)
+    robust : robust order (thesis eq. 6.26)
     scenarios : extra plant scenarios sharing the command (scale dicts)
     robustness : a :class:`~wb_ocp.ocp.box.Box` (``[robustness] box``): robust over the whole box by
         scenario exchange (:mod:`wb_ocp.robustness`), or ``None``
@@ -212,7 +212,7 @@ class Problem:
 
 @dataclass(frozen=True)
 class Cycle:
-    """A closed bond cycle (SPEC 4.2): moves between waypoints plus a fixed dwell.
+    """A closed bond cycle (thesis section 3.1.1, Table 7.7): moves between waypoints plus a fixed dwell.
 
     Attributes
     ----------
