@@ -11,7 +11,8 @@ ways and judges both on the nonlinear plant with the amplifier lag:
 
 A third row, **robust over a box** (``problems/bond_cycle_box.toml``: the same machine, every move within
 the limit over omega +-5 %, J +-10 %, b +-10 % by scenario exchange, :mod:`wb_ocp.robustness`), is shown
-when its cycle is shorter than robust order 2's (not in ``fast`` mode: the exchange takes minutes).
+when asked for (``box=True``, ``wb-ocp demo --box``: the exchange takes far longer than the rest) and its
+cycle is shorter than robust order 2's.
 
 It prints the cycle times beside the thesis's Table 7.6/7.7 and saves the solutions and
 figures (torque profiles, tip acceleration with the 10 m/s^2 band, a cycle timeline) into a
@@ -91,11 +92,12 @@ def _servo_worst(res: CycleResult, rate: float) -> tuple[float, float]:
 
 
 def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: bool = False,
-             workers: int = 2, drive_rate_hz: float | None = None, box: bool | None = None) -> dict[str, Any]:
+             workers: int = 2, drive_rate_hz: float | None = None, box: bool = False) -> dict[str, Any]:
     """Design the bond cycle the thesis's way and in the loop; returns ``{"text", "json"}``.
 
-    ``box``: also design ``problems/bond_cycle_box.toml`` (robust over a parameter box) and show it when
-    it is faster than robust order 2 (default: not in ``fast`` mode).
+    ``box``: also design ``problems/bond_cycle_box.toml`` (robust over a parameter box; many exchanges of
+    nonlinear scenario designs, far longer than the rest of the demo) and show it when it is faster than
+    robust order 2 (default: not).
 
     ``drive_rate_hz``: the drive's sample rate the moves are designed for (default: the problem
     file's ``[move] drive_rate_hz``, else :data:`DEFAULT_DRIVE_RATE_HZ`).
@@ -111,7 +113,7 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     prob = dataclasses.replace(prob, cycle=dataclasses.replace(
         prob.cycle, moves=tuple(m.replace(drive_rate_hz=rate) for m in prob.cycle.moves)))
     ev = prob.evaluation_plant
-    with_box = (not fast) if box is None else bool(box)
+    with_box = bool(box)
     bar = progress_bar((3 if with_box else 2) * len(prob.cycle.moves), "demo: designing moves", disable=not progress)
     tick = (lambda k, n, cm: bar.update(1)) if progress else None
     designs: dict[str, CycleResult] = {}

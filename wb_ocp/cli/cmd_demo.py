@@ -14,6 +14,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out-dir", default="wb_ocp_demo", metavar="DIR", help="folder for figures and solutions")
     p.add_argument("--fast", action="store_true", help="coarser transcription (quick check; same code path)")
     p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves")
+    p.add_argument("--box", action="store_true", help="also design the cycle robust over a parameter box "
+                   "(problems/bond_cycle_box.toml; far slower) and show it when faster than robust order 2")
     add_drive_rate(p)
     add_output(p)
     p.set_defaults(func=run)
@@ -23,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from ..demo import run_demo
 
     result = run_demo(args.out_dir, progress=show_progress(args), fast=args.fast, workers=args.workers,
-                      drive_rate_hz=drive_rate_of(args))
+                      drive_rate_hz=drive_rate_of(args), box=args.box)
     if args.json:
         print_json(result["json"])
     elif not args.quiet:
