@@ -170,16 +170,20 @@ class ArcModel:
         return mu, float(np.abs(J.T @ mu - ones).max())
 
 
-def damped_newton(fn: Any, z0: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int, float]:
-    """Damped Newton on ``fn(z) -> (r, J)``: ``(z, iterations, max |r|)``. Gives up early on a wrong
-    structure: a step that no halving (of :data:`HALVINGS`) makes decrease ``max |r|``, or a residual
-    still above 1e-3 of the first after :data:`STALL_ITER` steps."""
+def damped_newton(fn: Any, z0: np.ndarray, tol: float, max_iter: int, halvings: int = HALVINGS,
+                  stall_iter: int | None = STALL_ITER) -> tuple[np.ndarray, int, float]:
+    """Damped Newton on ``fn(z) -> (r, J)``: ``(z, iterations, max |r|)``. Each step is halved (at most
+    ``halvings`` times) until ``max |r|`` decreases; it stops when none does, when the step is below 1e-15,
+    or -- a wrong structure, given up early -- when the residual is still above 1e-3 of the first after
+    ``stall_iter`` steps (``None``: never). The one damped Newton of the bang-bang front end (the LTI fast
+    path here, the re-solve of :mod:`.newton`)."""
     z = np.asarray(z0, float).copy()
     with np.errstate(over="ignore", invalid="ignore"):  # a trial step may overflow: it is rejected below
-        return _damped_newton(fn, z, tol, max_iter)
+        return _damped_newton(fn, z, tol, max_iter, halvings, stall_iter)
 
 
-def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int, float]:
+def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int, halvings: int,
+                   stall_iter: int | None) -> tuple[np.ndarray, int, float]:
     r, J = fn(z)
     norm = norm0 = float(np.abs(r).max())
     it = 0
@@ -190,7 +194,7 @@ def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int) -> tuple[n
         except np.linalg.LinAlgError:
             break
         t = 1.0
-        for _ in range(HALVINGS):
+        for _ in range(halvings):
             zn = z - t * step
             rn, Jn = fn(zn)
             nn = float(np.abs(rn).max())
@@ -200,7 +204,9 @@ def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int) -> tuple[n
         else:
             break
         z, r, J, norm = zn, rn, Jn, nn
-        if it >= STALL_ITER and norm > 1e-3 * norm0:
+        if np.abs(t * step).max() < 1e-15:
+            break
+        if stall_iter is not None and it >= stall_iter and norm > 1e-3 * norm0:
             break
     return z, it, norm
 

@@ -77,33 +77,16 @@ def _kkt_function(fn: ca.Function, K: int, nx: int, n_p: int) -> ca.Function:
 
 def newton(fn: ca.Function, z0: np.ndarray, par: np.ndarray, tol: float = NEWTON_TOL,
            max_iter: int = NEWTON_MAX_ITER) -> tuple[np.ndarray, int, float]:
-    """Damped Newton on ``fn(z, p) -> (r, J)``; returns ``(z, iterations, max |r|)``."""
-    z = np.asarray(z0, float).copy()
-    r, J = (np.array(v) for v in fn(z, par))
-    r = r.ravel()
-    norm = float(np.abs(r).max())
-    it = 0
-    while norm > tol and it < max_iter:
-        it += 1
-        try:
-            step = np.linalg.solve(J, r)
-        except np.linalg.LinAlgError:
-            break
-        t = 1.0
-        for _ in range(12):  # halve the step until the residual decreases
-            zn = z - t * step
-            rn, Jn = (np.array(v) for v in fn(zn, par))
-            rn = rn.ravel()
-            nn = float(np.abs(rn).max())
-            if np.isfinite(nn) and nn < norm:
-                break
-            t *= 0.5
-        else:
-            break
-        z, r, J, norm = zn, rn, Jn, nn
-        if np.abs(t * step).max() < 1e-15:
-            break
-    return z, it, norm
+    """Damped Newton on ``fn(z, p) -> (r, J)``; returns ``(z, iterations, max |r|)``
+    (:func:`~wb_ocp.front_ends.bang_bang.lti.damped_newton`, without its early give-up: a re-solve
+    starts from a neighbouring optimum)."""
+    from .lti import damped_newton
+
+    def numeric(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, J = fn(z, par)
+        return np.array(r).ravel(), np.array(J)
+
+    return damped_newton(numeric, z0, tol, max_iter, halvings=12, stall_iter=None)
 
 
 def _cached(key: Any, build: Any) -> tuple[ca.Function, bool]:
