@@ -43,7 +43,10 @@ def test_fast_path_equals_ipopt_path(name, robust):
     fast = solve(prob.plant, prob.move, robust=robust)
     ipopt = solve(prob.plant, prob.move, robust=robust, lti_fast=False)
     assert _fast(fast) and not _fast(ipopt)
-    assert fast.status == ipopt.status == "optimal"
+    assert fast.status == "optimal"
+    # the IPOPT path is "optimal" only where its own switching-function check passes (else "unverified")
+    assert ipopt.status == ("optimal" if ipopt.checks["switching_function"]["sign_agreement"] >= 0.99
+                            else "unverified")
     chk = fast.checks["switching_function"]
     assert chk["sign_agreement"] == 1.0 and chk["sigma_at_switches"] < 1e-6
     if ipopt.checks["switching_function"]["sign_agreement"] == 1.0:

@@ -13,7 +13,7 @@ import pytest
 from scipy.linalg import expm
 from scipy.optimize import linprog
 
-from wb_ocp import load_problem, solve_problem
+from wb_ocp import Move, load_problem, solve, solve_problem
 from wb_ocp.baselines.rigid_body import time_from_amplitude
 from wb_ocp.plants import TwoMassPlant
 
@@ -99,3 +99,24 @@ def test_minimum_time_and_switches_match_an_lp_on_a_fine_grid(problems_dir):
     assert len(sw) == len(sol.switch_times_s) == 3
     assert np.asarray(sol.switch_times_s) == pytest.approx(sw, abs=2 * T_lp / N)
     assert sol.checks["switching_function"]["sign_agreement"] == 1.0
+
+
+@pytest.mark.parametrize("omega_n", [1e3, 1e4])
+def test_stiff_mode_is_never_a_false_optimum(omega_n):
+    # A stiff mode (hundreds of periods per 0.4 s move): the switching function oscillates inside the long
+    # arcs and the end correction is a few periods long. The check samples sigma at 8 points per period of
+    # the fastest mode and looks inside short arcs too; before, the 1e4 rad/s design (0.40336 s) and the
+    # 1e3 rad/s one (0.401481 s) passed it although an LP on a grid reaches the target sooner.
+    # Source: the LP of _lp_minimum_time on 2000 zero-order-hold steps, an upper bound of the optimum.
+    p = TwoMassPlant(m1=2.0, m2=2.0, b=0.5, omega_n=omega_n, zeta=0.05)
+    mv = Move(0.0, 1.0, torque_limit=100.0, vibration_limit=10.0)
+    sol = solve(p, mv)
+    rigid = time_from_amplitude(1.0, 100.0, 4.0, 0.5).move_time_s
+    T_lp, _ = _lp_minimum_time(p, p.rest_state(0.0), p.rest_state(1.0), 100.0, rigid, 1.02 * rigid, 2000, iters=18)
+    if sol.status == "optimal":
+        assert sol.move_time_s <= T_lp * (1 + 1e-6)
+        assert sol.checks["switching_function"]["sign_agreement"] == pytest.approx(1.0)
+    else:  # an honest "unverified", with the failed check on record
+        assert sol.status == "unverified" and sol.checks["switching_function"]["sign_agreement"] < 0.99
+    if omega_n == 1e3:  # the LP + Newton path certifies this one
+        assert sol.status == "optimal"

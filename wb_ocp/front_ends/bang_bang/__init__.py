@@ -62,6 +62,9 @@ SLIVER = 1e-2
 FINER_GRID = 1.37
 #: RK4 steps per grid interval of stage 1 on non-LTI plants when the arcs are refined (it finds the structure).
 GRID_SUBSTEPS = 1
+#: Smallest share of arc-interior samples where sign(sigma) == sign(u) of a result reported "optimal"
+#: (the IPOPT stages; the LTI fast path and the linear seed demand 1).
+EXTREMAL_AGREEMENT = 0.99
 #: Guess for stage 1: the rigid-body bound stretched by this factor.
 GUESS_STRETCH = 1.1
 
@@ -336,7 +339,11 @@ class BangBang(FrontEnd):
         decision = BangBangDecision(
             signs=tuple(int(s) for s in signs), durations_s=tuple(float(d) for d in durations),
             grid=None if grid is None else {"intervals": grid["N"], "move_time_s": grid["t_f"]})
-        return FrontEndResult("optimal", cmd, decision, res.node_times, res.x[0], checks)
+        # an NLP optimum of these arcs whose switching function disagrees with u inside the arcs is not an
+        # extremal of the minimum-time problem (a two-mass plant with omega_n = 1e4 rad/s: 0.709, where an
+        # LP on the grid proves a shorter move): not "optimal"
+        ok = checks["switching_function"]["sign_agreement"] >= EXTREMAL_AGREEMENT
+        return FrontEndResult("optimal" if ok else "unverified", cmd, decision, res.node_times, res.x[0], checks)
 
     # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
     def _linear_seeded(self, ctx) -> FrontEndResult | None:

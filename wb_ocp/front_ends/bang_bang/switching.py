@@ -9,6 +9,7 @@ slider-crank) through the transcription's own RK4 steps, ``sigma = (dF/du)^T lam
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import casadi as ca
@@ -126,6 +127,21 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
     return np.concatenate(ts), np.concatenate(sigs)
 
 
+#: Samples of sigma per period of the plants' fastest mode: a sign change of sigma inside an arc lasting
+#: many periods (a stiff mode, hundreds of periods per move) is seen, not stepped over.
+SAMPLES_PER_PERIOD = 8
+#: Upper bound of the samples per shooting interval (memory and time of the check).
+MAX_SAMPLES_PER_INTERVAL = 4000
+
+
+def _samples_per_interval(plants: list[Plant], res: NLPResult, base: int) -> int:
+    """``base``, or more where the longest interval spans many periods of the fastest mode (LTI plants)."""
+    w = max(float(np.abs(np.linalg.eigvals(p.A)).max(initial=0.0)) for p in plants)
+    h = float(np.diff(res.node_times).max(initial=0.0))
+    need = math.ceil(SAMPLES_PER_PERIOD * h * w / (2 * math.pi))
+    return int(min(max(base, need), MAX_SAMPLES_PER_INTERVAL))
+
+
 def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, m: int,
                              samples_per_arc: int = 40,
                              sigma: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
@@ -137,15 +153,18 @@ def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, 
     if already known (non-LTI plants), else the LTI switching function is computed.
     """
     knots = cmd.knots_s
-    t, sig = sigma if sigma is not None else switching_function_on_intervals(plants, res,
-                                                                              max(samples_per_arc // m, 4))
+    t, sig = sigma if sigma is not None else switching_function_on_intervals(
+        plants, res, _samples_per_interval(plants, res, max(samples_per_arc // m, 4)))
     scale = max(np.abs(sig).max(), 1e-300)
     sw = knots[1:-1]
     # sigma at a switch: both one-sided limits (the samples that coincide with the knot)
     at_sw = np.array([np.abs(sig[np.abs(t - ts) <= 1e-12 * max(cmd.duration_s, 1e-300)]).max() for ts in sw]) / scale \
         if sw.size else np.zeros(0)
-    # exclude samples next to the switches, where sigma is ~0 by construction
-    margin = 0.02 * cmd.duration_s
+    # exclude samples next to the switches, where sigma is ~0 by construction: within 2 % of the move, or of
+    # the sample's own arc if that is shorter (a short arc, e.g. the end correction of a stiff mode, is
+    # checked too; with the move's 2 % alone it was never looked at)
+    arc = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, knots.size - 2)
+    margin = np.minimum(0.02 * cmd.duration_s, 0.02 * np.diff(knots)[arc])
     near = np.min(np.abs(t[:, None] - knots[None, :]), axis=1) < margin
     u = cmd.torque(t)
     agree = np.sign(sig[~near]) == np.sign(u[~near])
