@@ -193,3 +193,13 @@ def test_terminal_velocity_move_takes_the_fast_path():
     assert _fast(fast) and fast.status == "optimal"
     assert fast.move_time_s == pytest.approx(ipopt.move_time_s, rel=1e-9)
     assert fast.checks["switching_function"]["sign_agreement"] == 1.0
+
+
+def test_stats_name_the_solvers_that_ran():
+    # the fast path runs no NLP: its stats say HiGHS (the structure LP) and Newton, not IPOPT
+    prob = _problem("ascent_clamp")
+    fast = solve(prob.plant, prob.move, robust=1)
+    assert _fast(fast) and fast.stats["solver"] == "highs, newton"
+    assert {s["solver"] for s in fast.stats["stages"]} == {"highs", "newton"}
+    ipopt = solve(prob.plant, prob.move, robust=1, lti_fast=False)
+    assert ipopt.stats["solver"] == "ipopt"

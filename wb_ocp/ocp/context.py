@@ -195,7 +195,10 @@ class DesignContext:
             "build_time_s": self.build_time_s,
             "return_status": self.solve_log[-1]["return_status"] if self.solve_log else "none",
             "stages": list(self.solve_log),
-            "solver": self.solver.name,
+            # the solvers that ran, in order: an NLP stage is the NLP solver's; the LP and Newton stages
+            # of the bang-bang front end say their own ("highs", "newton")
+            "solver": ", ".join(dict.fromkeys(s.get("solver", self.solver.name) for s in self.solve_log))
+                      or self.solver.name,
         }
 
 

@@ -374,7 +374,8 @@ class BangBang(FrontEnd):
             return None
         finally:
             ctx.build_time_s += lctx.build_time_s
-            ctx.solve_log.append({"stage": "linear-model seed",
+            ctx.solve_log.append({"stage": "linear-model seed", "solver": ", ".join(dict.fromkeys(
+                                      e.get("solver", ctx.solver.name) for e in lctx.solve_log)) or ctx.solver.name,
                                   "iterations": sum(e["iterations"] for e in lctx.solve_log),
                                   "solve_time_s": sum(e["solve_time_s"] for e in lctx.solve_log),
                                   "return_status": lctx.solve_log[-1]["return_status"] if lctx.solve_log else "none",
@@ -408,9 +409,9 @@ class BangBang(FrontEnd):
         res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
                                        tr.nodes_per_segment, tr.substeps,
                                        position_range=ctx.plant.position_range())
-        ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "iterations": res.iterations,
-                              "solve_time_s": res.solve_time_s, "return_status": res.return_status,
-                              "success": True})
+        ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "solver": "newton",
+                              "iterations": res.iterations, "solve_time_s": res.solve_time_s,
+                              "return_status": res.return_status, "success": True})
         return res, _NewtonArcs(tr.nodes_per_segment, tr.substeps, sigma)
 
     def _nonlinear_sigma(self, ctx, res: NLPResult, signs, tr) -> tuple[np.ndarray, np.ndarray]:

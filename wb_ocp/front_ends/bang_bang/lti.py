@@ -346,7 +346,7 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
         nonlocal upper
         t0 = time.perf_counter()
         lp = grid_lp(model, T, intervals)
-        ctx.solve_log.append({"stage": f"bang-bang LTI structure LP ({intervals})", "solve_time_s":
+        ctx.solve_log.append({"stage": f"bang-bang LTI structure LP ({intervals})", "solver": "highs", "solve_time_s":
                               time.perf_counter() - t0, "iterations": 0 if lp is None else lp["iterations"],
                               "return_status": "lp_failed" if lp is None else "optimal", "success": lp is not None})
         if lp is not None:
@@ -450,9 +450,9 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
         ok = sw["sigma_at_switches"] <= SIGMA_TOL and stat <= 1e-8 and T <= upper * (1.0 + BOUND_SLACK)
         ok = ok and _inside_range(ctx.plant, a["X"])
         newton_s = time.perf_counter() - t0
-        ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "iterations": iters,
-                              "solve_time_s": newton_s, "return_status": "converged" if ok else "check_failed",
-                              "success": bool(ok)})
+        ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "solver": "newton",
+                              "iterations": iters, "solve_time_s": newton_s,
+                              "return_status": "converged" if ok else "check_failed", "success": bool(ok)})
         if not ok:
             log.info("LTI fast path: checks failed (sigma at switches %.3g, stationarity %.3g, T %.6g vs "
                      "LP bound %.6g)", sw["sigma_at_switches"], stat, T, upper)
@@ -461,9 +461,9 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
                               "lp_upper_bound_s": None if not np.isfinite(upper) else upper}
         decision = BangBangDecision(signs=tuple(int(v) for v in signs), durations_s=tuple(float(v) for v in d))
         return FrontEndResult("optimal", cmd, decision, res_ns.node_times, a["X"], checks)
-    ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "iterations": iters,
-                          "solve_time_s": time.perf_counter() - t0, "return_status": "not_converged",
-                          "success": False})
+    ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "solver": "newton",
+                          "iterations": iters, "solve_time_s": time.perf_counter() - t0,
+                          "return_status": "not_converged", "success": False})
     return None
 
 

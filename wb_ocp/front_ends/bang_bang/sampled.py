@@ -191,7 +191,9 @@ def averaged_samples(cmd: Command, rate: float, n: int) -> np.ndarray:
 
 def _record(ctx: Any, tries: list[dict[str, Any]], entry: dict[str, Any]) -> None:
     tries.append(entry)
+    lp = all(p.is_lti for p in ctx.scenarios)  # the LTI search solves LPs (HiGHS), the other one an NLP
     ctx.solve_log.append({"stage": f"sampled N={entry['samples']}", "iterations": entry.get("iterations", 0),
+                          **({"solver": "highs"} if lp else {}),
                           "solve_time_s": entry["solve_time_s"], "success": entry["feasible"],
                           "return_status": "feasible" if entry["feasible"] else "infeasible"})
     log.info("sampled N=%d: %s (%.3f s)", entry["samples"], "feasible" if entry["feasible"] else "infeasible",
