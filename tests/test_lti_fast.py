@@ -138,15 +138,15 @@ def test_wrong_structure_is_caught_by_switching_function():
     wrong = np.asarray(base.decision.durations_s) + np.array([0.0, period, period, 0.0])
     design = prob.plant
     ctx0 = make_context(design, prob.move)
-    x_end = lti.ArcModel(design.A, design.B, ctx0.limit, ctx0.x_start[0], ctx0.x_end[0]).arcs(
-        np.asarray(signs, float), wrong)["X"][-1]
+    m0 = lti.ArcModel(design.A, design.B, ctx0.limit, ctx0.x_start[0], ctx0.x_end[0])
+    x_end = m0.plant_states(m0.arcs(np.asarray(signs, float), wrong)["X"][-1])
     plant = LTIPlant(design.A, design.B, design.tip_row, position_index=0, position_unit="rad")
     move = Move(prob.move.start, float(x_end[0]), torque_limit=prob.move.torque_limit,
                 start_state=tuple(ctx0.x_start[0]), end_state=tuple(x_end))
     ctx = make_context(plant, move)
     model = lti.ArcModel(plant.A, plant.B, ctx.limit, ctx.x_start[0], ctx.x_end[0])
     ext = lti.extremal(ctx, model, signs, wrong)
-    assert np.abs(ext["arcs"]["X"][-1] - x_end).max() <= 1e-9 * np.abs(x_end).max()  # it does reach the target
+    assert np.abs(ext["X"][-1] - x_end).max() <= 1e-9 * np.abs(x_end).max()  # it does reach the target
     assert ext["switching_function"]["sign_agreement"] < 0.9  # ... and is flagged
     # seeded with the wrong arcs, the fast path does not return them: it repairs or re-derives the
     # structure and ends at the IPOPT path's optimum of this move, shorter than the wrong command

@@ -114,3 +114,27 @@ def test_single_integrator():
     assert sol.move_time_s == pytest.approx(1.0, abs=1e-9) and sol.switch_times_s == []
     rep, _ = evaluate(sol, p)
     assert abs(rep.end_position_error) < 1e-9
+
+
+def test_stiff_zero_order_hold_is_propagated_exactly_and_agrees_with_dop853(monkeypatch):
+    # A stiff LTI plant (more than 2000 turns of its fastest mode over the simulated span) is propagated
+    # exactly on the output grid: at omega_n = 1e5 DOP853 took 4.5 million right-hand sides (40 s).
+    # Source for the exact path: DOP853 itself (rtol 1e-10) on a plant where both run (omega_n = 1e3, a
+    # 0.4 s bang-bang move and its window): states within 1e-9 of their scale, tip acceleration within 1e-6
+    # of its peak.
+    import numpy as np
+
+    mv = Move(0.0, 1.0, torque_limit=100.0, vibration_limit=10.0)
+    p = TwoMassPlant(omega_n=1e3)
+    sol = solve(p, mv)
+    ref = simulate(sol, p)
+    monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
+    exact = simulate(sol, p)
+    assert (ref.method, exact.method) == ("DOP853", "exact zoh")
+    assert np.array_equal(ref.t, exact.t)
+    scale = np.abs(ref.x).max(axis=0)
+    assert np.abs(exact.x - ref.x).max(axis=0) == pytest.approx(0.0, abs=1e-9 * scale.max())
+    assert np.abs(exact.tip - ref.tip).max() <= 1e-6 * np.abs(ref.tip).max()
+    monkeypatch.undo()
+    stiff = TwoMassPlant(omega_n=1e5)
+    assert simulate(time_from_amplitude(1.0, 100.0, 4.0, 0.5).command(), stiff).method == "exact zoh"

@@ -101,22 +101,56 @@ def test_minimum_time_and_switches_match_an_lp_on_a_fine_grid(problems_dir):
     assert sol.checks["switching_function"]["sign_agreement"] == 1.0
 
 
-@pytest.mark.parametrize("omega_n", [1e3, 1e4])
-def test_stiff_mode_is_never_a_false_optimum(omega_n):
-    # A stiff mode (hundreds of periods per 0.4 s move): the switching function oscillates inside the long
-    # arcs and the end correction is a few periods long. The check samples sigma at 8 points per period of
-    # the fastest mode and looks inside short arcs too; before, the 1e4 rad/s design (0.40336 s) and the
-    # 1e3 rad/s one (0.401481 s) passed it although an LP on a grid reaches the target sooner.
-    # Source: the LP of _lp_minimum_time on 2000 zero-order-hold steps, an upper bound of the optimum.
+_STIFF_TIMES: dict[float, float] = {}
+
+
+@pytest.mark.parametrize("omega_n", [1e3, 1e4, 1e5])
+def test_stiff_mode_is_certified_and_bounded_by_an_lp(omega_n):
+    # A stiff mode (hundreds to thousands of periods per 0.4 s move): the switching function oscillates inside
+    # the long arcs and the end correction is two arcs shorter than a period (0.055 and 0.125 ms at 1e4 rad/s).
+    # The LP + Newton path works in block-modal coordinates with a structure LP of 8 points per period and
+    # certifies all three (before: 1e4 "unverified" at 0.40336 s, 1e5 a SolveError).
+    # Sources: an upper bound from the LP of _lp_minimum_time on 4000 zero-order-hold steps (0.401109, 0.400135,
+    # 0.400144 s: within 1e-6 and 5e-6 s of the design at 1e3 and 1e4; at 1e5 a step is 1.6 periods and the bound
+    # loose), and the rigid body's minimum time (thesis 6.6: 0.4000208 s) as a lower bound.
     p = TwoMassPlant(m1=2.0, m2=2.0, b=0.5, omega_n=omega_n, zeta=0.05)
     mv = Move(0.0, 1.0, torque_limit=100.0, vibration_limit=10.0)
     sol = solve(p, mv)
     rigid = time_from_amplitude(1.0, 100.0, 4.0, 0.5).move_time_s
-    T_lp, _ = _lp_minimum_time(p, p.rest_state(0.0), p.rest_state(1.0), 100.0, rigid, 1.02 * rigid, 2000, iters=18)
-    if sol.status == "optimal":
-        assert sol.move_time_s <= T_lp * (1 + 1e-6)
-        assert sol.checks["switching_function"]["sign_agreement"] == pytest.approx(1.0)
-    else:  # an honest "unverified", with the failed check on record
-        assert sol.status == "unverified" and sol.checks["switching_function"]["sign_agreement"] < 0.99
-    if omega_n == 1e3:  # the LP + Newton path certifies this one
-        assert sol.status == "optimal"
+    T_lp, _ = _lp_minimum_time(p, p.rest_state(0.0), p.rest_state(1.0), 100.0, rigid, 1.02 * rigid, 4000, iters=18)
+    assert sol.status == "optimal" and sol.stats["solver"] == "highs, newton"
+    assert sol.checks["switching_function"]["sign_agreement"] == 1.0
+    assert rigid < sol.move_time_s <= T_lp * (1 + 1e-9)
+    assert len(sol.switch_times_s) == 3
+    _STIFF_TIMES[omega_n] = sol.move_time_s
+
+
+def test_stiff_limit_end_correction_scales_as_one_over_omega():
+    # In the stiff limit the end correction is the same problem in the mode's own time omega t, so the
+    # excess over the rigid body's time goes as c / omega: c = 1.0874, 1.0921, 1.0930 s*rad/s at 1e3, 1e4, 1e5.
+    # Source: that self-similarity (an O(1/omega) relative change of c per decade); tolerance 1 % from 1e4 on.
+    rigid = time_from_amplitude(1.0, 100.0, 4.0, 0.5).move_time_s
+    mv = Move(0.0, 1.0, torque_limit=100.0, vibration_limit=10.0)
+    c = {}
+    for w in (1e4, 1e5):
+        T = _STIFF_TIMES.get(w) or solve(TwoMassPlant(omega_n=w), mv).move_time_s
+        c[w] = (T - rigid) * w
+    assert 0.5 < c[1e4] < 2.0
+    assert c[1e5] == pytest.approx(c[1e4], rel=0.01)
+
+
+def test_stiff_two_mass_solves_and_evaluates_from_the_cli(tmp_path, problems_dir):
+    # issue 12 item 2: two-mass with omega_n = 1e5 ("not controllable", then a SolveError before) solved and
+    # judged by the CLI; the evaluation propagates the stiff plant exactly (40 s of DOP853 steps otherwise)
+    import json
+    import subprocess
+    import sys
+
+    prob = tmp_path / "stiff.toml"
+    prob.write_text((problems_dir / "two_mass.toml").read_text().replace("omega_n = 100.0", "omega_n = 1e5"))
+    out = subprocess.run([sys.executable, "-m", "wb_ocp.cli", "solve", str(prob), "--json"], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d["status"] == "optimal" and d["within_limit"] and d["at_rest"]
+    assert 0.40002 < d["move_time_s"] < 0.40004  # between the rigid body's 0.4000208 s and the 1/omega law's 0.40003

@@ -4,6 +4,14 @@ scipy's ``solve_ivp`` (DOP853, explicit Runge-Kutta of order 8 with error contro
 ``rtol = 1e-10`` and ``atol = 1e-12`` per state scaled by the state's magnitude, restarted
 at every command breakpoint so the input is smooth on each piece. The OCP uses the exact
 matrix exponential (LTI) or fixed-step RK4 (nonlinear); this one shares neither.
+
+One exception, for time: a zero-order-hold command on a **stiff** LTI plant (its fastest mode
+turns more than :data:`STIFF_RADIANS` radians over the simulated span, e.g. a two-mass plant at
+``omega_n = 1e5`` rad/s over a 0.4 s move: DOP853's stability limit would take 4.5 million
+right-hand sides, 40 s) is propagated exactly on the output grid: ``scipy.linalg.expm`` (Pade, in
+the plant's own coordinates) of one output step, applied step by step. The design's arcs use a
+Taylor-series exponential in block-modal coordinates, so the two still share no code.
+``Trajectory.method`` says which one ran.
 """
 
 from __future__ import annotations
@@ -28,6 +36,9 @@ MAX_WINDOW_PERIODS = 200
 #: At most this many output samples per simulation: a plant whose fastest mode rings a million times
 #: in the window is sampled more coarsely instead of exhausting memory.
 MAX_SAMPLES = 200_000
+#: A zero-order-hold command on an LTI plant whose fastest mode turns more than this (radians: 2000
+#: periods) over the simulated span is propagated exactly (see the module's docstring).
+STIFF_RADIANS = 2 * math.pi * 2000
 
 
 @dataclass
@@ -42,6 +53,7 @@ class Trajectory:
     tip : (M,) tip acceleration, m/s^2
     move_end_s : end of the command (s)
     plant : the simulated plant
+    method : ``"DOP853"`` (scipy's adaptive Runge-Kutta) or ``"exact zoh"`` (stiff LTI plants)
     """
 
     t: np.ndarray
@@ -50,6 +62,7 @@ class Trajectory:
     tip: np.ndarray
     move_end_s: float
     plant: Plant
+    method: str = "DOP853"
 
     @property
     def position(self) -> np.ndarray:
@@ -134,11 +147,19 @@ def simulate(
         jac = None  # noqa: F841
 
     knots = np.unique(np.concatenate([cmd.breakpoints_s, [T + after]]))
+    exact = plant.is_lti and cmd.hold == "zoh" and w_max * (T + after) > STIFF_RADIANS
     scale = np.maximum(np.abs(x0), 1.0)
     ts, xs = [np.array([0.0])], [x0[None]]
     x = x0
+    steps = _ExactSteps(plant.A, plant.B) if exact else None
     for a, b in zip(knots[:-1], knots[1:]):
         if b - a <= 0:
+            continue
+        if steps is not None:
+            t_piece, x_piece = steps.piece(x, float(cmd.torque(np.array([0.5 * (a + b)]))[0]), a, b, dt_out)
+            x = x_piece[-1]
+            ts.append(t_piece)
+            xs.append(x_piece)
             continue
         if cmd.hold == "zoh" or a >= T:
             u_const = float(cmd.torque(np.array([0.5 * (a + b)]))[0])
@@ -165,7 +186,38 @@ def simulate(
     # the hold value only after the end
     u = cmd.torque(t)
     tip = _tip(plant, X, u)
-    return Trajectory(t, X, u, tip, T, plant)
+    return Trajectory(t, X, u, tip, T, plant, "exact zoh" if exact else "DOP853")
+
+
+class _ExactSteps:
+    """Exact zero-order-hold propagation of ``xdot = A x + B u``
+    (:func:`~wb_ocp.plants.expm.zoh_discretize`: scipy's ``expm`` of the balanced augmented matrix),
+    one ``(Phi, Gamma)`` per distinct step length."""
+
+    def __init__(self, A: np.ndarray, B: np.ndarray) -> None:
+        self.A, self.B = np.asarray(A, float), np.asarray(B, float).ravel()
+        self.n = self.A.shape[0]
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        from ..plants.expm import zoh_discretize
+
+        if h not in self._cache:
+            self._cache[h] = zoh_discretize(self.A, self.B, h)
+        return self._cache[h]
+
+    def piece(self, x: np.ndarray, u: float, a: float, b: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The samples after ``a`` of the piece ``[a, b]`` with constant input ``u``: the output grid of the
+        DOP853 path (``linspace(a, b, n)``, steps at most ``dt``), one exact step at a time."""
+        n = max(2, int(math.ceil((b - a) / dt)) + 1)
+        t = np.linspace(a, b, n)
+        Phi, Gam = self.step((b - a) / (n - 1))
+        g = Gam * u
+        out = np.empty((n - 1, self.n))
+        for i in range(n - 1):
+            x = Phi @ x + g
+            out[i] = x
+        return t[1:], out
 
 
 def _given_start_state(plant: Plant, move: Any, start: float) -> np.ndarray | None:

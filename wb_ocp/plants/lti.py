@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import casadi as ca
@@ -64,6 +65,57 @@ def lam_max(A: np.ndarray) -> float:
     """Largest eigenvalue magnitude of ``A`` (1 if all vanish)."""
     m = float(np.abs(balanced_eigvals(A)).max(initial=0.0))
     return m if m > 0 else 1.0
+
+
+#: Eigenvalue clusters whose magnitudes differ by more than this factor get blocks of their own in
+#: :func:`block_modal_transform`.
+CLUSTER_GAP = 10.0
+
+
+def block_modal_transform(A: np.ndarray, gap: float = CLUSTER_GAP) -> np.ndarray:
+    """``V`` with ``V^-1 A V`` block diagonal: one block per cluster of eigenvalue magnitudes (slowest
+    first), clusters split where consecutive magnitudes differ by more than ``gap``.
+
+    In these coordinates a stiff mode is states of its own, whose magnitudes can be scaled, instead of
+    the difference of two rigid-body positions (``x2 - x1`` of a two-mass plant at ``omega_n = 1e5``
+    is 1e-9 of ``x1``: the digits a solver needs are gone in the original coordinates). Built from
+    LAPACK's balancing, an ordered real Schur form per split and a Sylvester equation that decouples
+    the blocks (the block diagonalisation of Bavely and Stewart); ``V`` is the identity when the
+    spectrum is one cluster.
+    """
+    A = np.ascontiguousarray(A, dtype=float)
+    return _block_modal_transform(A.tobytes(), A.shape[0], float(gap))
+
+
+@functools.lru_cache(maxsize=64)
+def _block_modal_transform(a: bytes, n: int, gap: float) -> np.ndarray:
+    """:func:`block_modal_transform` of the matrix with bytes ``a`` (cached: ~0.5 ms a call, and a warm
+    re-solve of the same plant needs it again); the result is read-only."""
+    from scipy.linalg import schur, solve_sylvester
+
+    A = np.frombuffer(a, dtype=float).reshape(n, n)
+    Ab, D = matrix_balance(A, permute=False)
+    V = np.array(D, float)
+    mags = np.sort(np.abs(np.linalg.eigvals(Ab)))
+    floor = 1e-9 * max(float(mags.max(initial=0.0)), 1e-300)
+    cuts = [float(np.sqrt(max(a, floor) * b)) for a, b in zip(mags[:-1], mags[1:]) if b > gap * max(a, floor)]
+    start = 0
+    for cut in cuts:
+        sub = Ab[start:, start:]
+        T, Q, k = schur(sub, output="real", sort=lambda re, im, c=cut: np.hypot(re, im) < c)
+        if k == 0 or k == sub.shape[0]:
+            continue
+        # [[I, X], [0, I]] decouples T when T11 X - X T22 = -T12
+        X = solve_sylvester(T[:k, :k], -T[k:, k:], -T[:k, k:])
+        W = np.eye(sub.shape[0])
+        W[:k, k:] = X
+        S = np.eye(n)
+        S[start:, start:] = Q @ W
+        V = V @ S
+        Ab = np.linalg.solve(S, Ab @ S)
+        start += k
+    V.setflags(write=False)
+    return V
 
 
 def pbh_uncontrollable(A: np.ndarray, B: np.ndarray) -> complex | None:

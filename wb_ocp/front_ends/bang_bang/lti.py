@@ -6,15 +6,19 @@ The minimum-time command of an LTI plant ``xdot = A x + B u``, ``|u| <= Tm``, fr
 1. **Structure.** A condensed LP on a coarse grid of ``N`` zero-order-hold intervals at a trial time
    ``T0`` (the rigid-body guess): ``max lambda`` s.t. ``G u = lambda (xf - Phi^N x0) / Tm``,
    ``|u_k| <= 1``, with ``G`` the exact discretisation (``nx`` rows, ``N + 1`` columns, box bounds:
-   HiGHS dual simplex, about a millisecond at any robust order and grid size). Its vertex is
+   HiGHS dual simplex, about a millisecond on a coarse grid; interior point and crossover above
+   :data:`LP_IPM_ABOVE` intervals). Its vertex is
    bang-bang with at most ``nx`` unsaturated intervals; each one holds a switch
    (:func:`~wb_ocp.front_ends.bang_bang.switching.arcs_from_grid`). ``1 / lambda`` is the smallest
    peak input that makes the move in ``T0``; ``lambda >= 1`` proves the move feasible in ``T0`` (an
-   upper bound on the minimum time). Arcs shorter than :data:`SLIVER` of the move are merged.
-2. **Exact switch times.** With ``K`` arcs of signs ``s_j`` and durations ``d_j``, the end state is
-   ``x_K(d)``, ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) s_j Tm`` through ``scipy.linalg.expm`` of the
-   balanced augmented matrix ``[[A, B], [0, 0]] d_j``, and the exact Jacobian is
-   ``d x_K / d d_j = Phi_{K-1} ... Phi_{j+1} xdot(end of arc j)``. ``K == nx``: damped Newton on
+   upper bound on the minimum time). Arcs shorter than :data:`SLIVER` of the move are merged (while
+   ``nx`` arcs remain). The grid has at least :data:`LP_POINTS_PER_PERIOD` intervals per period of the
+   fastest mode (:func:`lp_intervals`): a stiff mode's end correction is shorter than one period.
+2. **Exact switch times** (in block-modal coordinates, :class:`ArcModel`: a stiff mode's deflection
+   is then states of its own, not the difference of two positions). With ``K`` arcs of signs ``s_j``
+   and durations ``d_j``, the end state is ``x_K(d)``, ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) s_j Tm``
+   through ``scipy.linalg.expm`` of the balanced augmented matrix ``[[A, B], [0, 0]] d_j``, and the
+   exact Jacobian is ``d x_K / d d_j = Phi_{K-1} ... Phi_{j+1} xdot(end of arc j)``. ``K == nx``: damped Newton on
    ``x_K(d) = xf``; ``K > nx``: Newton on the KKT conditions of ``min sum(d)`` s.t. ``x_K(d) = xf``,
    with the exact Hessian (``Phi`` commutes with ``A``, so ``d^2 x_K / d d_j d d_k = A J_min(j,k)``).
 3. **Pontryagin's check, the same as the IPOPT path's.** The costate at the end of the move solves
@@ -42,6 +46,7 @@ terminal-velocity move), with or without robust copies; several scenarios and vi
 from __future__ import annotations
 
 import logging
+import math
 import time
 from types import SimpleNamespace
 from typing import Any
@@ -49,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from ...command import Command
+from ...plants.lti import lam_max
 from ..base import FrontEndResult
 from .switching import arcs_from_grid, insert_missing_arcs, merge_arcs, switching_function_check
 
@@ -64,6 +70,16 @@ SIGMA_TOL = 1e-6
 SLIVER = 1e-3
 #: Refined arcs shorter than this fraction of the move are dropped (as the IPOPT path's ``ZERO_ARC``).
 ZERO_ARC = 1e-7
+#: Floor of a state's scale relative to the largest (block-modal coordinates: a stiff mode's states
+#: are 1e-9 of the rigid body's and must keep their weight).
+SCALE_FLOOR = 1e-14
+#: Points per period of the plant's fastest mode on the structure LP's grid (its ``intervals`` are a
+#: floor): an end correction shorter than a period is seen, not stepped over; at most :data:`LP_MAX_INTERVALS`.
+LP_POINTS_PER_PERIOD = 8
+LP_MAX_INTERVALS = 100_000
+#: Above this many intervals the LP is solved by HiGHS's interior point method and crossover (a vertex,
+#: as the dual simplex's: 0.4 s instead of 2.7 s at 50 000 intervals).
+LP_IPM_ABOVE = 10_000
 #: Rounds of structure repair (dropped zero arcs, arcs inserted from the switching function).
 MAX_ROUNDS = 6
 #: Newton steps of the square system (from an LP structure it converges in about 5) and of the KKT system.
@@ -85,25 +101,36 @@ BOUND_SLACK = 1e-9
 class ArcModel:
     """Exact arcs of one LTI plant: ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) u_j`` and their derivatives.
 
+    The arcs are computed in block-modal coordinates ``z = V^-1 x``
+    (:func:`~wb_ocp.plants.lti.block_modal_transform`): ``A``, ``B``, ``x0``, ``xf``, the node states of
+    :meth:`arcs` and the costates of :meth:`end_costate` are in them, so that a stiff mode is states of
+    its own, scaled by :meth:`state_scale`, not the difference of two rigid-body positions.
+    :meth:`plant_states` and :meth:`plant_costates` map back to the plant's coordinates.
+
     Parameters
     ----------
     A : (nx, nx) array
     B : (nx,) array
     limit : input magnitude ``Tm`` of every arc
-    x0, xf : (nx,) start and end states
+    x0, xf : (nx,) start and end states (the plant's coordinates)
     """
 
     def __init__(self, A: np.ndarray, B: np.ndarray, limit: float, x0: np.ndarray, xf: np.ndarray) -> None:
         from scipy.linalg import matrix_balance
 
         from ...plants.expm import hold_matrix
+        from ...plants.lti import block_modal_transform
 
-        self.A = np.asarray(A, float)
-        self.B = np.asarray(B, float).ravel()
+        A = np.asarray(A, float)
+        self.V = block_modal_transform(A)
+        self.V_inv = np.linalg.inv(self.V)
+        self.A = self.V_inv @ A @ self.V
+        self.B = self.V_inv @ np.asarray(B, float).ravel()
         self.n = self.A.shape[0]
         self.limit = float(limit)
-        self.x0 = np.asarray(x0, float)
-        self.xf = np.asarray(xf, float)
+        self.x0 = self.V_inv @ np.asarray(x0, float)
+        self.xf = self.V_inv @ np.asarray(xf, float)
+        self.w_max = lam_max(A)  # the fastest mode, rad/s
         # balance once: omega^2 entries would otherwise cost expm digits (as plants.expm.zoh_discretize)
         Mb, T = matrix_balance(hold_matrix(self.A, self.B), permute=False, separate=False)
         self._Mb = Mb
@@ -162,6 +189,27 @@ class ArcModel:
             J[:, j] = P @ xdots[j]
             P = P @ phis[j]
         return {"X": X, "J": J, "after": after}
+
+    def plant_states(self, Z: np.ndarray) -> np.ndarray:
+        """States ``(..., nx)`` of these coordinates in the plant's: ``x = V z``."""
+        return np.asarray(Z) @ self.V.T
+
+    def plant_costates(self, M: np.ndarray) -> np.ndarray:
+        """Costates ``(..., nx)`` of these coordinates in the plant's: ``lambda = V^-T mu``
+        (``B^T lambda`` is the same switching function in both)."""
+        return np.asarray(M) @ self.V_inv
+
+    def state_scale(self, signs: Any, d: np.ndarray, extra: Any = ()) -> np.ndarray:
+        """Per-state scale of Newton's residual: the largest magnitude along the arcs ``(signs, d)``, at
+        the ends and at the plant-coordinate states ``extra`` (floored at :data:`SCALE_FLOOR` of the
+        largest, for a state the command leaves at zero)."""
+        guess = self.arcs(np.asarray(signs, float), np.asarray(d, float))["X"]
+        rows = [guess, self.x0[None], self.xf[None]]
+        extra = np.asarray(extra, float)
+        if extra.size:
+            rows.append(extra.reshape(-1, self.n) @ self.V_inv.T)
+        xs = np.abs(np.vstack(rows)).max(axis=0)
+        return np.maximum(xs, SCALE_FLOOR * max(float(xs.max()), 1e-12))
 
     def end_costate(self, J: np.ndarray) -> tuple[np.ndarray, float]:
         """``mu`` with ``J^T mu = 1`` (least squares when ``K > nx``) and the relative stationarity residual."""
@@ -297,6 +345,8 @@ def _highs(c: np.ndarray, A_eq: np.ndarray, bounds: np.ndarray) -> tuple[np.ndar
     n, m = A_eq.shape
     h = _core._Highs()
     h.setOptionValue("output_flag", False)
+    if m > LP_IPM_ABOVE:  # interior point, then crossover to a vertex: dual simplex takes seconds here
+        h.setOptionValue("solver", "ipm")
     lp = _core.HighsLp()
     lp.num_col_, lp.num_row_ = m, n
     lp.col_cost_, lp.col_lower_, lp.col_upper_ = c, bounds[:, 0], bounds[:, 1]
@@ -315,15 +365,28 @@ def _highs(c: np.ndarray, A_eq: np.ndarray, bounds: np.ndarray) -> tuple[np.ndar
     return np.array(h.getSolution().col_value), it
 
 
-def _structure(lp: dict[str, Any]) -> tuple[list[int], np.ndarray]:
-    """Arcs of an LP grid input, slivers merged, durations rescaled to the time the full limit needs."""
+def _structure(lp: dict[str, Any], nx: int) -> tuple[list[int], np.ndarray]:
+    """Arcs of an LP grid input, slivers merged (while at least ``nx`` arcs remain: a stiff mode's end
+    correction is arcs far shorter than the move), durations rescaled to the time the full limit needs."""
     signs, d = arcs_from_grid(lp["u"], lp["T"] / lp["N"], 1.0)
-    keep = d > SLIVER * d.sum()
-    if not keep.all():
-        signs, d = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+    while len(signs) > 1:
+        j = int(np.argmin(d))
+        if d[j] > SLIVER * d.sum():
+            break
+        shorter = _without_arc(signs, d, j)
+        if len(shorter[0]) < nx:
+            break
+        signs, d = shorter
     # the LP's vertex makes the move with peak input `peak` in T: with the full limit the move is
     # shorter, about sqrt(peak) (a rigid body's time goes as 1/sqrt of its force)
     return signs, d * np.sqrt(min(lp["peak"], 4.0))
+
+
+def _without_arc(signs: list[int], d: np.ndarray, j: int) -> tuple[list[int], np.ndarray]:
+    """The arcs without arc ``j`` (its neighbours of equal sign merged)."""
+    keep = np.ones(len(signs), bool)
+    keep[j] = False
+    return merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
 
 
 def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
@@ -345,8 +408,9 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
     def lp_at(T: float) -> dict[str, Any] | None:
         nonlocal upper
         t0 = time.perf_counter()
-        lp = grid_lp(model, T, intervals)
-        ctx.solve_log.append({"stage": f"bang-bang LTI structure LP ({intervals})", "solver": "highs", "solve_time_s":
+        n_lp = lp_intervals(intervals, T, model.w_max)
+        lp = grid_lp(model, T, n_lp)
+        ctx.solve_log.append({"stage": f"bang-bang LTI structure LP ({n_lp})", "solver": "highs", "solve_time_s":
                               time.perf_counter() - t0, "iterations": 0 if lp is None else lp["iterations"],
                               "return_status": "lp_failed" if lp is None else "optimal", "success": lp is not None})
         if lp is not None:
@@ -387,17 +451,27 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
     return out
 
 
+def lp_intervals(intervals: int, T: float, w_max: float) -> int:
+    """Intervals of the structure LP at trial time ``T``: ``intervals``, or :data:`LP_POINTS_PER_PERIOD`
+    per period of the fastest mode (``w_max``, rad/s) if that is more, at most :data:`LP_MAX_INTERVALS`.
+
+    A stiff mode's end correction lasts a fraction of its period (two-mass plant at ``omega_n = 1e4``:
+    arcs of 0.05 and 0.13 ms at the end of a 0.4 s move); on a coarser grid the LP's arcs are periods
+    away from it and Newton, whose residual oscillates with the mode, cannot reach it.
+    """
+    need = math.ceil(LP_POINTS_PER_PERIOD * T * w_max / (2.0 * math.pi))
+    return int(min(max(intervals, need), max(intervals, LP_MAX_INTERVALS)))
+
+
 def _candidates(lp: dict[str, Any], nx: int):
     """Arc structures of an LP grid input to refine, most faithful first: its arcs (slivers merged), and,
     if they outnumber the end conditions, the same with the shortest arcs merged away down to ``nx``
     (extra arcs of a coarse grid or of a trial time below the minimum)."""
-    signs, d = _structure(lp)
+    signs, d = _structure(lp, nx)
     yield signs, d
     while len(signs) > nx:
         j = int(np.argmin(d[1:-1])) + 1 if len(signs) > 2 else int(np.argmin(d))
-        keep = np.ones(len(signs), bool)
-        keep[j] = False
-        signs, d = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+        signs, d = _without_arc(signs, d, j)
         if len(signs) <= nx:
             yield signs, d
 
@@ -419,14 +493,13 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
     from . import BangBangDecision
 
     # per-state scale: the largest magnitude along the guess and at the ends (as the NLP's state scale)
-    guess = model.arcs(np.asarray(signs, float), np.asarray(d0, float))["X"]
-    x_scale = np.abs(np.vstack([guess, model.x0, model.xf])).max(axis=0)
-    x_scale = np.maximum(x_scale, 1e-6 * max(x_scale.max(), 1e-12))
+    x_scale = model.state_scale(signs, d0)
     t0 = time.perf_counter()
     iters = 0
     checks: dict[str, Any] = {}
     for _ in range(MAX_ROUNDS):
-        d0 = np.maximum(np.asarray(d0, float), 1e-3 * float(np.sum(d0)) / len(d0))
+        # no arc starts at zero length (a singular Jacobian): a floor far below the fastest mode's period
+        d0 = np.maximum(np.asarray(d0, float), min(1e-3 * float(np.sum(d0)) / len(d0), 1e-2 / model.w_max))
         out = refine_arcs(model, signs, d0, x_scale)
         if out is None:
             break
@@ -437,7 +510,7 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
             signs, d0 = merge_arcs([s for s, k in zip(signs, keep) if k], np.abs(d[keep]))
             continue
         ext = extremal(ctx, model, signs, d)
-        a, res_ns, cmd, stat = ext["arcs"], ext["costates"], ext["command"], ext["stationarity"]
+        res_ns, cmd, stat = ext["costates"], ext["command"], ext["stationarity"]
         checks = {"switching_function": ext["switching_function"]}
         sw = checks["switching_function"]
         if sw["sign_agreement"] < 1.0:
@@ -448,7 +521,7 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
             continue
         T = float(d.sum())
         ok = sw["sigma_at_switches"] <= SIGMA_TOL and stat <= 1e-8 and T <= upper * (1.0 + BOUND_SLACK)
-        ok = ok and _inside_range(ctx.plant, a["X"])
+        ok = ok and _inside_range(ctx.plant, ext["X"])
         newton_s = time.perf_counter() - t0
         ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "solver": "newton",
                               "iterations": iters, "solve_time_s": newton_s,
@@ -460,7 +533,7 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
         checks["lti_fast"] = {"newton_iterations": iters, "end_residual": res, "stationarity": stat,
                               "lp_upper_bound_s": None if not np.isfinite(upper) else upper}
         decision = BangBangDecision(signs=tuple(int(v) for v in signs), durations_s=tuple(float(v) for v in d))
-        return FrontEndResult("optimal", cmd, decision, res_ns.node_times, a["X"], checks)
+        return FrontEndResult("optimal", cmd, decision, res_ns.node_times, ext["X"], checks)
     ctx.solve_log.append({"stage": f"bang-bang LTI Newton ({len(signs)} arcs)", "solver": "newton",
                           "iterations": iters, "solve_time_s": time.perf_counter() - t0,
                           "return_status": "not_converged", "success": False})
@@ -473,17 +546,18 @@ def extremal(ctx: Any, model: ArcModel, signs: list[int], d: np.ndarray) -> dict
     The costate at the end solves ``J^T mu = 1`` (``H = 1`` on every arc, the minimum-time Hamiltonian
     of the IPOPT convention ``L = T + mu^T (x_{k+1} - F(x_k))``); the multiplier of arc ``k``'s
     continuity constraint is ``Phi_after_k^T mu``, as the NLP's ``lam_g`` would be. Returns the arcs
-    (:meth:`ArcModel.arcs`), the ``costates`` (``node_times``, ``lam_dyn`` as an NLP result has them),
+    (:meth:`ArcModel.arcs`, in its coordinates), their node states ``X`` in the plant's, the ``costates``
+    (``node_times``, ``lam_dyn`` as an NLP result has them, in the plant's coordinates),
     the ``command``, the ``stationarity`` residual of ``J^T mu = 1`` and the ``switching_function``
     check (:func:`~wb_ocp.front_ends.bang_bang.switching.switching_function_check`).
     """
     a = model.arcs(np.asarray(signs, float), np.asarray(d, float))
     mu, stat = model.end_costate(a["J"])
     costates = SimpleNamespace(node_times=np.concatenate([[0.0], np.cumsum(d)]),
-                               lam_dyn=[np.array([P.T @ mu for P in a["after"]])])
+                               lam_dyn=[model.plant_costates(np.array([P.T @ mu for P in a["after"]]))])
     cmd = Command(costates.node_times, np.asarray(signs, float) * ctx.limit, "zoh", ctx.hold_after,
                   ctx.hold_before, label=f"bang-bang r={ctx.robust}")
-    return {"arcs": a, "costates": costates, "command": cmd, "stationarity": stat,
+    return {"arcs": a, "X": model.plant_states(a["X"]), "costates": costates, "command": cmd, "stationarity": stat,
             "switching_function": switching_function_check([ctx.plant], costates, cmd, 1)}
 
 

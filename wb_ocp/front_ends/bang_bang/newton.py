@@ -149,11 +149,11 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     x0, xf = boundary_states(design, move)
     t_ref = float(d0.sum())
     h_max = 2.0 ** math.ceil(math.log2(2.0 * t_ref))
-    xs = np.abs(np.vstack([x0, xf] + ([solution.node_states] if solution.node_states.size else []))).max(axis=0)
-    xs = np.maximum(xs, 1e-6 * max(xs.max(), 1e-12))
     if design.is_lti:
-        return _resolve_lti(design, move, signs, d0, x0, xf, xs, robust, wall)
+        return _resolve_lti(design, move, signs, d0, x0, xf, solution.node_states, robust, wall)
     else:
+        xs = np.abs(np.vstack([x0, xf] + ([solution.node_states] if solution.node_states.size else []))).max(axis=0)
+        xs = np.maximum(xs, 1e-6 * max(xs.max(), 1e-12))
         tr = solution.problem.get("transcription", {})
         m, sub = int(tr.get("nodes_per_segment", 1)), int(tr.get("substeps", 4))
         key = ("newton", "nl", repr(sorted(design.spec().items())), signs, m, sub, h_max)
@@ -189,8 +189,9 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
 
 
 def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarray, x0: np.ndarray,
-                 xf: np.ndarray, xs: np.ndarray, robust: int, wall: float) -> FrontEndResult:
-    """:func:`newton_resolve` on an LTI plant: numpy arcs (:mod:`.lti`), the switching function checked."""
+                 xf: np.ndarray, nodes: np.ndarray, robust: int, wall: float) -> FrontEndResult:
+    """:func:`newton_resolve` on an LTI plant: numpy arcs (:mod:`.lti`), the switching function checked
+    (``nodes``: the solution's node states, part of the residual's scale)."""
     from types import SimpleNamespace
 
     from . import BangBangDecision
@@ -199,7 +200,7 @@ def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarr
     limit = move.design_torque_limit
     model = ArcModel(design.A, design.B, limit, x0, xf)
     t0 = time.perf_counter()
-    out = refine_arcs(model, list(signs), d0, xs)
+    out = refine_arcs(model, list(signs), d0, model.state_scale(signs, d0, nodes))
     newton_s = time.perf_counter() - t0
     if out is None or not np.all(np.isfinite(out[0])):
         raise SolveError("newton_resolve: Newton did not converge; use solve(..., warm_start=solution)",
@@ -219,4 +220,4 @@ def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarr
     decision = BangBangDecision(signs=signs, durations_s=tuple(float(v) for v in d),
                                 warm_from_move_time_s=float(d0.sum()))
     checks = {"newton": {"switching_function_checked": True}, "switching_function": ext["switching_function"]}
-    return FrontEndResult("newton", cmd, decision, ext["costates"].node_times, ext["arcs"]["X"], checks, stats)
+    return FrontEndResult("newton", cmd, decision, ext["costates"].node_times, ext["X"], checks, stats)
