@@ -209,16 +209,23 @@ def markdown(data: dict[str, Any]) -> str:
 
 
 def verdict(data: dict[str, Any]) -> str:
-    """One line per wb_ocp sweep: at most linear (cold slope <= 1.1) or not."""
+    """One line per wb_ocp sweep: cold and warm each at most linear (slope <= 1.1) or not."""
+    def linear(slope: float | None) -> bool:
+        return slope is not None and slope <= 1.1
+
     lines = []
     for g in data["growth"]:
         if g["method"] != "wb_ocp":
             continue
-        s = g["slope_cold"]
-        ok = s is not None and s <= 1.1 and not g["failed"]
-        lines.append(f"- {g['bench']}, {g['sweep']}: cold slope {_slope(s)}, warm {_slope(g['slope_warm'])} -- "
-                     + ("at most linear" if ok else "NOT shown to be at most linear")
-                     + (f"; failed at {g['failed']}" if g["failed"] else "") + ".")
+        cold, warm = linear(g["slope_cold"]), linear(g["slope_warm"])
+        if g["failed"]:
+            say = "NOT shown to be at most linear"
+        elif cold and warm:
+            say = "at most linear, cold and warm"
+        else:
+            say = " and ".join(f"{k} NOT at most linear" for k, ok in (("cold", cold), ("warm", warm)) if not ok)
+        lines.append(f"- {g['bench']}, {g['sweep']}: cold slope {_slope(g['slope_cold'])}, warm "
+                     f"{_slope(g['slope_warm'])} -- {say}" + (f"; failed at {g['failed']}" if g["failed"] else "") + ".")
     return "\n".join(lines) + "\n"
 
 
