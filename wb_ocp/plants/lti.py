@@ -57,8 +57,17 @@ def _balanced(A: np.ndarray, B: np.ndarray | None = None) -> tuple[np.ndarray, n
 
 
 def balanced_eigvals(A: np.ndarray) -> np.ndarray:
-    """Eigenvalues of ``A`` after balancing (omega^2 entries otherwise cost digits)."""
-    return np.linalg.eigvals(_balanced(np.asarray(A, float))[0])
+    """Eigenvalues of ``A`` after balancing (omega^2 entries otherwise cost digits); read-only."""
+    A = np.ascontiguousarray(A, dtype=float)
+    return _balanced_eigvals(A.tobytes(), A.shape[0])
+
+
+@functools.lru_cache(maxsize=256)
+def _balanced_eigvals(a: bytes, n: int) -> np.ndarray:
+    """:func:`balanced_eigvals` of the matrix with bytes ``a`` (cached: a warm re-solve asks again)."""
+    ev = np.linalg.eigvals(_balanced(np.frombuffer(a, dtype=float).reshape(n, n))[0])
+    ev.setflags(write=False)
+    return ev
 
 
 def lam_max(A: np.ndarray) -> float:
