@@ -129,3 +129,23 @@ def test_resolve_of_a_nearby_move_is_that_moves_optimum(optimum) -> None:
     res, _ = _ipopt_arcs(BangBang(), nctx, SIGNS, np.asarray(sol.decision["durations_s"]))
     assert near.move_time_s == pytest.approx(float(res.p.sum()), rel=1e-9)
     assert near.move_time_s > sol.move_time_s  # half a degree further
+
+
+@pytest.mark.parametrize("robust,lag", [(1, False), (2, True)])
+def test_linear_model_seed_reaches_the_grid_stage_extremal(robust, lag) -> None:
+    # The arcs of the linear model (robust copies and amplifier lag included) seed the nonlinear design; they
+    # are kept only if the switching function certifies them. Source: the grid stage (linear_seed=False), an
+    # independent route to the structure; the two must end on the same extremal (7.800997 ms at r = 1,
+    # 8.705145 ms at r = 2 with the lag; benchmarks/results/linear_seed.md), the seeded one without IPOPT.
+    from wb_ocp import solve
+
+    plant = NonlinearWireBonder(amplifier_lag=lag)
+    seeded = solve(plant, MOVE, robust=robust)
+    grid = solve(plant, MOVE, robust=robust, linear_seed=False)
+    assert seeded.stats["stages"][0]["stage"] == "linear-model seed"
+    assert not any("grid" in st["stage"] for st in seeded.stats["stages"])
+    assert grid.stats["stages"][0]["stage"] == "bang-bang grid"
+    assert seeded.status == grid.status == "optimal"
+    assert seeded.checks["switching_function"]["sign_agreement"] == 1.0
+    assert seeded.move_time_s == pytest.approx(grid.move_time_s, rel=1e-9)
+    assert list(seeded.decision.signs) == list(grid.decision.signs)

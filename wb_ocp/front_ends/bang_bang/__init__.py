@@ -75,6 +75,9 @@ class BangBangOptions:
     refine: bool = option(True, "refine the switching times exactly (stage 2); false keeps the grid solution")
     lti_fast: bool | None = option(None, "LTI plants: structure LP + exact Newton, IPOPT only if its checks "
                                    "fail (default); false: always the IPOPT stages")
+    linear_seed: bool = option(True, "non-LTI plants: seed the arcs from the linear model at the move's "
+                               "averaged inertia, kept only if the switching function certifies them; false: "
+                               "always the grid stage")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
@@ -82,6 +85,7 @@ class BangBangOptions:
         boolean("front_end.refine", self.refine)
         if self.lti_fast is not None:
             boolean("front_end.lti_fast", self.lti_fast)
+        boolean("front_end.linear_seed", self.linear_seed)
 
 
 @dataclass(frozen=True)
@@ -190,7 +194,7 @@ class BangBang(FrontEnd):
                 log.info("warm start failed, solving cold")
             finally:
                 ctx.solver = cold_solver
-        if not all(p.is_lti for p in ctx.scenarios):  # non-LTI: seed the arcs from the linear model first
+        if self.linear_seed and not all(p.is_lti for p in ctx.scenarios):  # non-LTI: the linear model's arcs first
             seeded = self._linear_seeded(ctx)
             if seeded is not None:
                 return seeded
@@ -351,10 +355,13 @@ class BangBang(FrontEnd):
         refined on this plant and repaired by the nonlinear switching function; ``None`` (then the grid
         stage runs) when there is no linear model, its design fails, or the refined arcs do not pass
         the switching-function check (sign agreement 1: an extremal)."""
-        # robust copies: the linear model's extremal has other arcs than the plant's (descent r=1: 6 arcs,
-        # 8.41 ms, against 8 arcs, 7.80 ms), the insertion repair did not converge, so the grid finds them
-        if (ctx.robust > 0 or len(ctx.scenarios) > 1 or ctx.move.vibration_budget is not None
-                or ctx.plant.input_lag_s > 0 or ctx.move.terminal_velocity or not newton_applies(ctx)):
+        # Robust copies and the amplifier lag included (the linear model carries both): on the five thesis
+        # moves at r = 0, 1, 2, with and without the lag, the seeded path ends on the grid path's extremal
+        # (move times equal to 1e-12 relative) in 0.2-2.3 s instead of 0.7-91 s (and the lagged ascent to
+        # clamp at r = 2, where the grid path fails); where the seed's extremal fails the check (2 of 30)
+        # the grid stage runs as before (benchmarks/results/linear_seed.md).
+        if (len(ctx.scenarios) > 1 or ctx.move.vibration_budget is not None or ctx.move.terminal_velocity
+                or not newton_applies(ctx)):
             return None
         linear = ctx.plant.linear_model(ctx.move.start, ctx.move.end)
         if linear is None or not linear.is_lti:
