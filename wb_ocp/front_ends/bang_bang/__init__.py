@@ -263,17 +263,19 @@ class BangBang(FrontEnd):
         return {"u": res.p[1:], "h": tf / N, "t_f": tf, "result": res, "N": N}
 
     # -- stage 2: switching-time refinement -----------------------------------------
-    def _stage2(self, ctx, signs: list[int], durations: np.ndarray):
+    def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True):
         """Refine arcs; repair the structure from zero-length arcs and the switching function.
 
-        Keeps the shortest extremal found; stops when a repair no longer shortens the move.
+        Keeps the shortest extremal found; stops when a repair no longer shortens the move. ``ipopt``:
+        on non-LTI plants the first refinement may fall back to IPOPT when Newton fails (false: a
+        seed that Newton cannot refine is given up, as the linear-model seed is).
         """
         lti = all(p.is_lti for p in ctx.scenarios)
         best = None
         for _ in range(MAX_REFINEMENTS):
             try:
                 # non-LTI repairs by Newton only: IPOPT from an inserted arc took hundreds of iterations
-                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or best is None)
+                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or (ipopt and best is None))
             except SolveError as exc:
                 if getattr(exc, "durations", None) is not None:  # Newton: an arc shrinks to zero
                     d = exc.durations
@@ -391,7 +393,9 @@ class BangBang(FrontEnd):
         if not (isinstance(dec, BangBangDecision) and dec.has_arcs):
             return None
         try:
-            res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float))
+            # Newton only: IPOPT from a seed Newton cannot refine took seconds and then failed the check
+            res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float),
+                                                     ipopt=False)
         except SolveError:
             log.info("refinement from the linear-model seed failed: grid stage")
             return None
