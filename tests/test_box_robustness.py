@@ -10,6 +10,7 @@ nor by the modal propagation that searched the box.
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,3 +180,110 @@ def test_nonlinear_search_rk4_matches_scipy():
     slow = box_residuals(cmd, plant, pts, start=start, method="simulate")
     assert slow.min() > 10.0  # a ringing command: the comparison is not of two zeros
     np.testing.assert_allclose(fast, slow, rtol=3e-3)  # 48 RK4 steps per mode period: sampled peak within 0.2 %
+
+
+# --- the robust-order seed as an upper bound (a box-feasible seed is never lost) --------------------------
+
+#: A budget the robust-order-2 seed meets over the box (its worst there: 12.1 m/s^2, measured), so the seed
+#: is itself a box design and bounds the exchange.
+SEED_BUDGET = 12.5
+
+
+def test_a_failing_sub_design_returns_the_seed_within_the_budget_on_an_unseen_grid(monkeypatch):
+    import wb_ocp.design as design
+
+    real = design.solve
+    calls = []
+
+    def failing(plant, move, front_end="bang-bang", *, scenarios=None, **kw):
+        calls.append({"scenarios": scenarios, **kw})
+        if scenarios:  # every scenario design of the exchange fails; the robust-order seed does not
+            raise SolveError("forced failure of the scenario design", "forced")
+        return real(plant, move, front_end, scenarios=scenarios, **kw)
+
+    monkeypatch.setattr(design, "solve", failing)
+    box = Box(omega_scale=(0.95, 1.05), inertia_scale=(0.9, 1.1), damping_scale=(0.9, 1.1),
+              vibration_budget=SEED_BUDGET)
+    sol = real(PLANT, MOVE, "bang-bang", robustness=box, drive_rate_hz=RATE)
+    info = sol.checks["box"]
+    assert info["result"] == "robust-order seed" and not info["converged"]
+    assert "exchange 0" in info["reason"] and "forced failure" in info["reason"]
+    assert info["history"] == [] and info["exchanges"] == 0
+    # the seed's own design (robust order 2), and the sampled search of the exchange was bounded by it
+    assert sol.plant_spec["robust_order"] == 2
+    assert info["max_samples"] == len(sol.decision.samples) == round(sol.move_time_s * RATE)
+    assert calls[1]["max_samples"] == info["max_samples"]
+    assert len(calls) == 2  # the seed, then exchange 0 (seeded by the seed itself: no retry)
+    # the independent check: scipy on the 9 x 3 x 3 grid, within the budget the seed was admitted for
+    res = grid_residuals(sol)
+    assert res.max() <= SEED_BUDGET * (1 + 1e-3), (res.max(), CHECK_GRID[int(res.argmax())])
+    assert info["worst_residual_m_s2"] <= SEED_BUDGET and res.max() > LIMIT  # and it is not the default budget
+    # no box-feasible seed (the default budget: the seed rings at 12.1 m/s^2): the failure is a SolveError
+    with pytest.raises(SolveError, match=r"box design, exchange 0 \(3 scenarios\): forced failure"):
+        real(PLANT, MOVE, "bang-bang", robustness=BOX, drive_rate_hz=RATE)
+
+
+def test_a_converged_exchange_is_never_longer_than_a_box_feasible_seed():
+    box = Box(omega_scale=(0.95, 1.05), inertia_scale=(0.9, 1.1), damping_scale=(0.9, 1.1),
+              vibration_budget=SEED_BUDGET)
+    sol = wb_ocp.solve(PLANT, MOVE, "bang-bang", robustness=box, drive_rate_hz=RATE)
+    info = sol.checks["box"]
+    seed_samples = info["max_samples"]
+    assert seed_samples is not None and "within the budget" in info["seeded_by"]
+    assert round(sol.move_time_s * RATE) <= seed_samples
+    assert all(round(h["move_time_s"] * RATE) <= seed_samples for h in info["history"])
+    assert info["worst_residual_m_s2"] <= SEED_BUDGET
+    res = grid_residuals(sol)
+    assert res.max() <= SEED_BUDGET * (1 + 1e-3)
+
+
+def test_sampled_search_stops_at_its_upper_bound():
+    from wb_ocp.errors import InfeasibleMoveError
+    from wb_ocp.front_ends import get_front_end
+    from wb_ocp.front_ends.bang_bang import sampled as S
+
+    tried = []
+
+    def never(n):
+        tried.append(n)
+        return False
+
+    with pytest.raises(InfeasibleMoveError, match=r"front_end\.max_samples: no sampled command .* in 175\.\.177 "):
+        S._search(175, never, S.search_limit(175, 177))
+    assert tried == [175, 176, 177]  # up one at a time, never above the bound
+    assert S.search_limit(175) == int(S.MAX_EXTRA_FACTOR * 175) + 10  # the default window
+    tried.clear()
+    assert S._search(180, lambda n: tried.append(n) or n >= 170, 177) == 170  # a start above the bound
+    assert max(tried) <= 177
+    with pytest.raises(ProblemError, match=r"front_end\.max_samples: must be an integer"):
+        get_front_end("bang-bang", max_samples=0)
+
+
+def test_sampled_nlp_leaves_an_inertia_scenario_free_to_land_elsewhere():
+    # A box point with an inertia error cannot land at the target under the nominal plant's command (the
+    # crank ends ~0.05 rad off, still turning): its rigid body must be left free, as in the Opti reference
+    # formulation, and its end error read relative to the curved rest manifold of the slider crank
+    # (x_P(theta)), else the linearised budget sees 10-200 m/s^2 that is not there and every N looks
+    # infeasible (issue 13: the box cycle walked up from 175 samples to 244 and never ended).
+    # ascent_clamp (SPEC 4.2) on the nonlinear plant with the lag at 5 kHz: few samples, fast.
+    from wb_ocp.front_ends.bang_bang import sampled as S
+    from wb_ocp.ocp.context import make_context
+
+    prob = wb_ocp.load_problem(Path(__file__).resolve().parent.parent / "problems" / "nonlinear" / "ascent_clamp.toml")
+    plant = wb_ocp.NonlinearWireBonder(amplifier_lag=True)
+    rate = 5000.0
+    seed = wb_ocp.solve(plant, prob.move, "bang-bang", robust=1, transcription=prob.transcription, drive_rate_hz=rate)
+    point = {"omega_scale": 0.95, "inertia_scale": 0.9}
+    ctx = make_context(plant, seed.move.replace(vibration_budget=9.0), robust=0, scenarios=[point],
+                       transcription=prob.transcription)
+    assert ctx.free_rigid_end == (False, True)
+    N = len(seed.decision.samples)
+    guess = S.averaged_samples(seed.command, rate, N)
+    ok_a, u_a, _, st_a = S._nlp_solve(ctx, N, rate, guess)
+    ok_b, u_b, _, st_b = S._nlp_solve_opti(ctx, N, rate, guess)
+    assert ok_a and ok_b, (st_a["return_status"], st_b["return_status"])
+    np.testing.assert_allclose(u_a, u_b, rtol=0, atol=1e-6)  # the same NLP (IPOPT tol 1e-10)
+    cmd = wb_ocp.Command(np.arange(N + 1) / rate, u_a, "zoh", ctx.hold_after, ctx.hold_before)
+    res = box_residuals(cmd, plant, [{}, point], start=ctx.move.start)
+    # both plants within the design budget when simulated (RK4, 3 mode periods after the move)
+    assert res.max() <= 9.0 * (1 + 1e-3), res

@@ -94,6 +94,29 @@ def real_tip_rows(A: np.ndarray, c: np.ndarray, n: int) -> list[np.ndarray]:
             if abs(lk.imag) < 1e-9 * max(1.0, abs(lk))]
 
 
+def rigid_offset_curvature(plant: Any, x: Any, target: np.ndarray) -> Any:
+    """The part of the end error ``x - target`` that the curvature of the plant's rigid motion makes.
+
+    A scenario that need not land on the target (an inertia or damping error) ends at another angle,
+    still turning. Its end error holds the rigid state there, ``M(x) - M(target)`` (``M``:
+    :meth:`~wb_ocp.plants.base.Plant.rigid_motion_expr`, the modes riding on the slider), of which the
+    linearisation at the target sees only the tangent ``M'(target) (x - target)``. On the slider crank the
+    rest (the curvature of ``x_P(theta)``: 1e-5 m at a 0.05 rad offset; ``x_P'(theta)`` changing under a
+    crank still turning at 3.5 rad/s: 2e-3 m/s) reads, through the linearised tip row, as 10-200 m/s^2
+    of vibration that is not there. This returns ``M(x) - M(target) - M'(target) (x - target)``, to be
+    subtracted from the end error; ``0`` when ``M`` is affine (``None``, LTI plants). ``x``: SX or MX.
+    """
+    xs = ca.SX.sym("x", plant.nx)
+    M = plant.rigid_motion_expr(xs)
+    if M is None:
+        return 0.0
+    t = np.asarray(target, float)
+    fM = ca.Function("rigid_motion", [xs], [M])
+    m_t = fM(t)
+    dm_t = ca.Function("rigid_motion_jac", [xs], [ca.jacobian(M, xs)])(t)
+    return fM(x) - m_t - ca.mtimes(dm_t, x - ca.DM(t))
+
+
 @dataclass
 class EndWithinBudget(Constraint):
     """Residual vibration at most the budget; ``targets`` are the numeric end states per scenario
@@ -101,7 +124,9 @@ class EndWithinBudget(Constraint):
     scenario ``s`` (an inertia or damping error) need not land on the target (one command cannot land
     plants of other inertia at the same angle; the servo loop holds the position): its non-oscillatory
     modes are left free and their tip-acceleration contributions (:func:`real_tip_rows`: a crank still
-    coasting accelerates the tip) join the amplitudes summed within the budget."""
+    coasting accelerates the tip) join the amplitudes summed within the budget; its end error is taken
+    relative to the rest manifold's tangent at the target (:func:`rigid_offset_curvature`), so that the
+    angle it ends at is not read as vibration."""
 
     targets: list[np.ndarray]
     free_rigid: tuple[bool, ...] = ()
@@ -123,9 +148,11 @@ class EndWithinBudget(Constraint):
         A, c, n = plant.linearization(self.targets[s])
         real, cplx = modal_rows(A, c, n)
         free = s < len(self.free_rigid) and self.free_rigid[s]
+        d = X[:, -1] - x_end
         if free:
             real = []
-        d = (X[:, -1] - x_end)[:n]
+            d = d - rigid_offset_curvature(plant, X[:, -1], self.targets[s])
+        d = d[:n]
         g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
         amp = 0
         for co in cplx:

@@ -148,6 +148,16 @@ class Plant(ABC):
         """Input that holds the plant at rest at ``position`` (gravity torque; 0 if none)."""
         return 0.0
 
+    def rigid_motion_expr(self, x: ca.SX) -> ca.SX | None:
+        """The state of the plant moving rigidly through the position and velocity of state ``x`` (SX symbol):
+        every flexible mode riding undeflected on its drive, the lagged input at its hold value.
+
+        ``None`` (the default): that state is affine in ``x`` (every LTI plant), so the linearisation at
+        the target sees a rigid offset exactly. Plants with a curved rest manifold override it (the
+        slider crank: ``x_P(theta)``); :func:`wb_ocp.ocp.constraints.rigid_offset_curvature` uses it.
+        """
+        return None
+
     def moving_state(self, position: float, velocity: float) -> np.ndarray:
         """State passing ``position`` in steady motion at ``velocity`` (terminal-velocity moves)."""
         raise ProblemError(f"move.terminal_velocity: not supported on plant kind {self.kind!r}")

@@ -163,6 +163,21 @@ class NonlinearWireBonder(Plant):
         x += [x_P, 0.0] * self.robust_order
         return np.array(x, dtype=float)
 
+    def rigid_motion_expr(self, x: ca.SX) -> ca.SX:
+        """``[theta, thd, x_P, x_P' thd (, gravity torque), x_P, x_P' thd, ...]`` of the crank angle and rate of
+        ``x``: the modes (and robust copies) ride on the slider, the acting torque holds the crank."""
+        p = self.params
+        theta, rate = x[0], x[1]
+        q = ca.SX.sym("q")
+        x_P = kinematics.slider_position(q, p.r1, p.r2, p.l, ca)
+        fx = ca.Function("x_P", [q], [x_P, ca.jacobian(x_P, q)])
+        pos, lever = fx(theta)
+        out = [theta, rate, pos, lever * rate]
+        if self.amplifier_lag:
+            out.append(self.lagrangian.gravity(theta))
+        out += [pos, lever * rate] * self.robust_order
+        return ca.vertcat(*out)
+
     def moving_state(self, position: float, velocity: float) -> np.ndarray:
         """Arrival state of a terminal-velocity move (thesis 8.2): crank at ``position``, turning at ``velocity``.
 

@@ -75,6 +75,9 @@ class BangBangOptions:
     refine: bool = option(True, "refine the switching times exactly (stage 2); false keeps the grid solution")
     lti_fast: bool | None = option(None, "LTI plants: structure LP + exact Newton, IPOPT only if its checks "
                                    "fail (default); false: always the IPOPT stages")
+    max_samples: int | None = option(None, "drive-rate designs: search at most this many samples (e.g. a "
+                                     "sample count known feasible); none feasible up to it is an "
+                                     "InfeasibleMoveError (default: 4 times the search's start)")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
@@ -82,6 +85,8 @@ class BangBangOptions:
         boolean("front_end.refine", self.refine)
         if self.lti_fast is not None:
             boolean("front_end.lti_fast", self.lti_fast)
+        if self.max_samples is not None:
+            integer("front_end.max_samples", self.max_samples, 1, 10**7)
 
 
 @dataclass(frozen=True)
@@ -171,7 +176,7 @@ class BangBang(FrontEnd):
                 finally:  # the stages went into the shared log; the build time into the copy
                     ctx.build_time_s = cctx.build_time_s
 
-            return design_on_grid(ctx, continuous, ctx.seed)
+            return design_on_grid(ctx, continuous, ctx.seed, self.max_samples)
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
             from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
 

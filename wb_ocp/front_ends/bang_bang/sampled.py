@@ -122,12 +122,14 @@ class SampledDesign:
 # entry point
 
 
-def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None) -> FrontEndResult:
+def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None,
+                   max_samples: int | None = None) -> FrontEndResult:
     """Sampled-data minimum-time design of ``ctx.move`` at ``ctx.move.drive_rate_hz``.
 
     ``continuous()`` designs the continuous optimum (the bang-bang front end's own design), which seeds
     the search, unless ``seed`` is a sampled solution's (:meth:`BangBang.seed`): then its command
-    seeds it at its sample count.
+    seeds it at its sample count. ``max_samples`` (the front end's option): the search never goes
+    above it (:func:`search_limit`; a start above it is lowered to it).
 
     Returns
     -------
@@ -162,9 +164,12 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None) -> Fr
         raise ProblemError(
             f"move.drive_rate_hz: {rate:g} Hz gives the move only {n0} samples (at least {MIN_SAMPLES} needed; "
             f"the continuous move takes {seed_cmd.duration_s * 1e3:.4g} ms): raise the drive rate")
+    limit_n = search_limit(n0, max_samples)
+    n0 = min(n0, limit_n)
     lti = all(p.is_lti for p in ctx.scenarios)
     t0 = time.perf_counter()
-    res = _search_lti(ctx, rate, n0, seed_cmd) if lti else _search_nlp(ctx, rate, n0, seed_cmd, carried)
+    res = _search_lti(ctx, rate, n0, seed_cmd, limit_n) if lti else \
+        _search_nlp(ctx, rate, n0, seed_cmd, carried, limit_n)
     N = res.samples
     if N < MIN_SAMPLES:
         raise ProblemError(f"move.drive_rate_hz: {rate:g} Hz gives the move only {N} samples "
@@ -175,6 +180,7 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None) -> Fr
                                 secondary_objective=SECONDARY_OBJECTIVE, continuous=cont)
     checks = {"drive_rate": {
         "method": res.method, "seed": seed_from, "start_samples": n0, "samples": N, "move_time_s": N / rate,
+        "max_samples": limit_n,
         "certified": res.certified, "search_time_s": time.perf_counter() - t0, "tries": res.tries, **res.checks,
     }}
     return FrontEndResult("optimal" if res.certified else "unverified", cmd, decision, np.arange(N + 1) / rate,
@@ -200,19 +206,28 @@ def _record(ctx: Any, tries: list[dict[str, Any]], entry: dict[str, Any]) -> Non
              entry["solve_time_s"])
 
 
+def search_limit(n0: int, max_samples: int | None = None) -> int:
+    """Most samples the search for ``N`` tries from a start at ``n0``: ``max_samples`` if given (a known
+    feasible count: above it the design is of no use), else ``MAX_EXTRA_FACTOR * n0 + 10``."""
+    return int(max_samples) if max_samples is not None else int(MAX_EXTRA_FACTOR * n0) + 10
+
+
 def _search(n0: int, feasible: Any, limit_n: int) -> int:
-    """Smallest ``N`` with ``feasible(N)``, from ``n0`` down while feasible or up while not."""
+    """Smallest ``N`` with ``feasible(N)``, from ``n0`` down while feasible or up while not, never above
+    ``limit_n`` (none feasible up to it: :class:`InfeasibleMoveError`); a start above it starts there."""
+    n0 = min(n0, limit_n)
     if feasible(n0):
         n = n0
         while n - 1 >= 1 and feasible(n - 1):
             n -= 1
         return n
     n = n0 + 1
-    while not feasible(n):
+    while n <= limit_n:
+        if feasible(n):
+            return n
         n += 1
-        if n > limit_n:
-            raise InfeasibleMoveError(f"move.drive_rate_hz: no sampled command lands at rest within {limit_n} samples")
-    return n
+    raise InfeasibleMoveError(f"front_end.max_samples: no sampled command found that lands within the end "
+                              f"conditions in {n0}..{limit_n} samples (the search's start and limit)")
 
 
 # ---------------------------------------------------------------------------------------
@@ -403,7 +418,7 @@ class _LTIGrid:
         return {"scenarios": out}
 
 
-def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDesign:
+def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command, limit_n: int) -> SampledDesign:
     grid = _LTIGrid(ctx, rate, averaged_samples(seed_cmd, rate, n0))
     tries: list[dict[str, Any]] = []
     points: dict[int, np.ndarray] = {}
@@ -420,7 +435,6 @@ def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command) -> SampledDes
                              "lp_violation": t, "solve_time_s": time.perf_counter() - t0})
         return t <= LP_FEASIBLE
 
-    limit_n = int(MAX_EXTRA_FACTOR * n0) + 10
     N = _search(n0, feasible, limit_n)
     while True:
         t0 = time.perf_counter()
@@ -489,7 +503,7 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
     budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
     t0 = time.perf_counter()
     nlp = sampled_nlp(ctx.scenarios, N, rate, sub, ctx.x_end if budget is not None else None, budget,
-                      max(ctx.solver.tol, 1e-10), max_iter, warm)
+                      max(ctx.solver.tol, 1e-10), max_iter, warm, ctx.free_rigid_end if budget is not None else ())
     build = time.perf_counter() - t0
     guesses, scales = [], []
     for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
@@ -581,8 +595,9 @@ def _carried_probes(checks: dict[str, Any] | None, n0: int) -> dict[int, dict[st
 
 
 def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
-                carried: dict[int, dict[str, Any]] | None = None) -> SampledDesign:
-    """``N`` down from ``n0`` while IPOPT finds a feasible point (see the module's docstring).
+                carried: dict[int, dict[str, Any]] | None = None, limit_n: int | None = None) -> SampledDesign:
+    """``N`` down from ``n0`` while IPOPT finds a feasible point, up (at most to ``limit_n``, default
+    :func:`search_limit`) while it does not (see the module's docstring).
 
     ``carried``: infeasible probes of a same-problem warm start (:func:`_carried_probes`); the solve at
     ``n0`` then starts from the warm start's samples with :data:`~wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`
@@ -622,7 +637,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
                              time.perf_counter() - t0, **st})
         return ok
 
-    N = _search(n0, feasible, int(MAX_EXTRA_FACTOR * n0) + 10)
+    N = _search(n0, feasible, search_limit(n0) if limit_n is None else limit_n)
     u, X = found[N]
     certified = (N - 1) in status and not status[N - 1]
     minimum = "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"

@@ -4,7 +4,8 @@ The problem of :func:`wb_ocp.front_ends.bang_bang.sampled._nlp_solve`, for one s
 
     min  sum_k (v_k - v_(k-1))^2          (v_(-1), v_N: the hold inputs before and after, scaled)
     s.t. (F(s * x_k, L v_k) - s * x_(k+1)) / s = 0    k = 0..N-1, every scenario (RK4 sample step F)
-         x_0 = x_start / s,   end condition on x_N (rest, or the vibration budget)
+         x_0 = x_start / s,   end condition on x_N (rest, or the vibration budget; an inertia or
+                              damping scenario's rigid body free, its tip contribution in the budget)
          -1 <= v_k <= 1,      the crank's operating range on the position row
 
 with ``v = u / L`` and states scaled by ``s``. Each continuity constraint touches only
@@ -78,7 +79,8 @@ class SampledNLP:
     """The IPOPT solver of one ``(plants, N, rate)`` structure; :meth:`solve` per move."""
 
     def __init__(self, scenarios: list[Any], N: int, rate: float, substeps: int, end_targets: list | None,
-                 budget: float | None, tol: float, max_iter: int, warm: bool = False) -> None:
+                 budget: float | None, tol: float, max_iter: int, warm: bool = False,
+                 free_rigid: tuple[bool, ...] = ()) -> None:
         t0 = time.perf_counter()
         self.N = N
         h = 1.0 / rate
@@ -111,7 +113,7 @@ class SampledNLP:
             if budget is None:
                 e, lb, ub = xs, None, None  # bounds: x_end / s, given per move
             else:
-                ge, lb, ub = EndWithinBudget(end_targets).expressions(
+                ge, lb, ub = EndWithinBudget(end_targets, tuple(free_rigid)).expressions(
                     p, j, ca.diag(sj) @ xs, ca.DM(end_targets[j]), budget)
                 e = ca.vertcat(*[ge[i] if lb[i] == ub[i] else ge[i] / budget for i in range(ge.shape[0])])
             lam = ca.SX.sym("lam", e.shape[0])
@@ -260,11 +262,15 @@ def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, An
 
 
 def sampled_nlp(scenarios: list[Any], N: int, rate: float, substeps: int, end_targets: list | None,
-                budget: float | None, tol: float, max_iter: int, warm: bool = False) -> SampledNLP:
+                budget: float | None, tol: float, max_iter: int, warm: bool = False,
+                free_rigid: tuple[bool, ...] = ()) -> SampledNLP:
     """The cached :class:`SampledNLP` of this structure (built on first use); ``warm``: IPOPT options of a
-    re-solve from the same problem's optimum."""
+    re-solve from the same problem's optimum; ``free_rigid``: per scenario, its rigid body need not land on
+    the target (an inertia or damping scenario, :class:`~wb_ocp.ocp.constraints.EndWithinBudget`)."""
+    free_rigid = tuple(bool(f) for f in free_rigid) if any(free_rigid) else ()
     key = structure_key([p.spec() for p in scenarios], N, rate, substeps, budget,
                         None if budget is None else [np.round(x, 12).tolist() for x in end_targets], tol, max_iter,
-                        warm)
+                        warm, free_rigid)
     return CACHE.get(("sampled-nlp", key),
-                     lambda: SampledNLP(scenarios, N, rate, substeps, end_targets, budget, tol, max_iter, warm))
+                     lambda: SampledNLP(scenarios, N, rate, substeps, end_targets, budget, tol, max_iter, warm,
+                                        free_rigid))
