@@ -287,3 +287,49 @@ def test_sampled_nlp_leaves_an_inertia_scenario_free_to_land_elsewhere():
     res = box_residuals(cmd, plant, [{}, point], start=ctx.move.start)
     # both plants within the design budget when simulated (RK4, 3 mode periods after the move)
     assert res.max() <= 9.0 * (1 + 1e-3), res
+
+
+def test_sub_design_options_bound_the_search_and_keep_the_users():
+    from wb_ocp.front_ends import get_front_end
+    from wb_ocp.robustness import _sub_design
+
+    # a name: the bound added (the user's smaller one kept, other options untouched)
+    assert _sub_design("bang-bang", {"drive_rate_hz": RATE}, 120)[1] == {"drive_rate_hz": RATE, "max_samples": 120}
+    assert _sub_design("bang-bang", {"max_samples": 100, "probe_factor": 3}, 120)[1] == \
+        {"max_samples": 100, "probe_factor": 3}
+    assert _sub_design("bang-bang", {"max_samples": 200}, 120)[1] == {"max_samples": 120}
+    assert _sub_design("bang-bang", {}, None)[1] == {}  # no box-feasible seed: no bound
+    # an instance: rebuilt with it
+    fe, opts = _sub_design(get_front_end("bang-bang", max_samples=200, refine=False), {}, 120)
+    assert opts == {} and fe.max_samples == 120 and fe.refine is False
+    # a front end without a sampled search: untouched
+    assert _sub_design("s-curve", {}, 120) == ("s-curve", {})
+
+
+def test_a_failed_probe_is_tried_again_from_the_seed_only_when_asked(monkeypatch):
+    from types import SimpleNamespace
+
+    from wb_ocp.front_ends.bang_bang import sampled as S
+
+    rate, n0 = 1000.0, 10
+    seed_cmd = wb_ocp.Command(np.arange(n0 + 1) / rate, np.ones(n0), "zoh", 0.0, 0.0)
+    calls = []
+
+    def fake(ctx, N, rate_, guess, max_iter=S.NLP_MAX_ITER, warm=False):
+        from_seed = bool(np.allclose(guess, S.averaged_samples(seed_cmd, rate, N)))
+        calls.append((N, from_seed, max_iter))
+        ok = N >= n0 or (N == n0 - 1 and from_seed and len(calls) > 2)  # N - 1 only from the seed's command
+        u = np.full(N, 0.5)  # a feasible N's own samples differ from the seed's
+        return ok, u, [np.zeros((N + 1, 2))], {"return_status": "ok" if ok else "Maximum_Iterations_Exceeded",
+                                               "iterations": 20}
+
+    monkeypatch.setattr(S, "_nlp_solve", fake)
+    ctx = SimpleNamespace(scenarios=[SimpleNamespace(is_lti=False)], solve_log=[], hold_after=0.0, hold_before=0.0)
+    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=False)
+    assert res.samples == n0 and calls == [(10, True, S.NLP_MAX_ITER), (9, False, 60)]  # cap: 3 x 20 iterations
+    calls.clear()
+    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=True)
+    assert res.samples == n0 - 1
+    assert calls[:3] == [(10, True, S.NLP_MAX_ITER), (9, False, 60), (9, True, 60)]
+    probe = [t for t in res.tries if t["samples"] == n0 - 1][0]
+    assert probe["guess"] == "seed" and probe["first_guess_status"] == "Maximum_Iterations_Exceeded"

@@ -76,20 +76,20 @@ def _same(a: dict[str, float], b: dict[str, float], keys: Any) -> bool:
     return all(abs(a.get(k, 1.0) - b.get(k, 1.0)) <= 1e-9 for k in keys)
 
 
-def _bounded(front_end: Any, options: dict[str, Any], samples: int | None) -> tuple[Any, dict[str, Any]]:
-    """``(front_end, options)`` whose sampled-design search stops at ``samples`` (the seed's count): the
-    front end's ``max_samples`` option (the smaller of it and the user's), where the front end has one."""
-    if samples is None:
+def _sub_design(front_end: Any, options: dict[str, Any], max_samples: int | None) -> tuple[Any, dict[str, Any]]:
+    """``(front_end, options)`` of the exchange's scenario designs: a sampled search bounded by ``max_samples``
+    (the box-feasible seed's count; the smaller of it and the user's ``max_samples``), where the front end
+    has that option (the bang-bang front end's sampled search)."""
+    if max_samples is None:
         return front_end, options
+    given = front_end.options() if isinstance(front_end, FrontEnd) else dict(options)
+    cls = type(front_end) if isinstance(front_end, FrontEnd) else front_end_class(front_end)
+    if "max_samples" not in {f.name for f in dataclasses.fields(cls.Options)}:
+        return front_end, options
+    bound = min(max_samples, given.get("max_samples") or max_samples)
     if isinstance(front_end, FrontEnd):
-        if "max_samples" not in {f.name for f in dataclasses.fields(front_end.Options)}:
-            return front_end, options
-        mine = front_end.options().get("max_samples")
-        return type(front_end)(**{**front_end.options(), "max_samples": min(samples, mine or samples)}), options
-    if "max_samples" not in {f.name for f in dataclasses.fields(front_end_class(front_end).Options)}:
-        return front_end, options
-    mine = options.get("max_samples")
-    return front_end, {**options, "max_samples": min(samples, mine or samples)}
+        return cls(**{**given, "max_samples": bound}), options
+    return front_end, {**options, "max_samples": bound}
 
 
 def _samples(sol: Solution | None) -> int | None:
@@ -179,7 +179,7 @@ def solve_box(
             if ok:
                 fallback = (seed, seed_wc)
     max_samples = _samples(fallback[0]) if fallback else None
-    fe, options = _bounded(front_end, solve_options, max_samples)
+    fe, options = _sub_design(front_end, solve_options, max_samples)
     exchanges = 0
     reason = None  # why the seed is returned (None: the exchange's design)
     converged = False

@@ -78,6 +78,12 @@ class BangBangOptions:
     max_samples: int | None = option(None, "drive-rate designs: search at most this many samples (e.g. a "
                                      "sample count known feasible); none feasible up to it is an "
                                      "InfeasibleMoveError (default: 4 times the search's start)")
+    probe_factor: int | None = option(None, "drive-rate designs on non-LTI plants: the IPOPT iteration cap of "
+                                      "a probe one sample shorter than a feasible N, in multiples of that N's "
+                                      "iterations (default 2)")
+    probe_from_seed: bool | None = option(None, "drive-rate designs on non-LTI plants: a probe that fails from "
+                                          "the last feasible N's samples is tried again from the seed's command "
+                                          "(default false)")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
@@ -87,6 +93,10 @@ class BangBangOptions:
             boolean("front_end.lti_fast", self.lti_fast)
         if self.max_samples is not None:
             integer("front_end.max_samples", self.max_samples, 1, 10**7)
+        if self.probe_factor is not None:
+            integer("front_end.probe_factor", self.probe_factor, 1, 50)
+        if self.probe_from_seed is not None:
+            boolean("front_end.probe_from_seed", self.probe_from_seed)
 
 
 @dataclass(frozen=True)
@@ -176,7 +186,7 @@ class BangBang(FrontEnd):
                 finally:  # the stages went into the shared log; the build time into the copy
                     ctx.build_time_s = cctx.build_time_s
 
-            return design_on_grid(ctx, continuous, ctx.seed, self.max_samples)
+            return design_on_grid(ctx, continuous, ctx.seed, self.opts)
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
             from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
 

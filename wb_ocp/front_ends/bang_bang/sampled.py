@@ -122,14 +122,15 @@ class SampledDesign:
 # entry point
 
 
-def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None,
-                   max_samples: int | None = None) -> FrontEndResult:
+def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None, options: Any = None) -> FrontEndResult:
     """Sampled-data minimum-time design of ``ctx.move`` at ``ctx.move.drive_rate_hz``.
 
     ``continuous()`` designs the continuous optimum (the bang-bang front end's own design), which seeds
     the search, unless ``seed`` is a sampled solution's (:meth:`BangBang.seed`): then its command
-    seeds it at its sample count. ``max_samples`` (the front end's option): the search never goes
-    above it (:func:`search_limit`; a start above it is lowered to it).
+    seeds it at its sample count. ``options``: the front end's
+    :class:`~wb_ocp.front_ends.bang_bang.BangBangOptions` (None: the defaults); of them ``max_samples``
+    bounds the search (:func:`search_limit`; a start above it is lowered to it), ``probe_factor`` and
+    ``probe_from_seed`` set the non-LTI probes below a feasible ``N`` (:func:`_search_nlp`).
 
     Returns
     -------
@@ -164,12 +165,13 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None,
         raise ProblemError(
             f"move.drive_rate_hz: {rate:g} Hz gives the move only {n0} samples (at least {MIN_SAMPLES} needed; "
             f"the continuous move takes {seed_cmd.duration_s * 1e3:.4g} ms): raise the drive rate")
-    limit_n = search_limit(n0, max_samples)
+    limit_n = search_limit(n0, getattr(options, "max_samples", None))
     n0 = min(n0, limit_n)
     lti = all(p.is_lti for p in ctx.scenarios)
     t0 = time.perf_counter()
     res = _search_lti(ctx, rate, n0, seed_cmd, limit_n) if lti else \
-        _search_nlp(ctx, rate, n0, seed_cmd, carried, limit_n)
+        _search_nlp(ctx, rate, n0, seed_cmd, carried, limit_n, getattr(options, "probe_factor", None),
+                    bool(getattr(options, "probe_from_seed", None)))
     N = res.samples
     if N < MIN_SAMPLES:
         raise ProblemError(f"move.drive_rate_hz: {rate:g} Hz gives the move only {N} samples "
@@ -445,7 +447,7 @@ def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command, limit_n: int)
         polish_time = time.perf_counter() - t0
         checks = grid.end_checks(N, x)
         ok = residual <= POLISH_TOL and _end_ok(ctx, checks)
-        if ok or N > limit_n:
+        if ok:
             break
         log.info("sampled N=%d: LP feasible but the exact end conditions fail after polishing (%.3g); N+1", N, residual)
         viol[N] = np.inf
@@ -595,9 +597,16 @@ def _carried_probes(checks: dict[str, Any] | None, n0: int) -> dict[int, dict[st
 
 
 def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
-                carried: dict[int, dict[str, Any]] | None = None, limit_n: int | None = None) -> SampledDesign:
+                carried: dict[int, dict[str, Any]] | None = None, limit_n: int | None = None,
+                probe_factor: int | None = None, probe_from_seed: bool = False) -> SampledDesign:
     """``N`` down from ``n0`` while IPOPT finds a feasible point, up (at most to ``limit_n``, default
-    :func:`search_limit`) while it does not (see the module's docstring).
+    :func:`search_limit`) while it does not (see the module's docstring). A probe below a feasible ``N``
+    starts from that ``N``'s samples and gets ``probe_factor`` (default :data:`NLP_PROBE_FACTOR`) times its
+    iterations; with ``probe_from_seed`` a failed probe is tried again from ``seed_cmd`` (recorded as
+    ``"guess": "seed"``). Measured on the box cycle's descent_first_bond (nominal + omega edges, 20 kHz):
+    N = 174 is feasible from the robust-order seed's command in 170 IPOPT iterations, not found from
+    N = 175's own samples in 340; in the box exchange neither deeper probes (factor 4) nor this retry
+    shortened a move (issue 13), so the box design leaves both at their defaults.
 
     ``carried``: infeasible probes of a same-problem warm start (:func:`_carried_probes`); the solve at
     ``n0`` then starts from the warm start's samples with :data:`~wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`
@@ -608,6 +617,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     status: dict[int, bool] = {}
     best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None}
     carried = dict(carried or {})
+    factor = NLP_PROBE_FACTOR if probe_factor is None else probe_factor
 
     def feasible(N: int) -> bool:
         if N in status:
@@ -620,13 +630,17 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
         t0 = time.perf_counter()
         guess = averaged_samples(best_u["cmd"], rate, N)
         it = best_u["iterations"]
-        cap = NLP_MAX_ITER if it is None else max(NLP_PROBE_MIN_ITER, NLP_PROBE_FACTOR * it)
+        cap = NLP_MAX_ITER if it is None else max(NLP_PROBE_MIN_ITER, factor * it)
         warm = bool(carried) and N == n0 and it is None
         if warm:  # the warm start's own samples, not their average over a stretched grid
             guess = np.asarray(seed_cmd.values, float) if seed_cmd.values.size == N else guess
         ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap, warm=warm)
         if warm and not ok:  # the warm re-solve failed: solve it cold
             ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
+        if not ok and probe_from_seed and it is not None and best_u["cmd"] is not seed_cmd:
+            first = st["return_status"]
+            ok, u, X, st = _nlp_solve(ctx, N, rate, averaged_samples(seed_cmd, rate, N), cap)
+            st.update(guess="seed", first_guess_status=first)
         st["max_iter"] = cap
         status[N] = ok
         if ok:
