@@ -224,8 +224,9 @@ def verdict(data: dict[str, Any]) -> str:
             say = "at most linear, cold and warm"
         else:
             say = " and ".join(f"{k} NOT at most linear" for k, ok in (("cold", cold), ("warm", warm)) if not ok)
+        failed = f"; failed at {g['failed']}" if g["failed"] else ""
         lines.append(f"- {g['bench']}, {g['sweep']}: cold slope {_slope(g['slope_cold'])}, warm "
-                     f"{_slope(g['slope_warm'])} -- {say}" + (f"; failed at {g['failed']}" if g["failed"] else "") + ".")
+                     f"{_slope(g['slope_warm'])} -- {say}{failed}.")
     return "\n".join(lines) + "\n"
 
 
