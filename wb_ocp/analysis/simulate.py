@@ -8,10 +8,12 @@ matrix exponential (LTI) or fixed-step RK4 (nonlinear); this one shares neither.
 One exception, for time: a zero-order-hold command on a **stiff** LTI plant (its fastest mode
 turns more than :data:`STIFF_RADIANS` radians over the simulated span, e.g. a two-mass plant at
 ``omega_n = 1e5`` rad/s over a 0.4 s move: DOP853's stability limit would take 4.5 million
-right-hand sides, 40 s) is propagated exactly on the output grid: ``scipy.linalg.expm`` (Pade, in
-the plant's own coordinates) of one output step, applied step by step. The design's arcs use a
-Taylor-series exponential in block-modal coordinates, so the two still share no code.
-``Trajectory.method`` says which one ran.
+right-hand sides, 40 s) is propagated exactly on the output grid:
+:func:`~wb_ocp.plants.expm.zoh_discretize` (scipy's Pade ``expm`` of the balanced augmented matrix,
+in the plant's own coordinates) of one output step, applied step by step. A continuous design's arcs
+use a Taylor-series exponential in block-modal coordinates, so the two share no code; a drive-rate
+design on an LTI plant is built from the same ``zoh_discretize``, so there this checks the samples,
+holds and end state the drive plays, not the discretisation. ``Trajectory.method`` says which ran.
 """
 
 from __future__ import annotations
