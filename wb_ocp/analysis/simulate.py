@@ -153,7 +153,7 @@ def simulate(
     scale = np.maximum(np.abs(x0), 1.0)
     ts, xs = [np.array([0.0])], [x0[None]]
     x = x0
-    steps = _ExactSteps(plant.A, plant.B) if exact else None
+    steps = _ExactSteps(plant) if exact else None
     for a, b in zip(knots[:-1], knots[1:]):
         if b - a <= 0:
             continue
@@ -192,20 +192,17 @@ def simulate(
 
 
 class _ExactSteps:
-    """Exact zero-order-hold propagation of ``xdot = A x + B u``
-    (:func:`~wb_ocp.plants.expm.zoh_discretize`: scipy's ``expm`` of the balanced augmented matrix),
-    one ``(Phi, Gamma)`` per distinct step length."""
+    """Exact zero-order-hold propagation by the plant's own discretisation
+    (:meth:`~wb_ocp.plants.lti.LTIPlant.exact_step`), one ``(Phi, Gamma)`` per distinct step length."""
 
-    def __init__(self, A: np.ndarray, B: np.ndarray) -> None:
-        self.A, self.B = np.asarray(A, float), np.asarray(B, float).ravel()
-        self.n = self.A.shape[0]
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.n = plant.nx
         self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     def step(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        from ..plants.expm import zoh_discretize
-
         if h not in self._cache:
-            self._cache[h] = zoh_discretize(self.A, self.B, h)
+            self._cache[h] = self.plant.exact_step(h)
         return self._cache[h]
 
     def piece(self, x: np.ndarray, u: float, a: float, b: float, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -157,11 +157,15 @@ class NonlinearWireBonder(Plant):
         """``[theta, 0, x_P(theta), 0 (, hold torque), x_P, 0, ...]``: every mode rests on the slider."""
         theta = finite("position", position)
         x_P = self.slider_position(theta)
-        x = [theta, 0.0, x_P, 0.0]
+        return np.array(self._riding(theta, 0.0, x_P, 0.0, self.hold_input(theta)), dtype=float)
+
+    def _riding(self, theta: Any, rate: Any, x_P: Any, v_P: Any, torque: Any) -> list[Any]:
+        """The state layout of the crank moving rigidly (numbers or SX): ``[theta, rate, x_P, v_P
+        (, acting torque), x_P, v_P, ...]``, every mode and robust copy riding undeflected on the slider."""
+        x = [theta, rate, x_P, v_P]
         if self.amplifier_lag:
-            x.append(self.hold_input(theta))
-        x += [x_P, 0.0] * self.robust_order
-        return np.array(x, dtype=float)
+            x.append(torque)
+        return x + [x_P, v_P] * self.robust_order
 
     def rigid_motion_expr(self, x: ca.SX) -> ca.SX:
         """``[theta, thd, x_P, x_P' thd (, gravity torque), x_P, x_P' thd, ...]`` of the crank angle and rate of
@@ -172,11 +176,7 @@ class NonlinearWireBonder(Plant):
         x_P = kinematics.slider_position(q, p.r1, p.r2, p.l, ca)
         fx = ca.Function("x_P", [q], [x_P, ca.jacobian(x_P, q)])
         pos, lever = fx(theta)
-        out = [theta, rate, pos, lever * rate]
-        if self.amplifier_lag:
-            out.append(self.lagrangian.gravity(theta))
-        out += [pos, lever * rate] * self.robust_order
-        return ca.vertcat(*out)
+        return ca.vertcat(*self._riding(theta, rate, pos, lever * rate, self.lagrangian.gravity(theta)))
 
     def moving_state(self, position: float, velocity: float) -> np.ndarray:
         """Arrival state of a terminal-velocity move (thesis 8.2): crank at ``position``, turning at ``velocity``.
