@@ -182,6 +182,19 @@ class Plant(ABC):
             return self
         raise ProblemError(f"robustness: plant kind {self.kind!r} does not support parameter scales")
 
+    #: The SX symbols of a plant whose parameter scales are symbolic (:meth:`scale_family`), else None.
+    #: Such a plant's step Functions (:meth:`discretize`) take them as a last input.
+    scale_symbols: ca.SX | None = None
+
+    def scale_family(self) -> tuple[dict[str, Any], "Plant", np.ndarray] | None:
+        """``(family spec, family plant, values)``: the plants that differ from this one only in their
+        parameter scales (:meth:`scaled`) share the family spec; the family plant has the scales as SX
+        symbols (:attr:`scale_symbols`), and ``values`` are this plant's scales in their order. One built
+        (or compiled) derivative Function of the family then serves every scenario of a robust design,
+        the scales passed as parameters (:func:`wb_ocp.front_ends.bang_bang.sampled_nlp.step_blocks`).
+        ``None`` (the default): the plant kind has no symbolic scales; each plant is its own structure."""
+        return None
+
     def check_position(self, position: float, key: str = "position", deg: bool = False) -> None:
         """Raise unless ``position`` is in the operating range; ``deg``: say it in degrees (as a file gave it)."""
         rng = self.position_range()
@@ -241,11 +254,15 @@ class Plant(ABC):
         return self.step_function(hold, rk4)
 
     def step_function(self, hold: str, step: Any) -> ca.Function:
-        """``F(x0, u0, u1, h) -> x1 = step(x0, u0, u1, h)`` (SX) for a ``hold`` of :data:`HOLDS`."""
+        """``F(x0, u0, u1, h) -> x1 = step(x0, u0, u1, h)`` (SX) for a ``hold`` of :data:`HOLDS`
+        (``F(x0, u0, u1, h, scales)`` for a plant with :attr:`scale_symbols`)."""
         if hold not in HOLDS:
             raise ProblemError(f"hold: unknown value {hold!r}; valid: {', '.join(HOLDS)}")
         x0, u0, u1, h = ca.SX.sym("x0", self.nx), ca.SX.sym("u0"), ca.SX.sym("u1"), ca.SX.sym("h")
-        return ca.Function("F", [x0, u0, u1, h], [step(x0, u0, u1, h)], ["x0", "u0", "u1", "h"], ["x1"])
+        ins, names = [x0, u0, u1, h], ["x0", "u0", "u1", "h"]
+        if self.scale_symbols is not None:  # a scale family's plant: the scales are an input
+            ins, names = ins + [self.scale_symbols], names + ["scales"]
+        return ca.Function("F", ins, [step(x0, u0, u1, h)], names, ["x1"])
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r} nx={self.nx}>"

@@ -85,7 +85,8 @@ class NonlinearWireBonder(Plant):
         self.params = params
         self.amplifier_lag = boolean("amplifier_lag", amplifier_lag)
         values = (omega_scale, zeta_scale, inertia_scale, damping_scale)
-        self.scales = {k: positive(k, v) for k, v in zip(SCALE_KEYS, values, strict=True)}
+        # SX scales: the plant of a scale family (scale_family), its Functions taking them as parameters
+        self.scales = {k: v if isinstance(v, ca.SX) else positive(k, v) for k, v in zip(SCALE_KEYS, values, strict=True)}
         self.omega_eff = params.omega * self.scales["omega_scale"]
         self.zeta_eff = params.zeta * self.scales["zeta_scale"]
         if isinstance(self.zeta_eff, float) and self.zeta_eff >= 1.0:  # symbolic: wb_ocp.identification
@@ -120,8 +121,8 @@ class NonlinearWireBonder(Plant):
         T = 0.5 * self.J_eff * theta_dot**2 + 0.5 * self.mP_eff * x_P_dot**2
         U = -self.mP_eff * p.g * x_P
         R = 0.5 * self.b_eff * theta_dot**2
-        # machine parameters given as SX symbols (wb_ocp.identification) stay free in the EOM
-        symbols = [v for v in vars(p).values() if isinstance(v, ca.SX)]
+        # machine parameters (wb_ocp.identification) and scales (scale_family) given as SX symbols stay free
+        symbols = [v for v in (*vars(p).values(), *self.scales.values()) if isinstance(v, ca.SX)]
         return LagrangianSystem(theta, theta_dot, T, U, R, torque, torque,
                                 parameters=ca.vertcat(*symbols) if symbols else None)
 
@@ -329,6 +330,7 @@ class NonlinearWireBonder(Plant):
         order = integer("robust", order, 0, MAX_ROBUST_ORDER)
         plant = NonlinearWireBonder(self.params, self.amplifier_lag, **self.scales)
         plant.robust_order = order
+        plant.scale_symbols = self.scale_symbols
         names = [f"mode0_copy{r + 1}{suffix}" for r in range(order) for suffix in ("", "_rate")]
         plant.state_names = plant._base_states() + tuple(names)
         return plant
@@ -337,6 +339,16 @@ class NonlinearWireBonder(Plant):
         """Copy with the scales multiplied (keys: omega_scale, zeta_scale, inertia_scale, damping_scale)."""
         return NonlinearWireBonder(self.params, self.amplifier_lag, **scaled_scales(self.scales, scales)).robustified(
             self.robust_order)
+
+    def scale_family(self) -> tuple[dict[str, Any], NonlinearWireBonder, np.ndarray]:
+        """The plants of this machine, lag and robust order at any scales; the family plant's scales are
+        the SX symbols ``omega_scale, zeta_scale, inertia_scale, damping_scale`` (in that order)."""
+        spec = {k: v for k, v in self.spec().items() if k not in SCALE_KEYS}
+        theta = [ca.SX.sym(k) for k in SCALE_KEYS]
+        family = NonlinearWireBonder(self.params, self.amplifier_lag, *theta)
+        family.scale_symbols = ca.vertcat(*theta)
+        family = family.robustified(self.robust_order)
+        return spec, family, np.array([self.scales[k] for k in SCALE_KEYS], float)
 
     def with_amplifier_lag(self) -> NonlinearWireBonder:
         """The same plant with the amplifier lag ``1/(tau s + 1)``: an evaluation plant."""

@@ -135,17 +135,18 @@ class SampledNLP:
         LG = ca.MX.sym("lam_g", g)
         LF = ca.MX.sym("lam_f")
         for j, (p, nx) in enumerate(zip(scenarios, nxs)):
-            C, Jb, Hb = step_blocks(p, substeps, h)
+            C, Jb, Hb, theta = step_blocks(p, substeps, h)
             Xs = ca.reshape(W[xoff[j]:xoff[j] + nx * (N + 1)], nx, N + 1)
             Z = ca.vertcat(Xs[:, :-1], V)
             Sj = ca.repmat(P[poff[j]:poff[j] + nx], 1, N)
             Lr = ca.repmat(L, 1, N)
-            g_cont.append(ca.vec(C.map(N)(Z, Xs[:, 1:], Sj, Lr)))
+            Th = [] if theta is None else [ca.repmat(ca.DM(theta), 1, N)]  # the scenario's scales
+            g_cont.append(ca.vec(C.map(N)(Z, Xs[:, 1:], Sj, Lr, *Th)))
             g_start.append(Xs[:, 0])
             E, EJ, EH = end_funcs[j]
             g_end.append(E(Xs[:, N], P[poff[j]:poff[j] + nx]))
             # Jacobian: dense blocks of the steps, -I on x_(k+1), I on the start, the end block
-            jac_vals.append(ca.vec(Jb.map(N)(Z, Sj, Lr)))
+            jac_vals.append(ca.vec(Jb.map(N)(Z, Sj, Lr, *Th)))
             k, i, a = np.meshgrid(np.arange(N), np.arange(nx), np.arange(nx + 1), indexing="ij")
             # per step, column-major nx x (nx+1): index order (a, i) with i fastest
             k, i, a = (np.transpose(t, (0, 2, 1)).ravel() for t in (k, i, a))
@@ -165,7 +166,7 @@ class SampledNLP:
             jac_c.append(xoff[j] + N * nx + xx)
             # Hessian: upper blocks of lam_k' c_k over z_k, and of the end rows over x_N
             Lam = ca.reshape(LG[goff[j]:goff[j] + nx * N], nx, N)
-            hes_vals.append(ca.vec(Hb.map(N)(Z, Sj, Lr, Lam)))
+            hes_vals.append(ca.vec(Hb.map(N)(Z, Sj, Lr, *Th, Lam)))
             k, a, b = np.meshgrid(np.arange(N), np.arange(nx + 1), np.arange(nx + 1), indexing="ij")
             k, a, b = (np.transpose(t, (0, 2, 1)).ravel() for t in (k, a, b))  # column-major (b slow)
             ra, cb = _z_index(k, a, nx, xoff[j]), _z_index(k, b, nx, xoff[j])  # the block's lower half is zero
@@ -238,12 +239,23 @@ class SampledNLP:
         return {"v": x[:N], "X": X, "return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
 
 
-def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any]:
+def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any, np.ndarray | None]:
     """SX Functions of one sample step of ``p`` on scaled states: the continuity residual ``c(z, x1, s, L)``,
-    its dense Jacobian block over ``z = (x, v)`` and the upper Hessian block of ``lam' c`` (cached per plant;
-    the two blocks compiled when enabled or on disk, :func:`wb_ocp.ocp.cache.compiled_function`)."""
-    pk = structure_key(p.spec(), substeps, h, "sampled-step-blocks")
-    return CACHE.get(("sampled-step-blocks", pk), lambda: _step_blocks(p, substeps, h, pk))
+    its dense Jacobian block over ``z = (x, v)`` and the upper Hessian block of ``lam' c``, and the
+    scales they take as a last input (or ``None``).
+
+    A plant with a scale family (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the slider crank) gets
+    the family's blocks, ``c(z, x1, s, L, scales)`` etc., built once per family and cached (compiled once
+    when enabled, :func:`wb_ocp.ocp.cache.compiled_function`): every scenario of a robust or box design,
+    every move and every exchange shares them, its scales passed as parameters. Otherwise the blocks are
+    the plant's own (cached per plant)."""
+    fam = p.scale_family()
+    if fam is None:
+        pk = structure_key(p.spec(), substeps, h, "sampled-step-blocks")
+        return (*CACHE.get(("sampled-step-blocks", pk), lambda: _step_blocks(p, substeps, h, pk)), None)
+    spec, family, values = fam
+    pk = structure_key(spec, substeps, h, "sampled-step-blocks-family")
+    return (*CACHE.get(("sampled-step-blocks", pk), lambda: _step_blocks(family, substeps, h, pk)), values)
 
 
 def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, Any]:
@@ -251,11 +263,12 @@ def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, An
     F = p.discretize("zoh", substeps, h)
     z, xk1, s, Ls = ca.SX.sym("z", nx + 1), ca.SX.sym("x1", nx), ca.SX.sym("s", nx), ca.SX.sym("L")
     lam = ca.SX.sym("lam", nx)
+    theta = [] if p.scale_symbols is None else [ca.SX.sym("scales", p.scale_symbols.numel())]
     u = Ls * z[nx]
-    cz = F(s * z[:nx], u, u, h) / s  # the nonlinear part; d c / d x1 = -I
-    C = ca.Function("c", [z, xk1, s, Ls], [cz - xk1])
-    Jb = ca.Function("cj", [z, s, Ls], [ca.densify(ca.jacobian(cz, z))])
-    Hb = ca.Function("ch", [z, s, Ls, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, cz), z)[0]))])
+    cz = F(s * z[:nx], u, u, h, *theta) / s  # the nonlinear part; d c / d x1 = -I
+    C = ca.Function("c", [z, xk1, s, Ls, *theta], [cz - xk1])
+    Jb = ca.Function("cj", [z, s, Ls, *theta], [ca.densify(ca.jacobian(cz, z))])
+    Hb = ca.Function("ch", [z, s, Ls, *theta, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, cz), z)[0]))])
     # C stays an SX Function: IPOPT's set-up differentiates it
     Jb, Hb = (compiled_function(fn, structure_key(pk, fn.name())) for fn in (Jb, Hb))
     return C, Jb, Hb

@@ -1,0 +1,79 @@
+"""Scale families (issue 13, "scenario sub-NLPs share one built solver: parameters, not rebuilds").
+
+The slider crank at any omega/zeta/J/b scales is one family: its plant with the scales as SX symbols
+(``Plant.scale_family``). The sampled NLP's per-step derivative blocks are built (and, when enabled,
+compiled) once per family and take a scenario's scales as a parameter.
+
+Source of the expected numbers: the blocks of each scaled plant built on their own (``_step_blocks`` of
+the numeric plant, the construction the family replaced) and that plant's own RK4 step; the same
+floating-point operations in another order, so they agree to rounding (1e-12 relative).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from wb_ocp.front_ends.bang_bang import sampled as S
+from wb_ocp.front_ends.bang_bang import sampled_nlp as SN
+from wb_ocp.ocp import cache
+from wb_ocp.plants import LinearWireBonder, NonlinearWireBonder
+
+RATE = 20000.0
+SCALES = [dict(omega_scale=0.95), dict(omega_scale=1.05, inertia_scale=0.9, damping_scale=1.1),
+          dict(zeta_scale=1.2, inertia_scale=1.1, damping_scale=0.9)]
+
+
+@pytest.fixture(autouse=True)
+def no_compiling(tmp_path, monkeypatch):
+    monkeypatch.setenv(cache.CACHE_DIR_ENV, str(tmp_path / "wb_cache"))
+    monkeypatch.delenv(cache.COMPILE_ENV, raising=False)
+
+
+def _point(plant, rng):
+    x = plant.rest_state(0.3) + 1e-3 * rng.standard_normal(plant.nx)
+    s = np.abs(x) + 0.1
+    return np.r_[x / s, 0.4], s, rng.standard_normal(plant.nx), rng.standard_normal(plant.nx)
+
+
+@pytest.mark.parametrize("lag,robust", [(True, 0), (False, 2)])
+def test_family_blocks_equal_each_scaled_plants_own_blocks(lag, robust):
+    base = NonlinearWireBonder(amplifier_lag=lag).robustified(robust)
+    sub, h = S._substeps(RATE), 1.0 / RATE
+    rng = np.random.default_rng(7)
+    shared = None
+    for i, sc in enumerate(SCALES):
+        plant = base.scaled(**sc)
+        C, Jb, Hb, theta = SN.step_blocks(plant, sub, h)
+        np.testing.assert_array_equal(theta, [plant.scales[k] for k in
+                                              ("omega_scale", "zeta_scale", "inertia_scale", "damping_scale")])
+        # one built block set for every scenario of the family
+        shared = shared or (C, Jb, Hb)
+        assert (C, Jb, Hb) == shared
+        C0, J0, H0 = SN._step_blocks(plant, sub, h, f"own-{lag}-{robust}-{i}")
+        z, s, lam, x1 = _point(plant, rng)
+        for a, b in [(C(z, x1, s, 1.69, theta), C0(z, x1, s, 1.69)), (Jb(z, s, 1.69, theta), J0(z, s, 1.69)),
+                     (Hb(z, s, 1.69, theta, lam), H0(z, s, 1.69, lam))]:
+            a, b = np.array(a), np.array(b)
+            assert np.abs(a - b).max() <= 1e-12 * max(np.abs(b).max(), 1.0)
+        # the family's RK4 step takes the scales as its last input: the scaled plant's own step
+        spec, family, values = plant.scale_family()
+        x = plant.rest_state(0.2) + 1e-4
+        np.testing.assert_allclose(np.array(family.discretize("zoh", sub, h)(x, 0.5, 0.5, h, values)),
+                                   np.array(plant.discretize("zoh", sub, h)(x, 0.5, 0.5, h)), rtol=1e-13, atol=0)
+        assert "omega_scale" not in spec and spec["robust_order"] == robust
+
+
+def test_scales_change_the_step_and_plants_without_a_family_keep_their_own_blocks():
+    base = NonlinearWireBonder(amplifier_lag=True)
+    sub, h = S._substeps(RATE), 1.0 / RATE
+    C, _, _, t_nom = SN.step_blocks(base, sub, h)
+    _, _, _, t_w = SN.step_blocks(base.scaled(omega_scale=1.05), sub, h)
+    z, s, _, x1 = _point(base, np.random.default_rng(3))
+    assert float(ca.norm_inf(C(z, x1, s, 1.69, t_nom) - C(z, x1, s, 1.69, t_w))) > 1e-6
+    lin = LinearWireBonder()
+    assert lin.scale_family() is None
+    blocks = SN.step_blocks(lin, sub, h)
+    assert blocks[3] is None and blocks[0].n_in() == 4
+    assert SN.step_blocks(lin.scaled(omega_scale=1.05), sub, h)[0] is not blocks[0]
