@@ -190,3 +190,15 @@ def test_disk_cache_concurrent_writers_leave_one_whole_file():
     x = np.array([0.7, 0.1])
     for f in fs:
         np.testing.assert_array_equal(np.array(f(x)), np.array(g(x)))
+
+
+def test_compiling_by_default_respects_the_users_setting(monkeypatch):
+    # the demo compiles unless the user said otherwise (either way), and leaves the environment as it was
+    assert not cache.compile_enabled()  # the fixture removed it
+    with cache.compiling_by_default():
+        assert cache.compile_enabled() and os.environ[cache.COMPILE_ENV] == "1"
+    assert cache.COMPILE_ENV not in os.environ
+    monkeypatch.setenv(cache.COMPILE_ENV, "0")
+    with cache.compiling_by_default():
+        assert not cache.compile_enabled()
+    assert os.environ[cache.COMPILE_ENV] == "0"

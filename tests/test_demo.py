@@ -1,7 +1,8 @@
 """``wb-ocp demo`` runs (issue 5): the bond cycle designed the thesis's way and in the loop.
 
-CI runs the demo with ``--fast`` (a coarser transcription, the same code path). The in-the-loop
-moves it saves are re-simulated here, independently, on the evaluation plant.
+CI runs the demo with ``--fast --no-box`` (a coarser transcription, the same code path; the box row's
+exchange is tested in ``test_box_robustness.py``). The in-the-loop moves it saves are re-simulated
+here, independently, on the evaluation plant.
 """
 
 import json
@@ -25,7 +26,7 @@ def demo(tmp_path_factory):
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        rc = main(["demo", "--fast", "--json", "--out-dir", str(out)])
+        rc = main(["demo", "--fast", "--no-box", "--json", "--out-dir", str(out)])
     assert rc == 0
     return out, json.loads(buf.getvalue())
 

@@ -11,8 +11,10 @@ ways and judges both on the nonlinear plant with the amplifier lag:
 
 A third row, **robust over a box** (``problems/bond_cycle_box.toml``: the same machine, every move within
 the limit over omega +-5 %, J +-10 %, b +-10 % by scenario exchange, :mod:`wb_ocp.robustness`), is shown
-when asked for (``box=True``, ``wb-ocp demo --box``: the exchange takes far longer than the rest) and its
-cycle is shorter than robust order 2's.
+when its cycle is shorter than robust order 2's (``box=False``, ``wb-ocp demo --no-box``: not designed).
+The demo compiles the drive-rate NLP's derivative blocks to C (:func:`wb_ocp.ocp.cache.compiling_by_default`:
+once per machine, a few seconds per plant family; the box exchange runs ~4x faster) unless
+``WB_OCP_COMPILE`` is set.
 
 It prints the cycle times beside the thesis's Table 7.6/7.7 and saves the solutions and
 figures (torque profiles, tip acceleration with the 10 m/s^2 band, a cycle timeline) into a
@@ -37,6 +39,7 @@ from typing import Any
 
 from .cycle import CycleResult, cycle_time_on, evaluate_cycle, solve_cycle
 from .io import load_problem
+from .ocp.cache import compiling_by_default
 from .ocp.transcription import MultipleShooting
 from .parallel import progress_bar
 from .plants import LinearWireBonder
@@ -92,12 +95,12 @@ def _servo_worst(res: CycleResult, rate: float) -> tuple[float, float]:
 
 
 def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: bool = False,
-             workers: int = 2, drive_rate_hz: float | None = None, box: bool = False) -> dict[str, Any]:
+             workers: int = 2, drive_rate_hz: float | None = None, box: bool = True) -> dict[str, Any]:
     """Design the bond cycle the thesis's way and in the loop; returns ``{"text", "json"}``.
 
-    ``box``: also design ``problems/bond_cycle_box.toml`` (robust over a parameter box; many exchanges of
-    nonlinear scenario designs, far longer than the rest of the demo) and show it when it is faster than
-    robust order 2 (default: not).
+    ``box``: also design ``problems/bond_cycle_box.toml`` (robust over a parameter box; exchanges of
+    nonlinear scenario designs, about as long as the rest of the demo) and show it when it is faster than
+    robust order 2.
 
     ``drive_rate_hz``: the drive's sample rate the moves are designed for (default: the problem
     file's ``[move] drive_rate_hz``, else :data:`DEFAULT_DRIVE_RATE_HZ`).
@@ -118,16 +121,17 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
     tick = (lambda k, n, cm: bar.update(1)) if progress else None
     designs: dict[str, CycleResult] = {}
     try:
-        designs["thesis way: linear model, Table 7.3, robust 1"] = solve_cycle(
-            prob, plants=table_7_3_plants(), robust=1, scenarios=[], transcription=MultipleShooting(),
-            workers=workers, progress=tick)
-        designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, workers=workers,
-                                                                                    progress=tick)
-        if with_box:
-            boxed = _box_design(rate, workers, tick)
-            order2 = designs[f"in the loop: nonlinear + lag, robust {prob.robust}"]
-            if boxed.cycle_time_s < order2.cycle_time_s:
-                designs["in the loop: nonlinear + lag, robust over a box"] = boxed
+        with compiling_by_default():
+            designs["thesis way: linear model, Table 7.3, robust 1"] = solve_cycle(
+                prob, plants=table_7_3_plants(), robust=1, scenarios=[], transcription=MultipleShooting(),
+                workers=workers, progress=tick)
+            designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, workers=workers,
+                                                                                        progress=tick)
+            if with_box:
+                boxed = _box_design(rate, workers, tick)
+                order2 = designs[f"in the loop: nonlinear + lag, robust {prob.robust}"]
+                if boxed.cycle_time_s < order2.cycle_time_s:
+                    designs["in the loop: nonlinear + lag, robust over a box"] = boxed
     finally:
         bar.close()
     rows = []

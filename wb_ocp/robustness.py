@@ -16,10 +16,12 @@ by the exchange method of semi-infinite programming:
    :class:`~wb_ocp.errors.SolveError` naming the worst point and its residual, never a result.
 
 Every front end and plant works (the exchange only adds scenarios; the sub-designs are the ordinary
-scenario designs, the amplifier lag and the drive-rate grid included). Built solvers are reused through
-the solver cache of :mod:`wb_ocp.ocp.cache`: each scenario set is one structure (the plants enter the
-NLP as its structure, not as parameters), so an exchange builds one new solver and a repeated design
-(a cycle's second move of the same shape, a re-run) reuses it.
+scenario designs, the amplifier lag and the drive-rate grid included). On the slider crank the
+drive-rate NLP's derivative blocks -- 80 % of its time -- are one set per plant family
+(:meth:`~wb_ocp.plants.base.Plant.scale_family`): every scenario, move and exchange passes its scales
+as parameters to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions. What an exchange
+builds anew is the NLP's assembly (its end rows are linearised per scenario: 0.1-0.2 s, cached by the
+solver cache of :mod:`wb_ocp.ocp.cache` for a repeated design).
 
 If the search finds the worst point among the scenarios already designed for (the linearised end
 constraint let it exceed the budget there), the scenarios' design budget is tightened by

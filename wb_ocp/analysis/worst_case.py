@@ -11,9 +11,12 @@
 Evaluation. On LTI plants all points at once, by the modal propagation of
 :mod:`wb_ocp.analysis.sensitivity` (one batched eigendecomposition; exact for piecewise-constant
 and piecewise-linear inputs), sampled during the move and for three periods after it. On other plants
-(the nonlinear slider-crank) one fixed-step RK4 run per point (the plant's own step Function in one
-CasADi ``mapaccum`` call, :data:`RK4_STEPS_PER_PERIOD` steps per mode period; about 100 times faster
-than scipy's DOP853 through Python callbacks, which ``method="simulate"`` still offers) over the move
+(the nonlinear slider-crank) by fixed-step RK4, :data:`RK4_STEPS_PER_PERIOD` steps per period of the
+fastest mode of any point: all points in one CasADi call when the plant has a scale family (the
+family's step Function, each point's scales an input, ``mapaccum`` over the steps and ``map`` over the
+points: 63 points in 0.2-0.3 s, 4-5x faster than a Function per point), else one ``mapaccum`` call per
+point; about 100 times faster than scipy's DOP853 through Python callbacks, which
+``method="simulate"`` still offers. The window is the move
 and :data:`SEARCH_AFTER_PERIODS` periods of the slowest flexible mode after it: the free response of a
 damped mode is largest right after the move, so the full settling window (tens of periods) is left to
 the final, independent check. The search finds a local maximum near the grid's
@@ -100,22 +103,36 @@ def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *,
     if plant.is_lti:
         residual, _ = _modal_curve(cmd, _matrices(plants, start))
         return np.asarray(residual, float)
+    fam = plant.scale_family() if method == "rk4" else None
+    if fam is not None:  # every point in one CasADi call: the family's step, the scales an input
+        return _rk4_residuals(cmd, plants, fam[1], start, after_s)
     out = np.empty(len(plants))
     for i, pl in enumerate(plants):
-        after = after_s
-        if after is None:
-            w = [m[0] for m in pl.flexible_modes() if m[0] > 0]
-            after = SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
-        out[i] = _rk4_residual(cmd, pl, start, after) if method == "rk4" else \
-            residual_vibration(simulate(cmd, pl, start=start, after_s=after))
+        out[i] = _rk4_residuals(cmd, [pl], pl, start, after_s)[0] if method == "rk4" else \
+            residual_vibration(simulate(cmd, pl, start=start, after_s=_after(pl, cmd, after_s)))
     return out
 
 
-def _rk4_residual(cmd: Command, plant: Plant, start: float, after_s: float) -> float:
-    """Residual of ``cmd`` on a non-LTI ``plant`` by fixed-step RK4 (the plant's own step Function, run by
-    ``mapaccum`` in one CasADi call): :data:`RK4_STEPS_PER_PERIOD` steps per period of the fastest mode,
-    every command knot a step boundary; max |tip acceleration| at the steps after the move."""
-    w = max((m[0] for m in plant.flexible_modes() if m[0] > 0), default=2 * math.pi / cmd.duration_s * 20)
+def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
+    """The time simulated after the move: ``after_s``, else :data:`SEARCH_AFTER_PERIODS` periods of the
+    plant's slowest flexible mode."""
+    if after_s is not None:
+        return float(after_s)
+    w = [m[0] for m in plant.flexible_modes() if m[0] > 0]
+    return SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
+
+
+def _rk4_residuals(cmd: Command, plants: list[Plant], step_plant: Plant, start: float,
+                   after_s: float | None) -> np.ndarray:
+    """Residuals of ``cmd`` on the non-LTI ``plants`` by fixed-step RK4, all in one CasADi call.
+
+    ``step_plant``: the plant whose step Function runs -- the plants' scale family (its step takes each
+    plant's scales as an input, :meth:`~wb_ocp.plants.base.Plant.scale_family`), or the one plant itself.
+    Steps of at most 1 / :data:`RK4_STEPS_PER_PERIOD` of a period of the fastest mode of any plant, every
+    command knot a step boundary; after the move each plant's own window (:func:`_after`) in as many
+    steps. The residual is the max |tip acceleration| at the steps after the move."""
+    w = max((m[0] for pl in plants for m in pl.flexible_modes() if m[0] > 0),
+            default=2 * math.pi / cmd.duration_s * 20)
     dt = 2 * math.pi / w / RK4_STEPS_PER_PERIOD
     k = cmd.knots_s
     H, UA, UB = [], [], []
@@ -132,19 +149,24 @@ def _rk4_residual(cmd: Command, plant: Plant, start: float, after_s: float) -> f
             u = cmd.values[j] + (cmd.values[j + 1] - cmd.values[j]) * (s - a) / (b - a)
             UA.append(u[:-1])
             UB.append(u[1:])
-    n_move = sum(h.size for h in H)
-    n_after = max(1, int(math.ceil(after_s / dt)))
-    H.append(np.full(n_after, after_s / n_after))
-    UA.append(np.full(n_after, cmd.hold_after))
-    UB.append(np.full(n_after, cmd.hold_after))
-    h, ua, ub = (np.concatenate(v)[None, :] for v in (H, UA, UB))
-    n = h.shape[1]
-    F = plant.discretize(cmd.hold, 1, float(h.max())).mapaccum(n)
-    X = np.array(F(plant.rest_state(start), ua, ub, h))
-    # states from the end of the move (column n_move - 1: after the move's last step) on
-    after = X[:, n_move - 1:]
-    tip = np.asarray(plant.tip_acceleration.map(after.shape[1])(after, np.full((1, after.shape[1]), cmd.hold_after)))
-    return float(np.max(np.abs(tip)))
+    h_move, ua, ub = (np.concatenate(v) for v in (H, UA, UB))
+    n_move = h_move.size
+    afters = np.array([_after(pl, cmd, after_s) for pl in plants])
+    n_after = max(1, int(math.ceil(afters.max() / dt)))
+    n, P = n_move + n_after, len(plants)
+    h = np.concatenate([np.tile(h_move, (P, 1)), np.repeat(afters[:, None] / n_after, n_after, axis=1)], axis=1)
+    ua, ub = (np.tile(np.concatenate([v, np.full(n_after, cmd.hold_after)]), P)[None, :] for v in (ua, ub))
+    x0 = np.column_stack([pl.rest_state(start) for pl in plants])
+    family = step_plant.scale_symbols is not None
+    extra = [np.repeat(np.column_stack([pl.scale_family()[2] for pl in plants]), n, axis=1)] if family else []
+    F = step_plant.discretize(cmd.hold, 1, float(h.max())).mapaccum(n).map(P)
+    X = np.array(F(x0, ua, ub, h.reshape(1, -1), *extra))  # (nx, n * P): point-major
+    # states from the end of the move (column n_move - 1 of each point: after the move's last step) on
+    cols = (np.arange(P)[:, None] * n + np.arange(n_move - 1, n)[None, :]).ravel()
+    after = X[:, cols]
+    tip_in = [e[:, cols] for e in extra]
+    tip = np.asarray(step_plant.tip_acceleration.map(cols.size)(after, np.full((1, cols.size), cmd.hold_after), *tip_in))
+    return np.abs(tip).reshape(P, -1).max(axis=1)
 
 
 def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = None,

@@ -9,13 +9,14 @@ from .common import add_command, add_drive_rate, add_output, drive_rate_of, prin
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = add_command(sub, "demo", "design the bond cycle on the thesis machine: thesis way vs in the loop", __doc__,
-                    ("wb-ocp demo", "wb-ocp demo --fast --out-dir /tmp/demo --json",
+                    ("wb-ocp demo", "wb-ocp demo --fast --no-box --out-dir /tmp/demo --json",
                      "wb-ocp demo --drive-rate 10000 --workers 1"))
     p.add_argument("--out-dir", default="wb_ocp_demo", metavar="DIR", help="folder for figures and solutions")
     p.add_argument("--fast", action="store_true", help="coarser transcription (quick check; same code path)")
     p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves")
-    p.add_argument("--box", action="store_true", help="also design the cycle robust over a parameter box "
-                   "(problems/bond_cycle_box.toml; far slower) and show it when faster than robust order 2")
+    p.add_argument("--box", action=argparse.BooleanOptionalAction, default=True,
+                   help="also design the cycle robust over a parameter box (problems/bond_cycle_box.toml; "
+                   "about as long again) and show it when faster than robust order 2 (default: on)")
     add_drive_rate(p)
     add_output(p)
     p.set_defaults(func=run)

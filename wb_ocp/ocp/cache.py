@@ -20,10 +20,11 @@ worth keeping; the sampled NLP's compiled step blocks evaluate ~8x faster than t
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from collections import OrderedDict
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Iterator
 from typing import Any
 
 #: Entries kept (a transcription of the robust nonlinear descent holds ~10 MB).
@@ -159,6 +160,23 @@ def compile_enabled() -> bool:
     import os
 
     return os.environ.get(COMPILE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+@contextlib.contextmanager
+def compiling_by_default() -> Iterator[None]:
+    """Inside the block, compile (:data:`COMPILE_ENV` ``= 1``) unless the user set :data:`COMPILE_ENV`
+    (either way: ``WB_OCP_COMPILE=0`` keeps the virtual machine). Worker processes started inside the
+    block inherit it. Without a C compiler nothing is compiled (:func:`compiled_function` falls back)."""
+    import os
+
+    if os.environ.get(COMPILE_ENV) is not None:
+        yield
+        return
+    os.environ[COMPILE_ENV] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(COMPILE_ENV, None)
 
 
 def compiled_function(f: Any, key: str | None = None, optimise: str = "-O1") -> Any:

@@ -205,9 +205,13 @@ class Plant(ABC):
 
     # --- CasADi Functions (built once per plant object) ---------------------------
     def _xu_function(self, name: str, outputs: Any, names: list[str]) -> ca.Function:
-        """``(x, u) -> outputs(x, u)`` as a named CasADi Function."""
+        """``(x, u) -> outputs(x, u)`` as a named CasADi Function (``(x, u, scales)`` for a plant with
+        :attr:`scale_symbols`)."""
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u")
-        return ca.Function(name, [x, u], outputs(x, u), ["x", "u"], names)
+        ins, in_names = [x, u], ["x", "u"]
+        if self.scale_symbols is not None:
+            ins, in_names = ins + [self.scale_symbols], in_names + ["scales"]
+        return ca.Function(name, ins, outputs(x, u), in_names, names)
 
     @cached_property
     def ode(self) -> ca.Function:

@@ -39,6 +39,8 @@ BASE_STATES = ("theta", "theta_dot", "y", "y_dot")
 #: Derived Lagrangian systems of numeric machines, by parameters and scales
 #: (:meth:`NonlinearWireBonder._crank_lagrangian`).
 _LAGRANGIANS: dict[tuple, LagrangianSystem] = {}
+#: The scale family plants (:meth:`NonlinearWireBonder.scale_family`), by their spec.
+_FAMILIES: dict[str, NonlinearWireBonder] = {}
 #: Gauss-Legendre nodes for the move-averaged inertia (~1e-15 relative even over the whole operating range).
 _AVERAGE_NODES = 32
 
@@ -344,11 +346,15 @@ class NonlinearWireBonder(Plant):
         """The plants of this machine, lag and robust order at any scales; the family plant's scales are
         the SX symbols ``omega_scale, zeta_scale, inertia_scale, damping_scale`` (in that order)."""
         spec = {k: v for k, v in self.spec().items() if k not in SCALE_KEYS}
-        theta = [ca.SX.sym(k) for k in SCALE_KEYS]
-        family = NonlinearWireBonder(self.params, self.amplifier_lag, *theta)
-        family.scale_symbols = ca.vertcat(*theta)
-        family = family.robustified(self.robust_order)
-        return spec, family, np.array([self.scales[k] for k in SCALE_KEYS], float)
+        key = repr(sorted(spec.items()))
+        if key not in _FAMILIES:  # one symbolic derivation per family and process
+            if len(_FAMILIES) >= 16:
+                _FAMILIES.pop(next(iter(_FAMILIES)))
+            theta = [ca.SX.sym(k) for k in SCALE_KEYS]
+            family = NonlinearWireBonder(self.params, self.amplifier_lag, *theta)
+            family.scale_symbols = ca.vertcat(*theta)
+            _FAMILIES[key] = family.robustified(self.robust_order)
+        return spec, _FAMILIES[key], np.array([self.scales[k] for k in SCALE_KEYS], float)
 
     def with_amplifier_lag(self) -> NonlinearWireBonder:
         """The same plant with the amplifier lag ``1/(tau s + 1)``: an evaluation plant."""
