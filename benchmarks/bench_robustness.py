@@ -59,8 +59,10 @@ METHODS = ("robust order 1", "robust order 2", "scenario list", "box")
 
 
 def box_of(w: float) -> Box:
-    return Box(omega_scale=(1 - w, 1 + w) if w > 0 else None, inertia_scale=(1 - JB, 1 + JB),
-               damping_scale=(1 - JB, 1 + JB))
+    """The box of ``problems/bond_cycle_box.toml`` (its budget and exchange options) at omega +-``w``."""
+    base = load_problem(PROBLEMS / "bond_cycle_box.toml").robustness
+    return dataclasses.replace(base, omega_scale=(1 - w, 1 + w) if w > 0 else None,
+                               inertia_scale=(1 - JB, 1 + JB), damping_scale=(1 - JB, 1 + JB))
 
 
 def check_grid(w: float) -> list[dict[str, float]]:

@@ -77,3 +77,25 @@ def test_scales_change_the_step_and_plants_without_a_family_keep_their_own_block
     blocks = SN.step_blocks(lin, sub, h)
     assert blocks[3] is None and blocks[0].n_in() == 4
     assert SN.step_blocks(lin.scaled(omega_scale=1.05), sub, h)[0] is not blocks[0]
+
+
+def test_free_response_rows_are_the_linearised_free_response():
+    # the rows bound a free-rigid scenario's residual sample by sample: tip(t_k) = rows_k @ d for the
+    # linearised plant at the target; the reference is scipy's DOP853 on x' = A x from d (another integrator)
+    from scipy.integrate import solve_ivp
+
+    from wb_ocp.ocp.constraints import FREE_RESPONSE_PER_PERIOD, FREE_RESPONSE_PERIODS, free_response_rows
+
+    plant = NonlinearWireBonder(amplifier_lag=True).scaled(inertia_scale=0.9)
+    target = plant.rest_state(0.0)
+    A, c, n = plant.linearization(target)
+    rows = free_response_rows(A, c, n)
+    w = min(abs(np.linalg.eigvals(A[:n, :n]).imag[np.abs(np.linalg.eigvals(A[:n, :n]).imag) > 1]))
+    T = FREE_RESPONSE_PERIODS * 2 * np.pi / w
+    k = rows.shape[0] - 1
+    assert k == int(np.ceil(FREE_RESPONSE_PERIODS * FREE_RESPONSE_PER_PERIOD))
+    d = np.array([0.05, 3.5, 1e-4, -0.02, 0.01])[:n]  # a crank 0.05 rad off, still turning, the mode ringing
+    t = np.linspace(0.0, T, k + 1)
+    sol = solve_ivp(lambda _, x: A[:n, :n] @ x, (0, T), d, t_eval=t, method="DOP853", rtol=1e-11, atol=1e-14)
+    ref = c[:n] @ sol.y
+    np.testing.assert_allclose(rows @ d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())

@@ -94,6 +94,34 @@ def real_tip_rows(A: np.ndarray, c: np.ndarray, n: int) -> list[np.ndarray]:
             if abs(lk.imag) < 1e-9 * max(1.0, abs(lk))]
 
 
+#: Free-response samples of a free-rigid scenario's budget rows: periods of the slowest lightly damped
+#: mode after the end, and samples per period (the sampled peak is within 1 - cos(pi/48) = 0.2 % of the
+#: continuous one, which the margin :data:`FREE_RESPONSE_MARGIN` covers).
+FREE_RESPONSE_PERIODS = 1.5
+FREE_RESPONSE_PER_PERIOD = 48
+FREE_RESPONSE_MARGIN = 1.0 - 2.2e-3
+
+
+def free_response_rows(A: np.ndarray, c: np.ndarray, n: int) -> np.ndarray:
+    """Rows ``c e^(A t_k)`` (first ``n`` states) at the sample times ``t_k`` of :data:`FREE_RESPONSE_PERIODS`
+    periods of the slowest lightly damped mode: the tip acceleration of the free response from the end
+    error ``d`` at ``t_k`` is ``rows @ d``. Bounding each sample bounds the residual exactly (to the sampling),
+    where the sum of the modes' amplitudes (:func:`modal_rows`, :func:`real_tip_rows`) adds a coasting
+    crank's tip acceleration to the mode's peak as if they were in phase at every instant."""
+    from scipy.linalg import expm
+
+    lam = np.linalg.eigvals(A[:n, :n])
+    w = [abs(lk.imag) for lk in lam if abs(lk.imag) >= 1e-9 * max(1.0, abs(lk))]
+    T = 2 * np.pi / min(w)
+    k = int(np.ceil(FREE_RESPONSE_PERIODS * FREE_RESPONSE_PER_PERIOD))
+    step = expm(A[:n, :n] * (FREE_RESPONSE_PERIODS * T / k))
+    rows, r = [], np.asarray(c[:n], float)
+    for _ in range(k + 1):
+        rows.append(r)
+        r = r @ step
+    return np.array(rows)
+
+
 def rigid_offset_curvature(plant: Any, x: Any, target: np.ndarray) -> Any:
     """The part of the end error ``x - target`` that the curvature of the plant's rigid motion makes.
 
@@ -124,7 +152,10 @@ class EndWithinBudget(Constraint):
     scenario ``s`` (an inertia or damping error) need not land on the target (one command cannot land
     plants of other inertia at the same angle; the servo loop holds the position): its non-oscillatory
     modes are left free and their tip-acceleration contributions (:func:`real_tip_rows`: a crank still
-    coasting accelerates the tip) join the amplitudes summed within the budget; its end error is taken
+    coasting accelerates the tip) count with the mode's: its free response from the end error is sampled
+    (:func:`free_response_rows`) and every sample bounded by the budget, which is the residual itself
+    (the sum of the amplitudes would add the coasting crank's tip acceleration to the mode's peak as if
+    they were in phase at every instant); its end error is taken
     relative to the rest manifold's tangent at the target (:func:`rigid_offset_curvature`), so that the
     angle it ends at is not read as vibration."""
 
@@ -143,7 +174,8 @@ class EndWithinBudget(Constraint):
         error ``d = X[:, -1] - x_end`` on its eigenvectors (:func:`modal_rows`): non-oscillatory
         modes (the rigid body) must vanish; each lightly damped mode's tip-acceleration amplitude
         is bounded, summed over modes (conservative for several). Fictitious robust copies are
-        left free: a budget replaces exact rest.
+        left free: a budget replaces exact rest. A free-rigid scenario instead bounds its sampled
+        linearised free response, both signs (:func:`free_response_rows`; linear rows).
         """
         A, c, n = plant.linearization(self.targets[s])
         real, cplx = modal_rows(A, c, n)
@@ -153,13 +185,16 @@ class EndWithinBudget(Constraint):
             real = []
             d = d - rigid_offset_curvature(plant, X[:, -1], self.targets[s])
         d = d[:n]
+        if free and any(abs(lk.imag) > 0 for lk in np.linalg.eigvals(A[:n, :n])):
+            # the free response sampled: |tip(t_k)| <= budget, both signs (linear rows)
+            tip = ca.mtimes(ca.DM(free_response_rows(A, c, n)), d) / FREE_RESPONSE_MARGIN
+            g = ca.vertcat(tip - budget, -tip - budget)
+            return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
         g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
         amp = 0
         for co in cplx:
             re, im = ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)
             amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
-        for r in real_tip_rows(A, c, n) if free else []:
-            amp = amp + ca.sqrt(ca.mtimes(ca.DM(r).T, d) ** 2 + 1e-12)
         n_zero = len(g)
         g.append(amp - budget)
         return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)
