@@ -19,6 +19,10 @@ from ..errors import ProblemError
 from ..validation import finite, integer, positive
 from .problem import SCENARIO_KEYS
 
+#: Widest omega spacing of the search grid (:meth:`Box.grid`). On the nonlinear box cycle at omega +-10 %
+#: the 7 omega points (3.3 % apart) and the local searches from the 3 worst missed a peak at omega x1.05
+#: (11.0 m/s^2, found by benchmarks/bench_robustness.py's independent 9 x 4 x 4 grid).
+OMEGA_SPACING = 0.0125
 #: Valid range of a box bound (the same as a scenario scale in a problem file).
 SCALE_RANGE = (0.5, 2.0)
 #: Keys of a ``[robustness]`` table with a ``box`` (besides ``box`` itself): the :class:`Box` options.
@@ -128,9 +132,14 @@ class Box:
 
     def grid(self, points: int | None = None, omega_points: int | None = None) -> list[dict[str, float]]:
         """Tensor grid over the box: ``points`` per axis (default :attr:`grid_points`), ``omega_points``
-        on ``omega_scale`` (default ``2 * points + 1``: the residual varies fastest along omega)."""
+        on ``omega_scale`` (default ``2 * points + 1``, and no coarser than :data:`OMEGA_SPACING`: the
+        residual varies fastest along omega)."""
         n = self.grid_points if points is None else integer("points", points, 1, 1000)
-        n_w = 2 * n + 1 if omega_points is None else integer("omega_points", omega_points, 1, 1000)
+        if omega_points is None:
+            lo, hi = self.axes.get("omega_scale", (1.0, 1.0))
+            n_w = max(2 * n + 1, math.ceil((hi - lo) / OMEGA_SPACING - 1e-9) + 1)
+        else:
+            n_w = integer("omega_points", omega_points, 1, 1000)
         values = []
         for k, (lo, hi) in self.axes.items():
             m = n_w if k == "omega_scale" else n
