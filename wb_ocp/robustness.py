@@ -8,8 +8,8 @@ by the exchange method of semi-infinite programming:
    (:meth:`Box.initial_scenarios`) -- every scenario ending within ``design_fraction`` of the budget
    (the scenario design of :func:`wb_ocp.solve`, :class:`~wb_ocp.ocp.constraints.EndWithinBudget`);
 2. search the box for the worst residual of that command on the nominal plant
-   (:func:`~wb_ocp.analysis.worst_case.worst_in_box`: a coarse grid, vectorised on LTI plants, then a
-   local pattern search from the worst grid points);
+   (:func:`~wb_ocp.analysis.worst_case.worst_in_box`: a coarse grid, vectorised on LTI plants and on
+   scale families, then a local pattern search from the worst grid points);
 3. if the worst is within ``budget * (1 + tol)``, stop; else add the worst point as a scenario (and
    up to ``points_per_exchange - 1`` other local maxima above the budget) and re-solve, warm-started
    from the last design. After ``max_exchanges`` additions it is a
