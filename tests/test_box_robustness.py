@@ -333,3 +333,18 @@ def test_a_failed_probe_is_tried_again_from_the_seed_only_when_asked(monkeypatch
     assert calls[:3] == [(10, True, S.NLP_MAX_ITER), (9, False, 60), (9, True, 60)]
     probe = [t for t in res.tries if t["samples"] == n0 - 1][0]
     assert probe["guess"] == "seed" and probe["first_guess_status"] == "Maximum_Iterations_Exceeded"
+
+
+def test_search_grid_resolves_omega_to_its_spacing():
+    # At omega +-10 % the nonlinear box cycle's search grid (7 omega points, 3.3 % apart) missed a peak at
+    # omega x1.05 that benchmarks/bench_robustness.py's independent grid found (11.0 m/s^2): omega points
+    # are now at most OMEGA_SPACING apart, never fewer than 2 * grid_points + 1.
+    from wb_ocp.ocp.box import OMEGA_SPACING
+
+    for w, n_expected in [(0.025, 7), (0.05, 9), (0.10, 17)]:
+        b = Box(omega_scale=(1 - w, 1 + w), inertia_scale=(0.9, 1.1))
+        om = sorted({p["omega_scale"] for p in b.grid()})
+        assert len(om) == n_expected and np.diff(om).max() <= OMEGA_SPACING + 1e-12
+        assert len(b.grid()) == n_expected * 3
+    assert min(abs(x - 1.05) for x in {p["omega_scale"] for p in Box(omega_scale=(0.9, 1.1)).grid()}) < 1e-12
+    assert len(Box(inertia_scale=(0.9, 1.1)).grid()) == 3  # no omega axis: nothing added
