@@ -242,8 +242,8 @@ def markdown(data: dict[str, Any]) -> str:
         if "box" in b:
             text.append(f"- +-{100 * p['omega_half_width']:g} %: " + ", ".join(
                 f"{x['n_scenarios']} sc./{x['exchanges']} ex." for x in b["box"]))
-    failures = [(p["omega_half_width"], m, p[m]["error"]) for p in sorted(data["points"], key=lambda p: p["omega_half_width"])
-                for m in METHODS if "error" in p[m]]
+    by_width = sorted(data["points"], key=lambda p: p["omega_half_width"])
+    failures = [(p["omega_half_width"], m, p[m]["error"]) for p in by_width for m in METHODS if "error" in p[m]]
     if failures:
         text += ["", "Failed designs (never reported as a result):", ""]
         text += [f"- +-{100 * w:g} %, {m}: {err}" for w, m, err in failures]

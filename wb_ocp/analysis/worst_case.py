@@ -103,12 +103,11 @@ def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *,
     if plant.is_lti:
         residual, _ = _modal_curve(cmd, _matrices(plants, start))
         return np.asarray(residual, float)
-    fam = plant.scale_family() if method == "rk4" else None
-    if fam is not None:  # every point in one CasADi call: the family's step, the scales an input
-        return _rk4_residuals(cmd, plants, fam[1], start, after_s)
+    if method == "rk4" and plant.scale_family() is not None:  # every point in one CasADi call
+        return _rk4_residuals(cmd, plants, start, after_s)
     out = np.empty(len(plants))
     for i, pl in enumerate(plants):
-        out[i] = _rk4_residuals(cmd, [pl], pl, start, after_s)[0] if method == "rk4" else \
+        out[i] = _rk4_residuals(cmd, [pl], start, after_s)[0] if method == "rk4" else \
             residual_vibration(simulate(cmd, pl, start=start, after_s=_after(pl, cmd, after_s)))
     return out
 
@@ -122,12 +121,22 @@ def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
     return SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
 
 
-def _rk4_residuals(cmd: Command, plants: list[Plant], step_plant: Plant, start: float,
-                   after_s: float | None) -> np.ndarray:
-    """Residuals of ``cmd`` on the non-LTI ``plants`` by fixed-step RK4, all in one CasADi call.
+def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool]:
+    """``(step Function, tip Function, family)`` of the search's RK4 (one substep): the plant's scale
+    family's (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the scales a last input), else the plant's
+    own; cached by structure."""
+    from ..ocp.cache import CACHE, structure_key
 
-    ``step_plant``: the plant whose step Function runs -- the plants' scale family (its step takes each
-    plant's scales as an input, :meth:`~wb_ocp.plants.base.Plant.scale_family`), or the one plant itself.
+    fam = plant.scale_family()
+    runs = plant if fam is None else fam[1]
+    key = structure_key(plant.spec() if fam is None else fam[0], hold, fam is not None, "search-step")
+    F = CACHE.get(("search-step", key), lambda: runs.discretize(hold, 1))
+    return F, runs.tip_acceleration, fam is not None
+
+
+def _rk4_residuals(cmd: Command, plants: list[Plant], start: float, after_s: float | None) -> np.ndarray:
+    """Residuals of ``cmd`` on the non-LTI ``plants`` by fixed-step RK4, all in one CasADi call: the plants
+    are one scale family (the family's step, each plant's scales an input) or a single plant.
     Steps of at most 1 / :data:`RK4_STEPS_PER_PERIOD` of a period of the fastest mode of any plant, every
     command knot a step boundary; after the move each plant's own window (:func:`_after`) in as many
     steps. The residual is the max |tip acceleration| at the steps after the move."""
@@ -157,15 +166,15 @@ def _rk4_residuals(cmd: Command, plants: list[Plant], step_plant: Plant, start: 
     h = np.concatenate([np.tile(h_move, (P, 1)), np.repeat(afters[:, None] / n_after, n_after, axis=1)], axis=1)
     ua, ub = (np.tile(np.concatenate([v, np.full(n_after, cmd.hold_after)]), P)[None, :] for v in (ua, ub))
     x0 = np.column_stack([pl.rest_state(start) for pl in plants])
-    family = step_plant.scale_symbols is not None
+    step, tip_fn, family = _search_step(plants[0], cmd.hold)
     extra = [np.repeat(np.column_stack([pl.scale_family()[2] for pl in plants]), n, axis=1)] if family else []
-    F = step_plant.discretize(cmd.hold, 1, float(h.max())).mapaccum(n).map(P)
-    X = np.array(F(x0, ua, ub, h.reshape(1, -1), *extra))  # (nx, n * P): point-major
+    X = np.array(step.mapaccum(n).map(P)(x0, ua, ub, h.reshape(1, -1), *extra))  # (nx, n * P): point-major
     # states from the end of the move (column n_move - 1 of each point: after the move's last step) on
     cols = (np.arange(P)[:, None] * n + np.arange(n_move - 1, n)[None, :]).ravel()
     after = X[:, cols]
     tip_in = [e[:, cols] for e in extra]
-    tip = np.asarray(step_plant.tip_acceleration.map(cols.size)(after, np.full((1, cols.size), cmd.hold_after), *tip_in))
+    hold = np.full((1, cols.size), cmd.hold_after)
+    tip = np.asarray(tip_fn.map(cols.size)(after, hold, *tip_in))
     return np.abs(tip).reshape(P, -1).max(axis=1)
 
 

@@ -102,16 +102,19 @@ FREE_RESPONSE_PER_PERIOD = 48
 FREE_RESPONSE_MARGIN = 1.0 - 2.2e-3
 
 
-def free_response_rows(A: np.ndarray, c: np.ndarray, n: int) -> np.ndarray:
+def free_response_rows(A: np.ndarray, c: np.ndarray, n: int) -> np.ndarray | None:
     """Rows ``c e^(A t_k)`` (first ``n`` states) at the sample times ``t_k`` of :data:`FREE_RESPONSE_PERIODS`
     periods of the slowest lightly damped mode: the tip acceleration of the free response from the end
     error ``d`` at ``t_k`` is ``rows @ d``. Bounding each sample bounds the residual exactly (to the sampling),
     where the sum of the modes' amplitudes (:func:`modal_rows`, :func:`real_tip_rows`) adds a coasting
-    crank's tip acceleration to the mode's peak as if they were in phase at every instant."""
+    crank's tip acceleration to the mode's peak as if they were in phase at every instant. ``None``
+    without a lightly damped mode (no period to sample over)."""
     from scipy.linalg import expm
 
     lam = np.linalg.eigvals(A[:n, :n])
     w = [abs(lk.imag) for lk in lam if abs(lk.imag) >= 1e-9 * max(1.0, abs(lk))]
+    if not w:
+        return None
     T = 2 * np.pi / min(w)
     k = int(np.ceil(FREE_RESPONSE_PERIODS * FREE_RESPONSE_PER_PERIOD))
     step = expm(A[:n, :n] * (FREE_RESPONSE_PERIODS * T / k))
@@ -178,23 +181,26 @@ class EndWithinBudget(Constraint):
         linearised free response, both signs (:func:`free_response_rows`; linear rows).
         """
         A, c, n = plant.linearization(self.targets[s])
-        real, cplx = modal_rows(A, c, n)
         free = s < len(self.free_rigid) and self.free_rigid[s]
         d = X[:, -1] - x_end
         if free:
-            real = []
             d = d - rigid_offset_curvature(plant, X[:, -1], self.targets[s])
+            rows = free_response_rows(A, c, n)
+            if rows is not None:  # the free response sampled: |tip(t_k)| <= budget, both signs (linear rows)
+                tip = ca.mtimes(ca.DM(rows), d[:n]) / FREE_RESPONSE_MARGIN
+                g = ca.vertcat(tip - budget, -tip - budget)
+                return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
         d = d[:n]
-        if free and any(abs(lk.imag) > 0 for lk in np.linalg.eigvals(A[:n, :n])):
-            # the free response sampled: |tip(t_k)| <= budget, both signs (linear rows)
-            tip = ca.mtimes(ca.DM(free_response_rows(A, c, n)), d) / FREE_RESPONSE_MARGIN
-            g = ca.vertcat(tip - budget, -tip - budget)
-            return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
+        real, cplx = modal_rows(A, c, n)
+        if free:
+            real = []
         g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
         amp = 0
         for co in cplx:
             re, im = ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)
             amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
+        for r in real_tip_rows(A, c, n) if free else []:  # a free scenario without a lightly damped mode
+            amp = amp + ca.sqrt(ca.mtimes(ca.DM(r).T, d) ** 2 + 1e-12)
         n_zero = len(g)
         g.append(amp - budget)
         return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)

@@ -88,7 +88,8 @@ class NonlinearWireBonder(Plant):
         self.amplifier_lag = boolean("amplifier_lag", amplifier_lag)
         values = (omega_scale, zeta_scale, inertia_scale, damping_scale)
         # SX scales: the plant of a scale family (scale_family), its Functions taking them as parameters
-        self.scales = {k: v if isinstance(v, ca.SX) else positive(k, v) for k, v in zip(SCALE_KEYS, values, strict=True)}
+        self.scales = {k: v if isinstance(v, ca.SX) else positive(k, v)
+                       for k, v in zip(SCALE_KEYS, values, strict=True)}
         self.omega_eff = params.omega * self.scales["omega_scale"]
         self.zeta_eff = params.zeta * self.scales["zeta_scale"]
         if isinstance(self.zeta_eff, float) and self.zeta_eff >= 1.0:  # symbolic: wb_ocp.identification
