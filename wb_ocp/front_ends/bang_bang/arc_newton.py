@@ -11,9 +11,9 @@ with ``x_N(d)`` the *same* ``K * nodes_per_segment * substeps`` RK4 steps (step 
 on arc j): single shooting through the transcription's own discretisation. Newton runs on its
 KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact ``J`` by the chain
 rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
-differences of exact Jacobians (``K`` extra chains, once; then symmetric rank-one updates: it only
-steers Newton, the converged point is checked on the exact KKT residual). With ``K == nx`` the
-system ``r(d) = 0`` is square.
+differences of exact Jacobians (``K`` extra chains, once; then symmetric rank-one updates after every
+step: it only steers Newton, the converged point is checked on the exact KKT residual). With
+``K == nx`` the system ``r(d) = 0`` is square.
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
@@ -229,15 +229,14 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                 err.durations = np.where(y[:n_z] - step[:n_z] <= 0, 0.0, z) * t_ref  # type: ignore[attr-defined]
                 raise err
             break
-        if K > nx:
-            if t < 1.0:
-                H = None  # a damped step: a fresh difference Hessian next step
-            else:  # symmetric rank-one update from the exact Jacobians (no extra chains)
-                sz, yz = zn - z, (Jn - J).T @ nun
-                v = yz - H @ sz
-                den = float(v @ sz)
-                if abs(den) > 1e-8 * np.linalg.norm(sz) * np.linalg.norm(v):
-                    H = H + np.outer(v, v) / den
+        if K > nx:  # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too:
+            # a fresh difference Hessian after every damped step (K chains each) was 35 chains instead of 22
+            # on the nearby robust descent, 180 instead of 49 on the descent to second bond (same optima)
+            sz, yz = zn - z, (Jn - J).T @ nun
+            v = yz - H @ sz
+            den = float(v @ sz)
+            if abs(den) > 1e-8 * np.linalg.norm(sz) * np.linalg.norm(v):
+                H = H + np.outer(v, v) / den
         z, nu, r, J, out, G = zn, nun, rn, Jn, outn, Gn
     if not (np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL)):
         raise SolveError(f"arc Newton: no convergence (end residual {np.abs(r).max():.3g}, "
