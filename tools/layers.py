@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent / "wb_ocp"
 #: Layers, lowest first: a module may import its own layer and the ones before it.
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("core", ("wb_ocp", "wb_ocp.errors", "wb_ocp.validation", "wb_ocp.params", "wb_ocp.kinematics",
-              "wb_ocp.command", "wb_ocp.parallel", "wb_ocp.threads")),
+              "wb_ocp.command", "wb_ocp.parallel", "wb_ocp.threads", "wb_ocp.numeric")),
     ("plants", ("wb_ocp.plants",)),
     ("ocp", ("wb_ocp.ocp", "wb_ocp.baselines")),
     ("solution", ("wb_ocp.solution",)),

@@ -95,7 +95,7 @@ class _Stepper:
         if self.lti:
             self.Phi, self.Gam = plant.exact_step(Ts / sub)
         else:
-            self.f = plant.ode
+            self.f = plant.ode_numeric
 
     def step(self, x: np.ndarray, u: float, t0: float) -> np.ndarray:
         """(sub, nx) states at ``t0 + j Ts / sub``, ``j = 1..sub``."""
@@ -110,7 +110,7 @@ class _Stepper:
         scale = np.maximum(np.abs(x), 1.0)
         from scipy.integrate import solve_ivp  # lazy (issue 11 item 4)
 
-        r = solve_ivp(lambda t, y: np.asarray(f(y, u)).ravel(), (t0, t0 + self.Ts), x, method="DOP853",
+        r = solve_ivp(lambda t, y: f(y, u), (t0, t0 + self.Ts), x, method="DOP853",
                       t_eval=t_eval, rtol=1e-10, atol=1e-12 * scale)
         if not r.success:
             raise ProblemError(f"servo simulation failed at t = {t0:g} s: {r.message}")

@@ -141,10 +141,10 @@ def simulate(
         def jac(t: float, x: np.ndarray, u: float) -> np.ndarray:
             return A
     else:
-        f = plant.ode
+        f = plant.ode_numeric  # the plant's CasADi ODE through its buffer (not the OCP's RK4)
 
         def rhs(t: float, x: np.ndarray, u: float) -> np.ndarray:
-            return np.asarray(f(x, u)).ravel()
+            return f(x, u)
 
         jac = None  # noqa: F841
 

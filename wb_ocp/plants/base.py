@@ -218,6 +218,14 @@ class Plant(ABC):
         return self._xu_function("ode", lambda x, u: [self.ode_expr(x, u)], ["xdot"])
 
     @cached_property
+    def ode_numeric(self) -> Any:
+        """:attr:`ode` for numbers in Python loops (an integrator's right-hand side): ``(x, u) -> xdot`` as a
+        float array, through CasADi's buffer interface (:class:`wb_ocp.numeric.Buffered`, ~40x less overhead)."""
+        from ..numeric import Buffered
+
+        return Buffered(self.ode)
+
+    @cached_property
     def tip_acceleration(self) -> ca.Function:
         return self._xu_function("tip", lambda x, u: [self.tip_expr(x, u)], ["a_tip"])
 
