@@ -63,6 +63,7 @@ from scipy.optimize import linprog
 
 from ...command import Command
 from ...errors import InfeasibleMoveError, ProblemError, SolveError
+from ...numeric import Buffered
 from ...ocp.constraints import EndWithinBudget, modal_rows, real_tip_rows
 from ..base import FrontEndResult
 
@@ -98,6 +99,11 @@ NLP_PROBE_MIN_ITER = 30
 NLP_PROBE_FACTOR = 2
 #: IPOPT return statuses counted as "this N is feasible".
 NLP_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: Largest scaled constraint violation at which a same-problem warm start's own samples are kept without
+#: IPOPT (:func:`_nlp_solve`). Not IPOPT's 1e-10: IPOPT relaxes the sample bounds by 1e-8 and the result is
+#: clipped back to the limit, so a cold design's own samples end ~1e-8 off (measured 1.1e-8 on the bond
+#: cycle; an IPOPT re-solve, clipped, ends as far off); stricter than IPOPT's own ``constr_viol_tol`` (1e-4).
+WARM_ACCEPT_TOL = 1e-7
 
 #: QP solvers of the secondary objective (CasADi ``conic`` plugins in the CasADi wheel), tried in order:
 #: DAQP (dual active set, exact on these small dense QPs, silent), then HiGHS's QP solver.
@@ -487,16 +493,24 @@ def _substeps(rate: float) -> int:
 
 
 def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+    """States at the sample instants of the samples ``u`` from ``x0`` (``F``'s steps, called through its buffer)."""
+    step = Buffered(F)
     X = [np.asarray(x0, float)]
     for uk in u:
-        X.append(np.array(F(X[-1], uk, uk, h)).ravel())
+        X.append(step(X[-1], uk, uk, h))
     return np.array(X)
 
 
 def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int = NLP_MAX_ITER,
                warm: bool = False) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
     """The NLP of ``N`` samples from ``u_guess`` (:class:`~.sampled_nlp.SampledNLP`, block-structured exact
-    derivatives); ``(feasible, u, node states per scenario, stats)``."""
+    derivatives); ``(feasible, u, node states per scenario, stats)``.
+
+    ``warm`` (the same problem's own solution as the guess): if the guess already meets every constraint
+    and bound of the NLP to :data:`WARM_ACCEPT_TOL` (:meth:`~.sampled_nlp.SampledNLP.violation`, on the states
+    its own RK4 steps give), it is kept as it is, with no IPOPT iteration (``return_status = "feasible_start"``):
+    IPOPT would start at that optimum and move it by ~1e-8 of the limit in 4-6 iterations (measured on the
+    bond cycle: 50-170 ms a move). Else IPOPT solves from it with warm-start options."""
     from .sampled_nlp import sampled_nlp
 
     h = 1.0 / rate
@@ -513,8 +527,14 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
         s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
         guesses.append(Xg / s)
         scales.append(s)
-    out = nlp.solve(np.clip(u_guess / limit, -1, 1), guesses, scales, ctx.x_start, ctx.x_end,
-                    ctx.hold_before / limit, ctx.hold_after / limit, limit)
+    args = (np.clip(u_guess / limit, -1, 1), guesses, scales, ctx.x_start, ctx.x_end, ctx.hold_before / limit,
+            ctx.hold_after / limit, limit)
+    if warm:
+        viol = nlp.violation(*args)
+        if viol <= WARM_ACCEPT_TOL:
+            return True, args[0] * limit, [Xs * s for Xs, s in zip(guesses, scales)], {
+                "return_status": "feasible_start", "iterations": 0, "build_time_s": build, "start_violation": viol}
+    out = nlp.solve(*args)
     ok = out["return_status"] in NLP_SUCCESS
     # IPOPT relaxes bounds by its bound_relax_factor (1e-8): clip to the limit (the re-simulation checks the result)
     v = np.clip(out["v"], -1.0, 1.0)

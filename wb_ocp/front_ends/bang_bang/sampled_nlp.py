@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -129,11 +130,7 @@ class SampledNLP:
         self.ends = ends
 
         # --- per-step SX Functions: constraint, Jacobian block, upper Hessian block
-        g_cont, g_start, g_end = [], [], []
-        jac_vals, jac_r, jac_c = [], [], []
-        hes_vals, hes_r, hes_c = [], [], []
-        LG = ca.MX.sym("lam_g", g)
-        LF = ca.MX.sym("lam_f")
+        g_cont, g_start, g_end, per_scenario = [], [], [], []
         for j, (p, nx) in enumerate(zip(scenarios, nxs)):
             C, Jb, Hb, theta = step_blocks(p, substeps, h)
             Xs = ca.reshape(W[xoff[j]:xoff[j] + nx * (N + 1)], nx, N + 1)
@@ -145,6 +142,37 @@ class SampledNLP:
             g_start.append(Xs[:, 0])
             E, EJ, EH = end_funcs[j]
             g_end.append(E(Xs[:, N], P[poff[j]:poff[j] + nx]))
+            per_scenario.append((nx, Xs, Z, Sj, Lr, Th, Jb, Hb, EJ, EH, P[poff[j]:poff[j] + nx]))
+        G = ca.vertcat(*g_cont, *g_start, *g_end)
+        self._g = ca.Function("nlp_g", [W, P], [G], ["x", "p"], ["g"])
+        # objective: sum of squared steps
+        f = ca.sumsqr(ca.horzcat(V[0] - vb, V[1:] - V[:-1], va - V[-1]))
+        nlp = {"x": W, "p": P, "f": f, "g": G}
+
+        def make_solver() -> ca.Function:
+            jac_g, hess = self._derivatives(W, P, G, per_scenario)
+            return ca.nlpsol("sampled_nlp", "ipopt", nlp, {
+                "print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess,
+                "ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter, "sb": "yes",
+                          **(WARM_IPOPT if warm else {})}})
+
+        # the derivatives and IPOPT are built on the first solve (a same-problem warm start that already
+        # holds needs neither: :meth:`violation` evaluates the constraints only)
+        self._make_solver = make_solver
+        self.nxs = nxs
+        self.n_p = n_p
+        self.ranges = [(p.position_index, p.position_range()) for p in scenarios]
+        self.build_time_s = time.perf_counter() - t0
+
+    def _derivatives(self, W: ca.MX, P: ca.MX, G: ca.MX, per_scenario: list[tuple]) -> tuple[ca.Function, ca.Function]:
+        """``jac_g`` and ``hess_lag`` of the NLP from the step blocks (the module's docstring)."""
+        lay, N = self.lay, self.N
+        xoff, goff, soff, eoff, ne = lay.xoff, lay.goff, lay.soff, lay.eoff, lay.ne
+        jac_vals, jac_r, jac_c = [], [], []
+        hes_vals, hes_r, hes_c = [], [], []
+        LG = ca.MX.sym("lam_g", lay.n_g)
+        LF = ca.MX.sym("lam_f")
+        for j, (nx, Xs, Z, Sj, Lr, Th, Jb, Hb, EJ, EH, Pj) in enumerate(per_scenario):
             # Jacobian: dense blocks of the steps, -I on x_(k+1), I on the start, the end block
             jac_vals.append(ca.vec(Jb.map(N)(Z, Sj, Lr, *Th)))
             k, i, a = np.meshgrid(np.arange(N), np.arange(nx), np.arange(nx + 1), indexing="ij")
@@ -159,7 +187,7 @@ class SampledNLP:
             jac_vals.append(ca.DM.ones(nx))
             jac_r.append(soff[j] + np.arange(nx))
             jac_c.append(xoff[j] + np.arange(nx))
-            jac_vals.append(ca.vec(EJ(Xs[:, N], P[poff[j]:poff[j] + nx])))
+            jac_vals.append(ca.vec(EJ(Xs[:, N], Pj)))
             ee, xx = np.meshgrid(np.arange(ne[j]), np.arange(nx), indexing="ij")
             ee, xx = ee.T.ravel(), xx.T.ravel()  # column-major
             jac_r.append(eoff[j] + ee)
@@ -172,14 +200,12 @@ class SampledNLP:
             ra, cb = _z_index(k, a, nx, xoff[j]), _z_index(k, b, nx, xoff[j])  # the block's lower half is zero
             hes_r.append(np.minimum(ra, cb))
             hes_c.append(np.maximum(ra, cb))
-            hes_vals.append(ca.vec(EH(Xs[:, N], P[poff[j]:poff[j] + nx], LG[eoff[j]:eoff[j] + ne[j]])))
+            hes_vals.append(ca.vec(EH(Xs[:, N], Pj, LG[eoff[j]:eoff[j] + ne[j]])))
             a2, b2 = np.meshgrid(np.arange(nx), np.arange(nx), indexing="ij")
             a2, b2 = a2.T.ravel(), b2.T.ravel()
             hes_r.append(xoff[j] + N * nx + np.minimum(a2, b2))
             hes_c.append(xoff[j] + N * nx + np.maximum(a2, b2))
-        # objective: sum of squared steps; Hessian 2 D'D (tridiagonal)
-        dv = ca.horzcat(V[0] - vb, V[1:] - V[:-1], va - V[-1])
-        f = ca.sumsqr(dv)
+        # the objective's Hessian: 2 D'D (tridiagonal)
         kd = np.arange(N)
         hes_vals.append(LF * 4.0 * ca.DM.ones(N))
         hes_r.append(kd)
@@ -188,25 +214,49 @@ class SampledNLP:
             hes_vals.append(LF * -2.0 * ca.DM.ones(N - 1))
             hes_r.append(kd[:-1])
             hes_c.append(kd[1:])
-        G = ca.vertcat(*g_cont, *g_start, *g_end)
-        jsp, jS = _scatter(np.concatenate(jac_r), np.concatenate(jac_c), (g, w))
+        jsp, jS = _scatter(np.concatenate(jac_r), np.concatenate(jac_c), (lay.n_g, lay.n_w))
         J = ca.MX(jsp, ca.mtimes(jS, ca.vertcat(*jac_vals)))
-        hsp, hS = _scatter(np.concatenate(hes_r), np.concatenate(hes_c), (w, w))
+        hsp, hS = _scatter(np.concatenate(hes_r), np.concatenate(hes_c), (lay.n_w, lay.n_w))
         H = ca.MX(hsp, ca.mtimes(hS, ca.vertcat(*hes_vals)))
         jac_g = ca.Function("nlp_jac_g", [W, P], [G, J], ["x", "p"], ["g", "jac_g_x"])
         hess = ca.Function("nlp_hess_l", [W, P, LF, LG], [H], ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-        nlp = {"x": W, "p": P, "f": f, "g": G}
-        self.solver = ca.nlpsol("sampled_nlp", "ipopt", nlp, {
-            "print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess,
-            "ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter, "sb": "yes", **(WARM_IPOPT if warm else {})}})
-        self.nxs = nxs
-        self.n_p = n_p
-        self.ranges = [(p.position_index, p.position_range()) for p in scenarios]
-        self.build_time_s = time.perf_counter() - t0
+        return jac_g, hess
 
     def solve(self, v0: np.ndarray, x0s: list[np.ndarray], scales: list[np.ndarray], starts: list[np.ndarray],
               targets: list[np.ndarray], vb: float, va: float, limit: float) -> dict[str, Any]:
         """Solve from ``v0`` (scaled samples) and scaled node guesses ``x0s`` (``(N + 1, nx)`` each)."""
+        w0, p, lbx, ubx, lbg, ubg = self._arrays(v0, x0s, scales, starts, targets, vb, va, limit)
+        out = self.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        st = self.solver.stats()
+        return {**self._split(np.array(out["x"]).ravel()), "return_status": st.get("return_status"),
+                "iterations": st.get("iter_count", 0)}
+
+    @cached_property
+    def solver(self) -> ca.Function:
+        """The IPOPT solver with the block derivatives (built on first use; its build time is added to
+        :attr:`build_time_s`)."""
+        t0 = time.perf_counter()
+        solver = self._make_solver()
+        self.build_time_s += time.perf_counter() - t0
+        return solver
+
+    def violation(self, v0: np.ndarray, x0s: list[np.ndarray], scales: list[np.ndarray], starts: list[np.ndarray],
+                  targets: list[np.ndarray], vb: float, va: float, limit: float) -> float:
+        """Largest violation of the constraints and bounds (scaled, as IPOPT sees them) at the point the
+        arguments of :meth:`solve` give, without solving."""
+        w0, p, lbx, ubx, lbg, ubg = self._arrays(v0, x0s, scales, starts, targets, vb, va, limit)
+        g = np.array(self._g(w0, p)).ravel()
+        return float(max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
+                         np.max(lbx - w0, initial=0.0), np.max(w0 - ubx, initial=0.0)))
+
+    def _split(self, x: np.ndarray) -> dict[str, Any]:
+        lay, N = self.lay, self.N
+        return {"v": x[:N], "X": [x[lay.xoff[j]:lay.xoff[j] + nx * (N + 1)].reshape(N + 1, nx)
+                                  for j, nx in enumerate(self.nxs)]}
+
+    def _arrays(self, v0: np.ndarray, x0s: list[np.ndarray], scales: list[np.ndarray], starts: list[np.ndarray],
+                targets: list[np.ndarray], vb: float, va: float, limit: float) -> tuple[np.ndarray, ...]:
+        """``(w0, p, lbx, ubx, lbg, ubg)`` of IPOPT for one move."""
         lay, N = self.lay, self.N
         w0 = np.zeros(lay.n_w)
         lbx, ubx = np.full(lay.n_w, -np.inf), np.full(lay.n_w, np.inf)
@@ -232,11 +282,7 @@ class SampledNLP:
                 idx = lay.xoff[j] + np.arange(N + 1) * nx + pi
                 lbx[idx], ubx[idx] = rng[0] / s[pi], rng[1] / s[pi]
         p[q:q + 3] = vb, va, limit
-        out = self.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        st = self.solver.stats()
-        x = np.array(out["x"]).ravel()
-        X = [x[lay.xoff[j]:lay.xoff[j] + nx * (N + 1)].reshape(N + 1, nx) for j, nx in enumerate(self.nxs)]
-        return {"v": x[:N], "X": X, "return_status": st.get("return_status"), "iterations": st.get("iter_count", 0)}
+        return w0, p, lbx, ubx, lbg, ubg
 
 
 def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any, np.ndarray | None]:
