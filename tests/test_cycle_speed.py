@@ -80,6 +80,10 @@ def test_same_problem_warm_start_reproduces_the_cold_design(clamp):
     # one NLP solve (at N, from its own samples), the N-1 probe taken over from the cold design's record
     nlp_tries = [t for t in dr["tries"] if not t.get("carried")]
     assert [t["samples"] for t in nlp_tries] == [len(sol.decision.samples)]
+    # its own samples meet the NLP's constraints (IPOPT's clipped optimum, ~1e-8 scaled): kept, no IPOPT
+    assert nlp_tries[0]["return_status"] == "feasible_start" and nlp_tries[0]["iterations"] == 0
+    assert nlp_tries[0]["start_violation"] <= S.WARM_ACCEPT_TOL
+    assert list(warm.decision.samples) == list(sol.decision.samples)
     carried = [t for t in dr["tries"] if t.get("carried")]
     cold_probe = [t for t in sol.checks["drive_rate"]["tries"] if t["samples"] == len(sol.decision.samples) - 1]
     assert len(carried) == 1 and carried[0]["return_status"] == cold_probe[0]["return_status"]
@@ -90,6 +94,19 @@ def test_same_problem_warm_start_reproduces_the_cold_design(clamp):
     seed = wb_ocp.front_ends.get_front_end("bang-bang").seed(
         make_context(plant, other.replace(drive_rate_hz=RATE), robust=0), sol)
     assert seed["same_problem"] is False
+
+
+def test_same_problem_warm_start_off_its_constraints_is_solved_by_ipopt(clamp):
+    """A same-problem warm start whose samples no longer land (one sample moved by 1 % of the limit: the end
+    state then misses by ~1e-3 scaled, far above WARM_ACCEPT_TOL) is not kept: IPOPT solves from it and the
+    result lands (verified by the DOP853 re-simulation) at the same sample count."""
+    prob, plant, sol = clamp
+    ctx = make_context(plant, sol.move.replace(drive_rate_hz=RATE), robust=0, transcription=prob.transcription)
+    u = np.array(sol.decision.samples, float)
+    u[u.size // 2] -= 0.01 * ctx.limit * np.sign(u[u.size // 2])
+    ok, u_new, _, st = S._nlp_solve(ctx, u.size, RATE, u, warm=True)
+    assert ok and st["return_status"] != "feasible_start" and st["iterations"] > 0
+    np.testing.assert_allclose(u_new, sol.decision.samples, rtol=0, atol=1e-5)  # back on the optimum
 
 
 def test_warm_cycle_from_its_own_files_reproduces_the_cold_cycle(clamp, tmp_path):
