@@ -203,3 +203,32 @@ def test_stats_name_the_solvers_that_ran():
     assert {s["solver"] for s in fast.stats["stages"]} == {"highs", "newton"}
     ipopt = solve(prob.plant, prob.move, robust=1, lti_fast=False)
     assert ipopt.stats["solver"] == "ipopt"
+
+
+def test_switching_function_on_intervals_equals_the_direct_costate_formula():
+    """The batched switching function (stacked expm and products over the intervals) against the formula
+    itself at every sample: sigma(t) = sum_s B_s^T expm(A_s^T (t_(k+1) - t)) mu_(s,k), one scipy expm per
+    sample; two plants (robust order 0 and 1) with random multipliers on uneven intervals. Tolerance 1e-9 of
+    max |sigma| (the batched powers accumulate rounding over 12 steps)."""
+    from wb_ocp.front_ends.bang_bang.switching import switching_function_on_intervals
+    from wb_ocp.ocp.transcription import NLPResult
+    from wb_ocp.plants import LinearWireBonder
+
+    rng = np.random.default_rng(3)
+    plants = [LinearWireBonder(), LinearWireBonder().robustified(1)]
+    tk = np.concatenate([[0.0], np.cumsum(rng.uniform(0.2e-3, 1.5e-3, 6))])
+    lam = [rng.normal(size=(6, p.nx)) for p in plants]
+    res = NLPResult(np.zeros(6), [], tk, lam, True, "", 0, 0.0)
+    samples = 10
+    t, sig = switching_function_on_intervals(plants, res, samples)
+    n = samples + 2
+    want = []
+    for k in range(6):
+        for tt in np.linspace(tk[k], tk[k + 1], n):
+            want.append(sum(float(np.asarray(p.B).ravel() @ expm(p.A.T * (tk[k + 1] - tt)) @ lam[s][k])
+                            for s, p in enumerate(plants)))
+    want = np.array(want)
+    assert t.shape == want.shape
+    np.testing.assert_allclose(t, np.concatenate([np.linspace(tk[k], tk[k + 1], n) for k in range(6)]), rtol=0,
+                               atol=1e-15)
+    np.testing.assert_allclose(sig, want, rtol=0, atol=1e-9 * np.abs(want).max())

@@ -110,21 +110,19 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
     per interval, not per sample). Returns ``(t, sigma)``, sorted by time; an interior knot
     appears twice (the limits from either side).
     """
-    tk = res.node_times
-    ts, sigs = [], []
-    for k in range(len(tk) - 1):
-        n = samples + 2
-        dt = (tk[k + 1] - tk[k]) / (n - 1)
-        sig = np.zeros(n)
-        for s, pl in enumerate(plants):
-            step = expm(pl.A.T * dt)
-            lam = res.lam_dyn[s][k].copy()
-            for j in range(n):  # j steps back from t_{k+1}
-                sig[n - 1 - j] += pl.B @ lam
-                lam = step @ lam
-        ts.append(tk[k] + dt * np.arange(n))
-        sigs.append(sig)
-    return np.concatenate(ts), np.concatenate(sigs)
+    tk = np.asarray(res.node_times, float)
+    K, n = len(tk) - 1, samples + 2
+    dt = np.diff(tk) / (n - 1)  # per interval
+    sig = np.zeros((K, n))
+    for s, pl in enumerate(plants):  # batched over the intervals: one stacked expm, n stacked products
+        step = expm(pl.A.T[None] * dt[:, None, None])
+        lam = np.array([res.lam_dyn[s][k] for k in range(K)], float)
+        B = np.asarray(pl.B, float).ravel()
+        for j in range(n):  # j steps back from t_{k+1}
+            sig[:, n - 1 - j] += lam @ B
+            lam = np.einsum("kij,kj->ki", step, lam)
+    t = tk[:-1, None] + dt[:, None] * np.arange(n)[None]
+    return t.ravel(), sig.ravel()
 
 
 #: Samples of sigma per period of the plants' fastest mode: a sign change of sigma inside an arc lasting
