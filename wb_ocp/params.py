@@ -110,7 +110,9 @@ class MachineParams:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, float]:
-        return dataclasses.asdict(self)
+        # every field is a float: a plain comprehension (dataclasses.asdict deep-copies field by field, 5x slower;
+        # a plant's spec, and so every cache key, asks for it)
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @property
     def theta_range_rad(self) -> tuple[float, float]:
