@@ -534,7 +534,9 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
         if viol <= WARM_ACCEPT_TOL:
             return True, args[0] * limit, [Xs * s for Xs, s in zip(guesses, scales)], {
                 "return_status": "feasible_start", "iterations": 0, "build_time_s": build, "start_violation": viol}
+    lazy = nlp.build_time_s
     out = nlp.solve(*args)
+    build += nlp.build_time_s - lazy  # IPOPT and the derivatives, if this solve built them
     ok = out["return_status"] in NLP_SUCCESS
     # IPOPT relaxes bounds by its bound_relax_factor (1e-8): clip to the limit (the re-simulation checks the result)
     v = np.clip(out["v"], -1.0, 1.0)
