@@ -11,9 +11,9 @@ with ``x_N(d)`` the *same* ``K * nodes_per_segment * substeps`` RK4 steps (step 
 on arc j): single shooting through the transcription's own discretisation. Newton runs on its
 KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact ``J`` by the chain
 rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
-differences of exact Jacobians (``K`` extra chains, once; then symmetric rank-one updates after every
-step: it only steers Newton, the converged point is checked on the exact KKT residual). With
-``K == nx`` the system ``r(d) = 0`` is square.
+differences of exact Jacobians along the null space of ``J`` (``K - nx`` extra chains, once; then
+symmetric rank-one updates after every step: it only steers Newton, the converged point is checked on
+the exact KKT residual). With ``K == nx`` the system ``r(d) = 0`` is square.
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
@@ -185,7 +185,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     nu = np.linalg.lstsq(J.T, -np.ones(K), rcond=None)[0]
     G = kkt(z, nu, J, r)
     it = 0
-    H = None  # by differences once (K chains), then rank-one updates from the exact Jacobians
+    H = None  # by differences once (K - nx chains), then rank-one updates from the exact Jacobians
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
             break
@@ -198,13 +198,17 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             y, n_z = z, K
         else:
             if H is None:
-                H = np.empty((K, K))
+                # H Z by differences along the null space of J only (K - nx chains): the z-step of the KKT
+                # system needs Z'HZ and Y'HZ, not Y'HY (that only moves the multiplier step)
+                Q = np.linalg.qr(J.T, mode="complete")[0]
+                Z = Q[:, nx:]
                 g0 = J.T @ nu
-                for i in range(K):
-                    zp = z.copy()
-                    zp[i] += FD_STEP
-                    H[:, i] = (resid(zp)[1].T @ nu - g0) / FD_STEP
-                H = 0.5 * (H + H.T)
+                HZ = np.empty((K, K - nx))
+                for i in range(K - nx):
+                    HZ[:, i] = (resid(z + FD_STEP * Z[:, i])[1].T @ nu - g0) / FD_STEP
+                M = Z.T @ HZ
+                M = 0.5 * (M + M.T)
+                H = HZ @ Z.T + Z @ HZ.T - Z @ M @ Z.T
             M = np.block([[H, J.T], [J, np.zeros((nx, nx))]])
             try:
                 step = np.linalg.solve(M, G)
