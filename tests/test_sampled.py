@@ -165,6 +165,26 @@ def test_nonlinear_plant_with_lag_sampled_design_lands(tmp_path):
     assert sol.command.hold_after == pytest.approx(plant.hold_input(prob.move.end), rel=1e-12)
 
 
+def test_uncertified_continuous_seed_seeds_the_drive_rate_search_without_the_grid_stage():
+    """The lagged rise to reset at robust order 2: the linear model's arcs refined on the slider crank fail
+    the switching-function check (a non-extremal), and the grid stage's continuous optimum is no extremal
+    either ("unverified", 8.027048 ms: the cold design of problems/bond_cycle.toml before this change, whose
+    grid stage took 0.7 s compiled and 11 s here). As the seed of the sampled search it is used as it is:
+    no grid stage; the search's own N - 1 probe certifies the minimum, 41 samples at 5 kHz
+    (= ceil(8.027048 ms * 5 kHz), as from the grid stage's seed), and the DOP853 re-simulation lands."""
+    prob = load_problem(PROBLEMS / "nonlinear" / "rise_reset.toml")
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    sol = wb_ocp.solve(plant, prob.move, "bang-bang", robust=2, transcription=prob.transcription,
+                       drive_rate_hz=5000.0)
+    stages = [s["stage"] for s in sol.stats["stages"]]
+    assert stages[0] == "linear-model seed" and not any("grid" in s for s in stages)
+    cont = sol.decision["continuous"]
+    assert cont["status"] == "unverified"
+    assert cont["move_time_s"] == pytest.approx(8.027048e-3, rel=1e-4)
+    dr = sol.checks["drive_rate"]
+    assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == 41
+
+
 def test_scenarios_with_budget_every_scenario_within_limit():
     prob = load_problem(THESIS / "ascent_clamp.toml")
     scen = [{"omega_scale": 0.97}, {"omega_scale": 1.03}]

@@ -186,11 +186,18 @@ class BangBang(FrontEnd):
             def continuous() -> FrontEndResult:
                 cctx = dataclasses.replace(ctx, move=ctx.move.replace(drive_rate_hz=None), seed=None)
                 try:
-                    return self.design(cctx)
+                    return self._design_continuous(cctx, as_seed=True)
                 finally:  # the stages went into the shared log; the build time into the copy
                     ctx.build_time_s = cctx.build_time_s
 
             return design_on_grid(ctx, continuous, ctx.seed, self.opts)
+        return self._design_continuous(ctx)
+
+    def _design_continuous(self, ctx, as_seed: bool = False) -> FrontEndResult:
+        """The continuous-time design (:meth:`design` without a drive rate). ``as_seed``: it only seeds the
+        drive-rate search (:func:`~.sampled.design_on_grid`, whose own feasibility and ``N - 1`` probes decide
+        the answer), so the linear-model seed's refined arcs are returned even when the switching-function
+        check does not certify them (status ``"unverified"``), instead of running the grid stage after them."""
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
             from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
 
@@ -210,7 +217,7 @@ class BangBang(FrontEnd):
             finally:
                 ctx.solver = cold_solver
         if self.linear_seed and not all(p.is_lti for p in ctx.scenarios):  # non-LTI: the linear model's arcs first
-            seeded = self._linear_seeded(ctx)
+            seeded = self._linear_seeded(ctx, accept_unverified=as_seed)
             if seeded is not None:
                 return seeded
         N = self.intervals or ctx.transcription.intervals
@@ -367,11 +374,11 @@ class BangBang(FrontEnd):
         return FrontEndResult("optimal" if ok else "unverified", cmd, decision, res.node_times, res.x[0], checks)
 
     # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
-    def _linear_seeded(self, ctx) -> FrontEndResult | None:
+    def _linear_seeded(self, ctx, accept_unverified: bool = False) -> FrontEndResult | None:
         """Arcs seeded from the linear model at the move's averaged inertia (:meth:`Plant.linear_model`),
         refined on this plant and repaired by the nonlinear switching function; ``None`` (then the grid
         stage runs) when there is no linear model, its design fails, or the refined arcs do not pass
-        the switching-function check (sign agreement 1: an extremal)."""
+        the switching-function check (sign agreement 1: an extremal) unless ``accept_unverified``."""
         # Robust copies and the amplifier lag included (the linear model carries both): on the five thesis
         # moves at r = 0, 1, 2, with and without the lag, the seeded path ends on the grid path's extremal
         # (move times equal to 1e-12 relative) in 0.2-2.3 s instead of 0.7-91 s (and the lagged ascent to
@@ -415,7 +422,7 @@ class BangBang(FrontEnd):
             log.info("refinement from the linear-model seed failed: grid stage")
             return None
         out = self._arc_result(ctx, res, signs, durations, tr, None)
-        if out.checks["switching_function"]["sign_agreement"] < 1.0:
+        if out.checks["switching_function"]["sign_agreement"] < 1.0 and not accept_unverified:
             log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage",
                      out.checks["switching_function"]["sign_agreement"])
             return None
