@@ -184,8 +184,23 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     r, J, out = resid(z, first)
     nu = np.linalg.lstsq(J.T, -np.ones(K), rcond=None)[0]
     G = kkt(z, nu, J, r)
+
+    def hessian(z: np.ndarray, nu: np.ndarray, J: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """The Hessian of ``nu^T r`` by differences of exact Jacobians along ``directions`` (K x m, orthonormal;
+        one chain each): exact on every pair with one vector in their span, zero on the rest."""
+        g0 = J.T @ nu
+        HD = np.column_stack([(resid(z + FD_STEP * e)[1].T @ nu - g0) / FD_STEP for e in directions.T])
+        M = directions.T @ HD
+        M = 0.5 * (M + M.T)
+        return HD @ directions.T + directions @ HD.T - directions @ M @ directions.T
+
     it = 0
-    H = None  # by differences once (K - nx chains), then rank-one updates from the exact Jacobians
+    # the first Hessian along the null space Z of J only (K - nx chains, not K): the z-step of the KKT system
+    # needs Z'HZ and Y'HZ, not Y'HY (that only moves the multiplier step); then rank-one updates from the exact
+    # Jacobians. Where a step with it does not decrease the KKT residual, the full difference Hessian
+    # (K chains) is taken and the step tried again (measured: the robust descent from the linear seed at the
+    # default transcription needs it once; the nearby robust moves never)
+    H, exact_h = None, False
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
             break
@@ -198,17 +213,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             y, n_z = z, K
         else:
             if H is None:
-                # H Z by differences along the null space of J only (K - nx chains): the z-step of the KKT
-                # system needs Z'HZ and Y'HZ, not Y'HY (that only moves the multiplier step)
-                Q = np.linalg.qr(J.T, mode="complete")[0]
-                Z = Q[:, nx:]
-                g0 = J.T @ nu
-                HZ = np.empty((K, K - nx))
-                for i in range(K - nx):
-                    HZ[:, i] = (resid(z + FD_STEP * Z[:, i])[1].T @ nu - g0) / FD_STEP
-                M = Z.T @ HZ
-                M = 0.5 * (M + M.T)
-                H = HZ @ Z.T + Z @ HZ.T - Z @ M @ Z.T
+                H = hessian(z, nu, J, np.linalg.qr(J.T, mode="complete")[0][:, nx:])
             M = np.block([[H, J.T], [J, np.zeros((nx, nx))]])
             try:
                 step = np.linalg.solve(M, G)
@@ -228,6 +233,9 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                     break
             t *= 0.5
         else:
+            if K > nx and not exact_h:  # the full difference Hessian, and this step again
+                H, exact_h = hessian(z, nu, J, np.eye(K)), True
+                continue
             if np.any(y[:n_z] - step[:n_z] <= 0):
                 err = SolveError("arc Newton: an arc shrinks to zero", "zero_arc")
                 err.durations = np.where(y[:n_z] - step[:n_z] <= 0, 0.0, z) * t_ref  # type: ignore[attr-defined]
@@ -240,7 +248,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             v = yz - H @ sz
             den = float(v @ sz)
             if abs(den) > 1e-8 * np.linalg.norm(sz) * np.linalg.norm(v):
-                H = H + np.outer(v, v) / den
+                H, exact_h = H + np.outer(v, v) / den, False
         z, nu, r, J, out, G = zn, nun, rn, Jn, outn, Gn
     if not (np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL)):
         raise SolveError(f"arc Newton: no convergence (end residual {np.abs(r).max():.3g}, "
