@@ -1,29 +1,24 @@
-"""Nonlinear move speed (issue 11): wb_ocp's bang-bang on the slider-crank against a mapped-SX Opti peer.
+"""Nonlinear move speed (issue 11), and a nearby move's re-solve: wb_ocp against the peers of ``bench_nonlinear.py``.
 
-The move: descent to first bond on the nonlinear plant (SPEC 4.2, 30.3 -> 0 deg), robust order 0 and 1.
+The move: descent to first bond on the nonlinear plant (``problems/nonlinear/descent_first_bond.toml``, SPEC
+4.2, 30.3 -> 0 deg, 12 shooting nodes x 4 RK4 substeps per arc), robust order 0 and 1.
 
-* **wb_ocp** -- ``wb_ocp.solve(NonlinearWireBonder(), move, "bang-bang", robust=r)`` with the default
-  nonlinear transcription (12 shooting nodes x 4 RK4 substeps per arc; the switch times exact for it).
-* **Opti (mapped SX)** -- the peer a competent CasADi user writes: ``casadi.Opti`` with N = 200
-  intervals of piecewise-constant torque and free ``t_f``; one RK4 step per interval (the plant's
-  own SX equation of motion, common subexpressions eliminated) is one SX ``Function`` ``.map``-ed over
-  the 200 intervals; states scaled by their magnitude; a rigid-body guess (bang-bang at the rigid
-  switch fraction over 1.1 x the rigid-body bound, states propagated through the same step); start
-  and end at rest (robust copies included), crank range, IPOPT/mumps with the same ``tol`` (1e-10)
-  and ``mu_strategy`` as wb_ocp. 200 RK4 steps over the move, as many as wb_ocp's 4 arcs x 48
-  (2 RK4 substeps per interval made it 1.6-2x slower; ``expand=True`` 9x slower, ``BENCH_OPTI_EXPAND``).
+* **wb_ocp** -- ``wb_ocp.solve(plant, move, "bang-bang", robust=r, transcription=<the file's>)``; **nearby** =
+  the same move with ``warm_start=`` the solution of the move ending 0.5 deg lower (the front end's seed
+  path: Newton on the arcs, no IPOPT), timed after that solution was designed in the same process.
+* **wb_ocp_compiled** -- the same with ``WB_OCP_COMPILE=1``: the arc Newton's RK4 step compiled to C, loaded
+  from a disk cache (a temporary folder) that one priming run (reported as ``first_compile``) filled.
+* **nlpsol** and **opti** -- ``bench_nonlinear.make_nlpsol`` / ``make_opti``, the strongest peers we wrote (the
+  RK4 step as one SX Function ``.map``-ed over 200 intervals, scaled states, a rigid-body guess, IPOPT/mumps,
+  tol 1e-10); imported from there, not copied. The ratio is against the faster of the two, same run.
 
-Cold = a fresh process's build + first solve (import excluded); every method runs in its own
-subprocess, the rounds interleaved (wb_ocp, Opti, wb_ocp, Opti, ...), medians over rounds. Warm = a
-second solve of the same move in the same process (wb_ocp: built solvers cached; Opti: ``opti.solve()``
-again from its guess). Nearby = wb_ocp with ``warm_start=`` the solution of the same move ending 0.5 deg
-lower (the front end's seed path: Newton on the arcs, no IPOPT). Ratios are peer / wb_ocp, same run.
+Cold = a fresh process's build + first solve; every method imports its modules and loads the IPOPT plugin
+before the clock (``_common.preload_libraries``), scipy.integrate included. Warm = a second solve of the
+same move in the same process (wb_ocp: built solvers cached). Rounds interleaved, medians over rounds.
+Every command is re-simulated by ``wb_ocp.analysis.evaluate`` (scipy DOP853) on the nominal plant.
 
-Every command is re-simulated by ``wb_ocp.analysis.evaluate`` (scipy DOP853, not the designs' RK4) on
-the nominal plant: residual vibration and end error.
-
-Run ``python benchmarks/bench_nonlinear_speed.py [--rounds 5]`` (writes
-``benchmarks/results/nonlinear_speed.{json,md}``).
+Run ``python benchmarks/bench_nonlinear_speed.py [--rounds 5] [--name nonlinear_speed]`` (writes
+``benchmarks/results/<name>.{json,md}``).
 """
 
 from __future__ import annotations
@@ -41,145 +36,75 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import environment, markdown_table, write_results  # noqa: E402
+from _common import environment, markdown_table, preload_libraries, time_cold_warm, write_results  # noqa: E402
 
-START_DEG, END_DEG = 30.3, 0.0
+MOVE = "descent_first_bond"
 NEARBY_END_DEG = -0.5
-N_OPTI = 200
-OPTI_RK_STEPS = 1
-T_GUESS_STRETCH = 1.1
-TOL = 1e-10
 TARGET_SPEEDUP = 3.0
-#: expand the mapped MX graph to SX for IPOPT (``BENCH_OPTI_EXPAND=1``): measured 9x slower cold (37.6 s against
-#: 4.2 s, building the SX Hessian of 400 inlined RK4 steps), so the peer keeps the mapped MX graph
-EXPAND = os.environ.get("BENCH_OPTI_EXPAND", "0") == "1"
+PEERS = ("nlpsol", "opti")
 
 
-def _evaluate(cmd: Any, robust: int) -> dict[str, float]:
+def _case(robust: int) -> Any:
+    from bench_nonlinear import NLCase
+
+    return NLCase.from_file(MOVE, robust)
+
+
+def _evaluate(cmd: Any, case: Any) -> dict[str, float]:
     from wb_ocp.analysis import evaluate
-    from wb_ocp.plants import NonlinearWireBonder
 
-    rep, _ = evaluate(cmd, NonlinearWireBonder(), target=math.radians(END_DEG), limit=10.0,
-                      start=math.radians(START_DEG))
+    rep, _ = evaluate(cmd, case.plant, target=case.move.end, limit=case.move.vibration_limit, start=case.move.start)
     return {"residual_m_s2": rep.residual_vibration_m_s2, "end_error_rad": rep.end_position_error}
 
 
 def run_wb_ocp(robust: int) -> dict[str, Any]:
     import wb_ocp
-    from wb_ocp.plants import NonlinearWireBonder
 
-    plant = NonlinearWireBonder()
-    move = wb_ocp.Move(math.radians(START_DEG), math.radians(END_DEG))
+    case = _case(robust)
+    plant, move, tr = case.plant, case.move, case.transcription
     t0 = time.perf_counter()
-    sol = wb_ocp.solve(plant, move, "bang-bang", robust=robust)
+    sol = wb_ocp.solve(plant, move, "bang-bang", robust=robust, transcription=tr)
     cold = time.perf_counter() - t0
     t0 = time.perf_counter()
-    wb_ocp.solve(plant, move, "bang-bang", robust=robust)
+    wb_ocp.solve(plant, move, "bang-bang", robust=robust, transcription=tr)
     warm = time.perf_counter() - t0
-    near = wb_ocp.solve(plant, move.replace(end=math.radians(NEARBY_END_DEG)), "bang-bang", robust=robust)
+    near = wb_ocp.solve(plant, move.replace(end=math.radians(NEARBY_END_DEG)), "bang-bang", robust=robust,
+                        transcription=tr)
     t0 = time.perf_counter()
-    again = wb_ocp.solve(plant, move, "bang-bang", robust=robust, warm_start=near)
+    again = wb_ocp.solve(plant, move, "bang-bang", robust=robust, transcription=tr, warm_start=near)
     nearby = time.perf_counter() - t0
     return {"cold_s": cold, "warm_s": warm, "nearby_s": nearby, "move_time_s": sol.move_time_s,
-            "nearby_move_time_s": again.move_time_s, "status": sol.status,
+            "nearby_move_time_s": again.move_time_s, "status": sol.status, "nearby_status": again.status,
             "switches": len(sol.command.switch_times()),
             "sign_agreement": sol.checks.get("switching_function", {}).get("sign_agreement"),
-            "stages": [s["stage"] for s in sol.stats["stages"]], **_evaluate(sol.command, robust)}
+            "stages": [s["stage"] for s in sol.stats["stages"]],
+            "nearby_stages": [s["stage"] for s in again.stats["stages"]], **_evaluate(sol.command, case)}
 
 
-def build_opti(robust: int) -> tuple[Any, Any, dict[str, Any]]:
-    """The mapped-SX Opti peer (module docstring). Returns ``(opti, variables, info)``."""
-    import casadi as ca
-    import numpy as np
+def run_peer(method: str, robust: int) -> dict[str, Any]:
+    from bench_nonlinear import MAKERS, N_INTERVALS
 
-    from wb_ocp.baselines.rigid_body import time_from_amplitude
-    from wb_ocp.plants import NonlinearWireBonder
-
-    plant = NonlinearWireBonder().robustified(robust)
-    nx, N = plant.nx, N_OPTI
-    th0, th1 = math.radians(START_DEG), math.radians(END_DEG)
-    x0, xf = plant.rest_state(th0), plant.rest_state(th1)
-    Tm = 1.6949
-    rb = plant.rigid_body()
-    rigid = time_from_amplitude(abs(th1 - th0), Tm, rb.inertia, rb.damping)
-    x, u, h = ca.SX.sym("x", nx), ca.SX.sym("u"), ca.SX.sym("h")
-    f = ca.Function("f", [x, u], [ca.cse(plant.ode_expr(x, u))])
-    xk, dt = x, h / OPTI_RK_STEPS
-    for _ in range(OPTI_RK_STEPS):
-        k1 = f(xk, u)
-        k2 = f(xk + dt / 2 * k1, u)
-        k3 = f(xk + dt / 2 * k2, u)
-        k4 = f(xk + dt * k3, u)
-        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    step = ca.Function("step", [x, u, h], [ca.cse(xk)])
-    # rigid-body guess, states propagated through the same step
-    tf0 = T_GUESS_STRETCH * rigid.move_time_s
-    direction = np.sign(th1 - th0)
-    tc = (np.arange(N) + 0.5) / N * tf0
-    u0 = np.where(tc < rigid.switch_fraction * tf0, direction, -direction) * Tm
-    X0 = [x0]
-    for k in range(N):
-        X0.append(np.array(step(X0[-1], u0[k], tf0 / N)).ravel())
-    X0 = np.array(X0).T
-    xs = np.maximum(np.abs(np.hstack([X0, x0[:, None], xf[:, None]])).max(axis=1), 1e-9)
-    opti = ca.Opti()
-    Xt = opti.variable(nx, N + 1)
-    U = opti.variable(1, N)
-    Tt = opti.variable()
-    X = ca.diag(xs) @ Xt
-    T = Tt * tf0
-    F = step.map(N)
-    opti.subject_to((X[:, 1:] - F(X[:, :-1], U, T / N)) / ca.repmat(xs, 1, N) == 0)
-    opti.subject_to(Xt[:, 0] == x0 / xs)
-    opti.subject_to(Xt[:, N] == xf / xs)
-    opti.subject_to(opti.bounded(-Tm, U, Tm))
-    opti.subject_to(opti.bounded(0.5 * rigid.move_time_s / tf0, Tt, 20.0))
-    lo, hi = plant.position_range()
-    opti.subject_to(opti.bounded(lo / xs[0], Xt[0, 1:N], hi / xs[0]))
-    opti.minimize(Tt)
-    opti.set_initial(Xt, X0 / xs[:, None])
-    opti.set_initial(U, u0)
-    opti.set_initial(Tt, 1.0)
-    ipopt = {"print_level": 0, "sb": "yes", "tol": TOL, "constr_viol_tol": TOL, "mu_strategy": "adaptive",
-             "max_iter": 3000}
-    opti.solver("ipopt", {"print_time": 0, "expand": EXPAND}, ipopt)
-    return opti, (U, T), {"tf0": tf0}
+    case = _case(robust)
+    out, cold, warm = time_cold_warm(lambda: MAKERS[method](case, N_INTERVALS), 1)
+    res = {"cold_s": cold, "warm_s": warm[0], "move_time_s": out.move_time_s, "iterations": out.iterations,
+           "status": out.status}
+    if out.command is not None:
+        res.update(_evaluate(out.command, case))
+    return res
 
 
-def run_opti(robust: int) -> dict[str, Any]:
-    import numpy as np
-
-    from wb_ocp.command import Command
-
-    t0 = time.perf_counter()
-    opti, (U, T), _ = build_opti(robust)
-    sol = opti.solve()
-    cold = time.perf_counter() - t0
-    iters = int(sol.stats()["iter_count"])
-    tf = float(sol.value(T))
-    u = np.asarray(sol.value(U), float).ravel()
-    t0 = time.perf_counter()
-    opti.solve()
-    warm = time.perf_counter() - t0
-    from wb_ocp.plants import NonlinearWireBonder
-
-    hold = NonlinearWireBonder().hold_input(math.radians(END_DEG))
-    cmd = Command(np.linspace(0.0, tf, u.size + 1), u, "zoh", hold, NonlinearWireBonder().hold_input(
-        math.radians(START_DEG)))
-    return {"cold_s": cold, "warm_s": warm, "move_time_s": tf, "iterations": iters,
-            "status": sol.stats()["return_status"], **_evaluate(cmd, robust)}
-
-
-METHODS = {"wb_ocp": run_wb_ocp, "wb_ocp_compiled": run_wb_ocp, "opti_mapped_sx": run_opti, "wb_ocp_base": run_wb_ocp}
-#: ``wb_ocp_base``: the same wb_ocp calls on another checkout (``BENCH_BASE_PYTHONPATH``, e.g. the commit
-#: before issue 11's nonlinear work): the before/after ratio in the same run
-#: ``wb_ocp_compiled``: the arc Newton's RK4 step compiled to C (``WB_OCP_COMPILE=1``), loaded from a disk
-#: cache (a temporary folder) that one priming run (reported as ``first_compile``) filled
+METHODS = {"wb_ocp": run_wb_ocp, "wb_ocp_compiled": run_wb_ocp, "wb_ocp_base": run_wb_ocp,
+           "nlpsol": lambda r: run_peer("nlpsol", r), "opti": lambda r: run_peer("opti", r)}
+#: ``wb_ocp_base``: the same wb_ocp calls on another checkout (``BENCH_BASE_PYTHONPATH``): a before/after
+#: ratio in the same run
 
 
 def child(method: str, robust: int) -> None:
-    import wb_ocp  # noqa: F401  (import outside the timing, as the issue's cold)
+    import scipy.integrate  # noqa: F401  (imports outside the timing, as the issue's cold, for every method)
 
+    import wb_ocp  # noqa: F401
+
+    preload_libraries()
     print(json.dumps(METHODS[method](robust)))
 
 
@@ -189,7 +114,7 @@ def main() -> None:
     ap.add_argument("--robust", type=int, nargs="*", default=[0, 1])
     ap.add_argument("--child", nargs=2, metavar=("METHOD", "R"), help=argparse.SUPPRESS)
     ap.add_argument("--name", default="nonlinear_speed")
-    ap.add_argument("--methods", nargs="*", default=["wb_ocp", "wb_ocp_compiled", "opti_mapped_sx"],
+    ap.add_argument("--methods", nargs="*", default=["wb_ocp", "wb_ocp_compiled", "nlpsol", "opti"],
                     help="also wb_ocp_base (with BENCH_BASE_PYTHONPATH set)")
     args = ap.parse_args()
     if args.child:
@@ -222,28 +147,44 @@ def main() -> None:
     summary: dict[str, Any] = {}
     rows = []
     for r in args.robust:
-        o = runs[f"opti_mapped_sx r={r}"]
-        med_o = {key: statistics.median(x[key] for x in o) for key in ("cold_s", "warm_s")}
-        summary[f"r={r}"] = {"opti": med_o, "first_compile_cold_s": first_compile.get(f"r={r}")}
+        peers = {m: {key: statistics.median(x[key] for x in runs[f"{m} r={r}"]) for key in ("cold_s", "warm_s")}
+                 for m in PEERS if f"{m} r={r}" in runs}
+        best_cold = min(peers, key=lambda m: peers[m]["cold_s"]) if peers else None
+        best_warm = min(peers, key=lambda m: peers[m]["warm_s"]) if peers else None
+        summary[f"r={r}"] = {"peers": peers, "best_cold_peer": best_cold, "best_warm_peer": best_warm,
+                             "first_compile_cold_s": first_compile.get(f"r={r}")}
         for m in [m for m in args.methods if m.startswith("wb_ocp")]:
             w = runs[f"{m} r={r}"]
             med = {key: statistics.median(x[key] for x in w) for key in ("cold_s", "warm_s", "nearby_s")}
-            t_w, t_o = w[0]["move_time_s"], o[0]["move_time_s"]
-            summary[f"r={r}"][m] = {**med, "cold_ratio": med_o["cold_s"] / med["cold_s"],
-                                    "warm_ratio": med_o["warm_s"] / med["warm_s"], "move_time_s": t_w,
-                                    "no_longer_than_opti": t_w <= t_o}
-            rows.append([f"r={r}", m, f"{med['cold_s'] * 1e3:.0f}", f"{med_o['cold_s'] * 1e3:.0f}",
-                         f"{med_o['cold_s'] / med['cold_s']:.2f}x", f"{med['warm_s'] * 1e3:.0f}",
-                         f"{med_o['warm_s'] * 1e3:.0f}", f"{med['nearby_s'] * 1e3:.0f}", f"{t_w * 1e3:.6f}",
-                         f"{t_o * 1e3:.6f}", f"{w[0]['residual_m_s2']:.3g} / {o[0]['residual_m_s2']:.3g}",
-                         " + ".join(w[0]["stages"])])
-    md = ["# Nonlinear move speed: wb_ocp vs a mapped-SX Opti peer (issue 11)", "",
-          f"Descent to first bond on the nonlinear plant ({START_DEG} -> {END_DEG} deg). {args.rounds} interleaved "
-          "rounds of fresh processes, medians; cold = build + first solve (import excluded); ratio = Opti / wb_ocp; "
-          f"target >= {TARGET_SPEEDUP:g}x cold with a move no longer than the peer's. Residual: scipy DOP853 "
-          "re-simulation on the nominal plant (m/s^2).", "",
-          markdown_table(["robust", "method", "cold ms", "Opti cold ms", "cold ratio", "warm ms", "Opti warm ms",
-                          "nearby ms", "T ms", "Opti T ms", "residual wb/Opti", "wb_ocp stages"], rows),
+            t_w = w[0]["move_time_s"]
+            t_p = runs[f"{best_cold} r={r}"][0]["move_time_s"] if best_cold else None
+            pc = peers[best_cold]["cold_s"] if best_cold else float("nan")
+            pw = peers[best_warm]["warm_s"] if best_warm else float("nan")
+            summary[f"r={r}"][m] = {**med, "cold_ratio": pc / med["cold_s"], "warm_ratio": pw / med["warm_s"],
+                                    "move_time_s": t_w, "no_longer_than_peer": t_p is None or t_w <= t_p}
+            rows.append([f"r={r}", m, f"{med['cold_s'] * 1e3:.0f}", f"{best_cold} {pc * 1e3:.0f}",
+                         f"{pc / med['cold_s']:.2f}x", f"{med['warm_s'] * 1e3:.0f}", f"{best_warm} {pw * 1e3:.0f}",
+                         f"{pw / med['warm_s']:.2f}x", f"{med['nearby_s'] * 1e3:.1f}", f"{t_w * 1e3:.6f}",
+                         f"{t_p * 1e3:.6f}" if t_p else "-",
+                         f"{w[0]['residual_m_s2']:.3g}", " + ".join(w[0]["stages"]),
+                         " + ".join(w[0]["nearby_stages"])])
+    peer_rows = [[f"r={r}", m, f"{summary[f'r={r}']['peers'][m]['cold_s'] * 1e3:.0f}",
+                  f"{summary[f'r={r}']['peers'][m]['warm_s'] * 1e3:.0f}",
+                  f"{runs[f'{m} r={r}'][0]['move_time_s'] * 1e3:.6f}" if runs[f"{m} r={r}"][0]["move_time_s"] else "-",
+                  runs[f"{m} r={r}"][0]["status"], f"{runs[f'{m} r={r}'][0].get('residual_m_s2', float('nan')):.3g}"]
+                 for r in args.robust for m in PEERS if f"{m} r={r}" in runs]
+    md = ["# Nonlinear move speed and a nearby re-solve: wb_ocp vs the strongest peers (issue 11)", "",
+          f"Descent to first bond on the nonlinear plant (`problems/nonlinear/{MOVE}.toml`). {args.rounds} "
+          "interleaved rounds of fresh processes, medians; cold = build + first solve (imports and the IPOPT "
+          "plugin's loading excluded for every method); ratio = the faster peer (nlpsol or Opti with a mapped SX "
+          f"RK4 step, `bench_nonlinear.py`) / wb_ocp; target >= {TARGET_SPEEDUP:g}x cold with a move no longer "
+          "than the peer's. Nearby = wb_ocp warm-started from the move ending 0.5 deg lower (target <= 20 ms). "
+          "Residual: scipy DOP853 re-simulation on the nominal plant (m/s^2).", "",
+          markdown_table(["robust", "method", "cold ms", "best peer cold ms", "cold ratio", "warm ms",
+                          "best peer warm ms", "warm ratio", "nearby ms", "T ms", "peer T ms", "residual",
+                          "wb_ocp stages", "nearby stages"], rows), "",
+          "The peers:", "", markdown_table(["robust", "peer", "cold ms", "warm ms", "T ms", "status", "residual"],
+                                           peer_rows),
           *(["", "First run of `wb_ocp_compiled` with an empty disk cache (compiles the RK4 step): " + ", ".join(
               f"{k} {v:.2f} s" for k, v in first_compile.items()) + "."] if first_compile else []),
           "", f"Load average at the end (1, 5, 15 min, 2 cores): {environment().get('load_average_1_5_15')}: "
