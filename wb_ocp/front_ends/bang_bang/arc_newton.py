@@ -11,9 +11,9 @@ with ``x_N(d)`` the *same* ``K * nodes_per_segment * substeps`` RK4 steps (step 
 on arc j): single shooting through the transcription's own discretisation. Newton runs on its
 KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact ``J`` by the chain
 rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
-differences of exact Jacobians along the null space of ``J`` (``K - nx`` extra chains, once; then
-symmetric rank-one updates after every step: it only steers Newton, the converged point is checked on
-the exact KKT residual). With ``K == nx`` the system ``r(d) = 0`` is square.
+differences of exact Jacobians (``K`` extra chains, then symmetric rank-one updates after every step,
+a fresh one where a step fails: it only steers Newton, the converged point is checked on the exact KKT
+residual). With ``K == nx`` the system ``r(d) = 0`` is square.
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
@@ -185,21 +185,22 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     nu = np.linalg.lstsq(J.T, -np.ones(K), rcond=None)[0]
     G = kkt(z, nu, J, r)
 
-    def hessian(z: np.ndarray, nu: np.ndarray, J: np.ndarray, directions: np.ndarray) -> np.ndarray:
-        """The Hessian of ``nu^T r`` by differences of exact Jacobians along ``directions`` (K x m, orthonormal;
-        one chain each): exact on every pair with one vector in their span, zero on the rest."""
+    def hessian(z: np.ndarray, nu: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """The Hessian of ``nu^T r`` by differences of exact Jacobians (one chain per arc), symmetrised."""
         g0 = J.T @ nu
-        HD = np.column_stack([(resid(z + FD_STEP * e)[1].T @ nu - g0) / FD_STEP for e in directions.T])
-        M = directions.T @ HD
-        M = 0.5 * (M + M.T)
-        return HD @ directions.T + directions @ HD.T - directions @ M @ directions.T
+        H = np.column_stack([(resid(z + FD_STEP * e)[1].T @ nu - g0) / FD_STEP for e in np.eye(K)])
+        return 0.5 * (H + H.T)
 
     it = 0
-    # the first Hessian along the null space Z of J only (K - nx chains, not K): the z-step of the KKT system
-    # needs Z'HZ and Y'HZ, not Y'HY (that only moves the multiplier step); then rank-one updates from the exact
-    # Jacobians. Where a step with it does not decrease the KKT residual, the full difference Hessian
-    # (K chains) is taken and the step tried again (measured: the robust descent from the linear seed at the
-    # default transcription needs it once; the nearby robust moves never)
+    # The Hessian by differences first, then symmetric rank-one updates from the exact Jacobians after every
+    # step (damped ones too); where a step does not decrease the KKT residual and no arc shrinks to zero, a
+    # fresh difference Hessian and the step again, once per such failure. Measured on the five nonlinear
+    # thesis moves at r = 1, 2 (cold from the linear seed, and warm from the move 0.5 deg longer), chain calls
+    # in all: 417 cold / 286 nearby with a fresh difference Hessian after every damped step (before), 193 / 138
+    # with the updates (but the nearby robust descent r = 2 then failed to IPOPT, 1.7 s), 233 / 156 with the
+    # updates and this retry (that descent by Newton); a first Hessian along the null space of J only
+    # (K - nx chains) was 458 / 136: fewer chains warm, but poor steps cold (the robust ascent to clamp 215
+    # chains instead of 18)
     H, exact_h = None, False
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
@@ -213,7 +214,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             y, n_z = z, K
         else:
             if H is None:
-                H = hessian(z, nu, J, np.linalg.qr(J.T, mode="complete")[0][:, nx:])
+                H, exact_h = hessian(z, nu, J), True
             M = np.block([[H, J.T], [J, np.zeros((nx, nx))]])
             try:
                 step = np.linalg.solve(M, G)
@@ -233,17 +234,15 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                     break
             t *= 0.5
         else:
-            if K > nx and not exact_h:  # the full difference Hessian, and this step again
-                H, exact_h = hessian(z, nu, J, np.eye(K)), True
-                continue
             if np.any(y[:n_z] - step[:n_z] <= 0):
                 err = SolveError("arc Newton: an arc shrinks to zero", "zero_arc")
                 err.durations = np.where(y[:n_z] - step[:n_z] <= 0, 0.0, z) * t_ref  # type: ignore[attr-defined]
                 raise err
+            if K > nx and not exact_h:  # a fresh difference Hessian, and this step again
+                H, exact_h = hessian(z, nu, J), True
+                continue
             break
-        if K > nx:  # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too:
-            # a fresh difference Hessian after every damped step (K chains each) was 35 chains instead of 22
-            # on the nearby robust descent, 180 instead of 49 on the descent to second bond (same optima)
+        if K > nx:  # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too
             sz, yz = zn - z, (Jn - J).T @ nun
             v = yz - H @ sz
             den = float(v @ sz)
