@@ -159,6 +159,9 @@ def time_cold_warm(make: Callable[[], Callable[[], Outcome]], warm: int) -> tupl
 def spawn_worker(script: Path, spec: dict[str, Any], timeout_s: float) -> dict[str, Any]:
     """Run ``python script --worker SPEC`` in a fresh process; its last stdout line is the JSON result."""
     env = {**os.environ, **BLAS_ENV}
+    # wb_ocp as on a fresh machine: no compiled Functions from the user's disk cache (they load even with
+    # compiling off), unless the caller chose a cache folder
+    env.setdefault("WB_OCP_CACHE_DIR", "off")
     t0 = time.perf_counter()
     try:
         p = subprocess.run([sys.executable, str(script), "--worker", json.dumps(spec)], capture_output=True,

@@ -120,7 +120,8 @@ def main() -> None:
     if args.child:
         child(args.child[0], int(args.child[1]))
         return
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "WB_OCP_COMPILE": "0"}
+    # plain wb_ocp as on a fresh machine: no disk cache (compiled files there load even with compiling off)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "WB_OCP_COMPILE": "0", "WB_OCP_CACHE_DIR": "off"}
     import tempfile
 
     compile_dir = tempfile.mkdtemp(prefix="wb_ocp_compiled_")
