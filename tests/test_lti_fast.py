@@ -232,3 +232,31 @@ def test_switching_function_on_intervals_equals_the_direct_costate_formula():
     np.testing.assert_allclose(t, np.concatenate([np.linspace(tk[k], tk[k + 1], n) for k in range(6)]), rtol=0,
                                atol=1e-15)
     np.testing.assert_allclose(sig, want, rtol=0, atol=1e-9 * np.abs(want).max())
+
+
+@pytest.mark.parametrize("robust", [0, 1, 2])
+@pytest.mark.parametrize("name", ["descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp",
+                                  "rise_reset"])
+def test_resolve_and_warm_start_reach_the_nearby_move_from_the_previous_arcs(name, robust):
+    """A previous solution's arcs for the move made 1 deg longer (1 of 6.6 deg on the ascent to clamp): Newton
+    from them is not given up early (up to 29 steps there; before, after 8). Source: the cold design of that
+    move (LP structure + Newton + Pontryagin's check). Where its arcs have the previous signs, ``resolve`` and
+    the warm start end on its move time (1e-9) and the warm start runs no LP; where the structure changed
+    (3 of the 15: more arcs), ``resolve`` raises and the warm start still ends on the cold move time."""
+    from wb_ocp.design import resolve
+    from wb_ocp.errors import SolveError
+
+    prob = _problem(name)
+    sol = solve(prob.plant, prob.move, robust=robust)
+    near = prob.move.replace(end=prob.move.end + np.sign(prob.move.end - prob.move.start) * np.radians(1.0))
+    cold = solve(prob.plant, near, robust=robust)
+    assert cold.status == "optimal"
+    warm = solve(prob.plant, near, robust=robust, warm_start=sol)
+    assert warm.status == "optimal" and warm.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)
+    if list(cold.decision.signs) == list(sol.decision.signs):
+        again = resolve(sol, move=near)
+        assert again.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)
+        assert not any("LP" in s["stage"] for s in warm.stats["stages"])
+    else:
+        with pytest.raises(SolveError):
+            resolve(sol, move=near)

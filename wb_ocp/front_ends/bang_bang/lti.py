@@ -89,6 +89,8 @@ KKT_MAX_ITER = 30
 #: first one means a wrong structure (give up: the next LP or the IPOPT stages).
 HALVINGS = 8
 STALL_ITER = 8
+#: Newton steps allowed from a previous solution's arcs, as a multiple of the above (:func:`refine_arcs`).
+WARM_ITER_FACTOR = 4
 #: Trial times of the LP beyond the first (a secant on the peak input) when Newton fails from the first.
 MAX_LP = 4
 #: A first LP needing a peak input above this (in units of the limit) is too far below the minimum
@@ -259,12 +261,18 @@ def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int, halvings: 
     return z, it, norm
 
 
-def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
-                x_scale: np.ndarray) -> tuple[np.ndarray, int, float] | None:
+def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray, x_scale: np.ndarray,
+                from_solution: bool = False) -> tuple[np.ndarray, int, float] | None:
     """Exact durations of the arcs ``signs`` from the guess ``d0`` (Newton; KKT Newton if ``K > nx``).
 
-    Returns ``(d, iterations, residual)`` or ``None`` if Newton did not converge or ``K < nx``.
+    ``from_solution``: ``d0`` are a previous solution's arcs, whose structure is right for a nearby move but
+    whose durations may be far: Newton is not given up early (no ``stall_iter``) and may take
+    :data:`WARM_ITER_FACTOR` times the steps. Measured on the thesis moves made 1 deg longer: the descent to
+    first bond needs 13 steps (8 of them damped; it was given up after 8), the ascent to clamp (1 deg of
+    6.6) 29 at r = 0 and 25 at r = 1. Returns ``(d, iterations, residual)`` or ``None`` if Newton did not
+    converge or ``K < nx``.
     """
+    stall_iter, factor = (None, WARM_ITER_FACTOR) if from_solution else (STALL_ITER, 1)
     K, n = len(signs), model.n
     if K < n:
         return None
@@ -277,7 +285,7 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
         return (a["X"][-1] - model.xf) * inv, inv[:, None] * a["J"] * t_ref
 
     if K == n:
-        z, it, res = damped_newton(fn, d0 / t_ref, END_TOL, NEWTON_MAX_ITER)
+        z, it, res = damped_newton(fn, d0 / t_ref, END_TOL, factor * NEWTON_MAX_ITER, stall_iter=stall_iter)
         return (z * t_ref, it, res) if res <= END_TOL and np.all(np.isfinite(z)) else None
 
     def kkt(y):
@@ -294,7 +302,8 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
 
     r0, J0 = fn(d0 / t_ref)
     nu0 = np.linalg.lstsq(J0.T, -np.ones(K), rcond=None)[0]
-    y, it, res = damped_newton(kkt, np.concatenate([d0 / t_ref, nu0]), KKT_TOL, KKT_MAX_ITER)
+    y, it, res = damped_newton(kkt, np.concatenate([d0 / t_ref, nu0]), KKT_TOL, factor * KKT_MAX_ITER,
+                               stall_iter=stall_iter)
     z = y[:K]
     r_end = float(np.abs(fn(z)[0]).max())
     ok = res <= KKT_TOL and r_end <= END_TOL * 100 and np.all(np.isfinite(z))
@@ -419,12 +428,12 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
                 upper = min(upper, T)
         return lp
 
-    def attempt(signs: list[int], d0: np.ndarray) -> FrontEndResult | None:
-        return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper)
+    def attempt(signs: list[int], d0: np.ndarray, from_solution: bool = False) -> FrontEndResult | None:
+        return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper, from_solution)
 
     out = None
-    if seed is not None and "signs" in seed:
-        out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float))
+    if seed is not None and "signs" in seed:  # a previous solution's arcs: Newton is not given up early
+        out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float), True)
     T = float(ctx.t_guess)
     while out is None and len(lps) < MAX_LP:
         lp = lp_at(T)
@@ -488,8 +497,9 @@ def _next_time(lps: list[dict[str, Any]]) -> float:
 
 
 def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
-                    upper: float) -> FrontEndResult | None:
-    """Newton from ``(signs, d0)``, structure repairs, then every check; ``None`` if any fails."""
+                    upper: float, from_solution: bool = False) -> FrontEndResult | None:
+    """Newton from ``(signs, d0)`` (``from_solution``: :func:`refine_arcs`), structure repairs, then every
+    check; ``None`` if any fails."""
     from . import BangBangDecision
 
     # per-state scale: the largest magnitude along the guess and at the ends (as the NLP's state scale)
@@ -500,7 +510,7 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
     for _ in range(MAX_ROUNDS):
         # no arc starts at zero length (a singular Jacobian): a floor far below the fastest mode's period
         d0 = np.maximum(np.asarray(d0, float), min(1e-3 * float(np.sum(d0)) / len(d0), 1e-2 / model.w_max))
-        out = refine_arcs(model, signs, d0, x_scale)
+        out = refine_arcs(model, signs, d0, x_scale, from_solution)
         if out is None:
             break
         d, it, res = out

@@ -190,8 +190,9 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
 
 def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarray, x0: np.ndarray,
                  xf: np.ndarray, nodes: np.ndarray, robust: int, wall: float) -> FrontEndResult:
-    """:func:`newton_resolve` on an LTI plant: numpy arcs (:mod:`.lti`), the switching function checked
-    (``nodes``: the solution's node states, part of the residual's scale)."""
+    """:func:`newton_resolve` on an LTI plant: numpy arcs (:mod:`.lti`), the switching function checked (a
+    :class:`SolveError` if it asks for other arcs: the structure changed) (``nodes``: the solution's node
+    states, part of the residual's scale)."""
     from types import SimpleNamespace
 
     from . import BangBangDecision
@@ -200,7 +201,7 @@ def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarr
     limit = move.design_torque_limit
     model = ArcModel(design.A, design.B, limit, x0, xf)
     t0 = time.perf_counter()
-    out = refine_arcs(model, list(signs), d0, model.state_scale(signs, d0, nodes))
+    out = refine_arcs(model, list(signs), d0, model.state_scale(signs, d0, nodes), from_solution=True)
     newton_s = time.perf_counter() - t0
     if out is None or not np.all(np.isfinite(out[0])):
         raise SolveError("newton_resolve: Newton did not converge; use solve(..., warm_start=solution)",
@@ -212,6 +213,9 @@ def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarr
     ctx = SimpleNamespace(plant=design, limit=limit, hold_after=end_input(design, move),
                           hold_before=design.hold_input(move.start), robust=robust)
     ext = extremal(ctx, model, list(signs), d)
+    if ext["switching_function"]["sign_agreement"] < 1.0:  # these arcs land, but other arcs are shorter
+        raise SolveError("newton_resolve: the switching function asks for other arcs (the switch structure "
+                         "changed); use solve(..., warm_start=solution)", "structure_changed")
     cmd = Command(ext["command"].knots_s, ext["command"].values, "zoh", ctx.hold_after, ctx.hold_before,
                   label=f"bang-bang r={robust} (newton)")
     stats = {"iterations": iters, "solve_time_s": time.perf_counter() - wall, "newton_time_s": newton_s,
