@@ -265,12 +265,12 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray, x_scale: np.n
                 from_solution: bool = False) -> tuple[np.ndarray, int, float] | None:
     """Exact durations of the arcs ``signs`` from the guess ``d0`` (Newton; KKT Newton if ``K > nx``).
 
-    ``from_solution``: ``d0`` are a previous solution's arcs, whose structure is right for a nearby move but
-    whose durations may be far: Newton is not given up early (no ``stall_iter``) and may take
-    :data:`WARM_ITER_FACTOR` times the steps. Measured on the thesis moves made 1 deg longer: the descent to
-    first bond needs 13 steps (8 of them damped; it was given up after 8), the ascent to clamp (1 deg of
-    6.6) 29 at r = 0 and 25 at r = 1. Returns ``(d, iterations, residual)`` or ``None`` if Newton did not
-    converge or ``K < nx``.
+    ``from_solution`` (:func:`~.newton.newton_resolve`, which has no LP to fall back on): ``d0`` are a
+    previous solution's arcs, whose structure may be right for a nearby move while the durations are far:
+    Newton is not given up early (no ``stall_iter``) and may take :data:`WARM_ITER_FACTOR` times the steps.
+    Measured on the thesis moves made 1 deg longer: the descent to first bond needs 13 steps (8 of them
+    damped; it was given up after 8), the ascent to clamp (1 deg of 6.6) 29 at r = 0 and 25 at r = 1.
+    Returns ``(d, iterations, residual)`` or ``None`` if Newton did not converge or ``K < nx``.
     """
     stall_iter, factor = (None, WARM_ITER_FACTOR) if from_solution else (STALL_ITER, 1)
     K, n = len(signs), model.n
@@ -428,12 +428,14 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
                 upper = min(upper, T)
         return lp
 
-    def attempt(signs: list[int], d0: np.ndarray, from_solution: bool = False) -> FrontEndResult | None:
-        return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper, from_solution)
+    def attempt(signs: list[int], d0: np.ndarray) -> FrontEndResult | None:
+        return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper)
 
     out = None
-    if seed is not None and "signs" in seed:  # a previous solution's arcs: Newton is not given up early
-        out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float), True)
+    if seed is not None and "signs" in seed:
+        # a previous solution's arcs, with the early give-up: where Newton needs many damped steps the LP is
+        # cheaper (from_solution=True here made the thesis moves 1 deg longer 16-204 ms instead of 5-41 ms)
+        out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float))
     T = float(ctx.t_guess)
     while out is None and len(lps) < MAX_LP:
         lp = lp_at(T)
@@ -497,9 +499,8 @@ def _next_time(lps: list[dict[str, Any]]) -> float:
 
 
 def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
-                    upper: float, from_solution: bool = False) -> FrontEndResult | None:
-    """Newton from ``(signs, d0)`` (``from_solution``: :func:`refine_arcs`), structure repairs, then every
-    check; ``None`` if any fails."""
+                    upper: float) -> FrontEndResult | None:
+    """Newton from ``(signs, d0)``, structure repairs, then every check; ``None`` if any fails."""
     from . import BangBangDecision
 
     # per-state scale: the largest magnitude along the guess and at the ends (as the NLP's state scale)
@@ -510,7 +511,7 @@ def _refine_checked(ctx: Any, model: ArcModel, signs: list[int], d0: np.ndarray,
     for _ in range(MAX_ROUNDS):
         # no arc starts at zero length (a singular Jacobian): a floor far below the fastest mode's period
         d0 = np.maximum(np.asarray(d0, float), min(1e-3 * float(np.sum(d0)) / len(d0), 1e-2 / model.w_max))
-        out = refine_arcs(model, signs, d0, x_scale, from_solution)
+        out = refine_arcs(model, signs, d0, x_scale)
         if out is None:
             break
         d, it, res = out
