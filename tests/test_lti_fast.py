@@ -238,11 +238,13 @@ def test_switching_function_on_intervals_equals_the_direct_costate_formula():
 @pytest.mark.parametrize("name", ["descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp",
                                   "rise_reset"])
 def test_resolve_and_warm_start_reach_the_nearby_move_from_the_previous_arcs(name, robust):
-    """A previous solution's arcs for the move made 1 deg longer (1 of 6.6 deg on the ascent to clamp): in
-    ``resolve`` Newton from them is not given up early (up to 29 steps there; before, after 8). Source: the
-    cold design of that move (LP structure + Newton + Pontryagin's check). Where its arcs have the previous
-    signs, ``resolve`` ends on its move time (1e-9); where the structure changed (3 of the 15: more arcs),
-    ``resolve`` raises. The warm start (which falls back on the LP) ends on the cold move time in every case."""
+    """A previous solution's arcs for the move made 1 deg longer (1 of 6.6 deg on the ascent to clamp),
+    stretched by the ratio of the two moves' rigid-body times (``newton.rescaled_durations``; from the
+    unstretched arcs Newton needed up to 33 steps and was given up after 8 on 9 of the 15). Source: the cold
+    design of that move (LP structure + Newton + Pontryagin's check). Where its arcs have the previous signs,
+    ``resolve`` ends on its move time (1e-9); where the structure changed (3 of the 15: more arcs), ``resolve``
+    raises. The warm start ends on the cold move time in every case, without an LP (Newton and the switching
+    function's repairs from the stretched arcs)."""
     from wb_ocp.design import resolve
     from wb_ocp.errors import SolveError
 
@@ -253,6 +255,7 @@ def test_resolve_and_warm_start_reach_the_nearby_move_from_the_previous_arcs(nam
     assert cold.status == "optimal"
     warm = solve(prob.plant, near, robust=robust, warm_start=sol)
     assert warm.status == "optimal" and warm.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)
+    assert not any("LP" in s["stage"] for s in warm.stats["stages"])
     if list(cold.decision.signs) == list(sol.decision.signs):
         again = resolve(sol, move=near)
         assert again.move_time_s == pytest.approx(cold.move_time_s, rel=1e-9)

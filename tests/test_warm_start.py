@@ -123,3 +123,21 @@ def test_warm_start_from_another_plant_kind_is_ignored_and_said():
     assert seeded.switch_times_s == pytest.approx(cold.switch_times_s, rel=1e-6)
     again = solve(NonlinearWireBonder(), move, "bang-bang", warm_start=cold)
     assert again.stats["warm_start"] == "used"
+
+
+def test_rescaled_durations_stretch_by_the_rigid_body_times():
+    """newton.rescaled_durations: the same move gives the durations back unchanged; another move scales them by
+    the ratio of the rigid-body minimum times (baselines.rigid_body.time_from_amplitude, eq. 6.13/6.14) of
+    the two moves on the plant's rigid body."""
+    from wb_ocp.baselines.rigid_body import time_from_amplitude
+    from wb_ocp.front_ends.bang_bang.newton import rescaled_durations
+
+    plant = LinearWireBonder()
+    old, new = Move(math.radians(30.3), 0.0), Move(math.radians(30.3), math.radians(-1.0))
+    d = np.array([3.0e-3, 0.2e-3, 0.3e-3, 3.0e-3])
+    np.testing.assert_array_equal(rescaled_durations(d, plant, old, old), d)
+    rb = plant.rigid_body()
+    ratio = (time_from_amplitude(new.amplitude, new.design_torque_limit, rb.inertia, rb.damping).move_time_s
+             / time_from_amplitude(old.amplitude, old.design_torque_limit, rb.inertia, rb.damping).move_time_s)
+    assert ratio > 1.0
+    np.testing.assert_allclose(rescaled_durations(d, plant, old, new), d * ratio, rtol=1e-15)

@@ -161,8 +161,9 @@ class BangBang(FrontEnd):
 
     # ------------------------------------------------------------------------------
     def seed(self, ctx, warm) -> dict[str, Any] | None:
-        """The previous arcs, if they run in this move's direction (then the structure is the same); with a
-        drive rate, a previous sampled design's command (the search for N starts at its length)."""
+        """The previous arcs, if they run in this move's direction (then the structure is the same), their
+        durations stretched to this move (:func:`~.newton.rescaled_durations`); with a drive rate, a previous
+        sampled design's command (the search for N starts at its length)."""
         dec = warm.decision
         if ctx.move.drive_rate_hz is not None:
             if isinstance(dec, BangBangDecision) and dec.samples is not None:
@@ -175,7 +176,10 @@ class BangBang(FrontEnd):
             return None
         if np.sign(dec.signs[0]) != np.sign(ctx.move.direction):
             return None
-        return {"signs": list(dec.signs), "durations_s": np.asarray(dec.durations_s, float),
+        from .newton import rescaled_durations
+
+        return {"signs": list(dec.signs), "durations_s": rescaled_durations(dec.durations_s, ctx.plant, warm.move,
+                                                                            ctx.move),
                 "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()
                         and list(warm.scenario_specs) == [p.spec() for p in ctx.scenarios]}
 

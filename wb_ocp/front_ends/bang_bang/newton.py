@@ -94,6 +94,25 @@ def _cached(key: Any, build: Any) -> tuple[ca.Function, bool]:
     return CACHE.get(key, build), hit
 
 
+def rescaled_durations(durations: Any, plant: Plant, old: Move, new: Move) -> np.ndarray:
+    """A previous solution's arc durations for ``old`` stretched to ``new``: times the ratio of the rigid-body
+    minimum times of the two moves on ``plant`` (1 for the same move). Measured on the 15 thesis moves at
+    r = 0-2 made 1 deg longer (LTI plants): Newton from the stretched arcs converges in 4-6 steps, from the
+    old ones in 5-33 (most of them damped; 9 of 15 beyond the fast path's give-up at 8, one not at all)."""
+    from ...baselines.rigid_body import time_from_amplitude
+
+    d = np.asarray(durations, float)
+    if old == new:
+        return d
+    rb = plant.rigid_body()
+    try:
+        t_old, t_new = (time_from_amplitude(m.amplitude, m.design_torque_limit, rb.inertia, rb.damping).move_time_s
+                        for m in (old, new))
+    except ProblemError:  # e.g. a zero amplitude: no scale
+        return d
+    return d * (t_new / t_old)
+
+
 def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     """Re-solve a bang-bang ``solution`` for a nearby ``plant`` and/or ``move`` by Newton steps
     on the arc durations (same arc signs).
@@ -142,7 +161,7 @@ def newton_resolve(solution: Any, design: Plant, move: Move) -> FrontEndResult:
     signs = tuple(int(s) for s in dec.signs)
     if np.sign(signs[0]) != np.sign(move.direction):
         raise ProblemError("newton_resolve: the move's direction differs from the solution's")
-    d0 = np.asarray(dec.durations_s, float)
+    d0 = rescaled_durations(dec.durations_s, design, solution.move, move)
     K, nx = len(signs), design.nx
     if K < nx:
         raise ProblemError(f"newton_resolve: {K} arcs but {nx} end conditions; use solve(..., warm_start=solution)")
