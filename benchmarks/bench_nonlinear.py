@@ -13,6 +13,9 @@ robust order 0 and 1 (the design plant ``plant.robustified(r)``). Methods:
   inertia, states = the plant's quasi-steady states along the rigid-body motion, u = +-Tm);
   IPOPT (mumps) with wb_ocp's tol 1e-10 and adaptive barrier.
 * **nlpsol, mapped SX RK4** -- the same NLP handed to ``casadi.nlpsol`` directly (no Opti layer).
+  Neither is expanded: expanding the mapped graph to SX was measured 9x slower cold (37.6 s against
+  4.2 s on the descent, building the SX Hessian of the inlined RK4 steps), and 2 RK4 substeps per
+  interval 1.6-2x slower; rockit below is the expanded formulation.
 * **rockit** -- ``MultipleShooting(N=200, M=1, intg="rk", expand=True)``, IPOPT ``expand=True``,
   the same scaling, guess, bounds and tolerances.
 

@@ -89,8 +89,6 @@ KKT_MAX_ITER = 30
 #: first one means a wrong structure (give up: the next LP or the IPOPT stages).
 HALVINGS = 8
 STALL_ITER = 8
-#: Newton steps allowed from a previous solution's arcs, as a multiple of the above (:func:`refine_arcs`).
-WARM_ITER_FACTOR = 4
 #: Trial times of the LP beyond the first (a secant on the peak input) when Newton fails from the first.
 MAX_LP = 4
 #: A first LP needing a peak input above this (in units of the limit) is too far below the minimum
@@ -261,18 +259,12 @@ def _damped_newton(fn: Any, z: np.ndarray, tol: float, max_iter: int, halvings: 
     return z, it, norm
 
 
-def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray, x_scale: np.ndarray,
-                from_solution: bool = False) -> tuple[np.ndarray, int, float] | None:
+def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
+                x_scale: np.ndarray) -> tuple[np.ndarray, int, float] | None:
     """Exact durations of the arcs ``signs`` from the guess ``d0`` (Newton; KKT Newton if ``K > nx``).
 
-    ``from_solution`` (:func:`~.newton.newton_resolve`, which has no LP to fall back on): ``d0`` are a
-    previous solution's arcs, whose structure may be right for a nearby move while the durations are far:
-    Newton is not given up early (no ``stall_iter``) and may take :data:`WARM_ITER_FACTOR` times the steps.
-    Measured on the thesis moves made 1 deg longer: the descent to first bond needs 13 steps (8 of them
-    damped; it was given up after 8), the ascent to clamp (1 deg of 6.6) 29 at r = 0 and 25 at r = 1.
     Returns ``(d, iterations, residual)`` or ``None`` if Newton did not converge or ``K < nx``.
     """
-    stall_iter, factor = (None, WARM_ITER_FACTOR) if from_solution else (STALL_ITER, 1)
     K, n = len(signs), model.n
     if K < n:
         return None
@@ -285,7 +277,7 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray, x_scale: np.n
         return (a["X"][-1] - model.xf) * inv, inv[:, None] * a["J"] * t_ref
 
     if K == n:
-        z, it, res = damped_newton(fn, d0 / t_ref, END_TOL, factor * NEWTON_MAX_ITER, stall_iter=stall_iter)
+        z, it, res = damped_newton(fn, d0 / t_ref, END_TOL, NEWTON_MAX_ITER)
         return (z * t_ref, it, res) if res <= END_TOL and np.all(np.isfinite(z)) else None
 
     def kkt(y):
@@ -302,8 +294,7 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray, x_scale: np.n
 
     r0, J0 = fn(d0 / t_ref)
     nu0 = np.linalg.lstsq(J0.T, -np.ones(K), rcond=None)[0]
-    y, it, res = damped_newton(kkt, np.concatenate([d0 / t_ref, nu0]), KKT_TOL, factor * KKT_MAX_ITER,
-                               stall_iter=stall_iter)
+    y, it, res = damped_newton(kkt, np.concatenate([d0 / t_ref, nu0]), KKT_TOL, KKT_MAX_ITER)
     z = y[:K]
     r_end = float(np.abs(fn(z)[0]).max())
     ok = res <= KKT_TOL and r_end <= END_TOL * 100 and np.all(np.isfinite(z))
@@ -432,9 +423,7 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
         return None if len(signs) < model.n else _refine_checked(ctx, model, signs, d0, upper)
 
     out = None
-    if seed is not None and "signs" in seed:
-        # a previous solution's arcs, with the early give-up: where Newton needs many damped steps the LP is
-        # cheaper (from_solution=True here made the thesis moves 1 deg longer 16-204 ms instead of 5-41 ms)
+    if seed is not None and "signs" in seed:  # a previous solution's arcs, stretched to this move
         out = attempt(list(seed["signs"]), np.asarray(seed["durations_s"], float))
     T = float(ctx.t_guess)
     while out is None and len(lps) < MAX_LP:

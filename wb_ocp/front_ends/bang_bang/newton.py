@@ -220,7 +220,7 @@ def _resolve_lti(design: Plant, move: Move, signs: tuple[int, ...], d0: np.ndarr
     limit = move.design_torque_limit
     model = ArcModel(design.A, design.B, limit, x0, xf)
     t0 = time.perf_counter()
-    out = refine_arcs(model, list(signs), d0, model.state_scale(signs, d0, nodes), from_solution=True)
+    out = refine_arcs(model, list(signs), d0, model.state_scale(signs, d0, nodes))
     newton_s = time.perf_counter() - t0
     if out is None or not np.all(np.isfinite(out[0])):
         raise SolveError("newton_resolve: Newton did not converge; use solve(..., warm_start=solution)",
