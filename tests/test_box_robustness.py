@@ -307,6 +307,7 @@ def test_sub_design_options_bound_the_search_and_keep_the_users():
 
 
 def test_a_failed_probe_is_tried_again_from_the_seed_only_when_asked(monkeypatch):
+    # the IPOPT probes (sequential=False: the budget end mode's path, and the fallback of the min-peak LP)
     from types import SimpleNamespace
 
     from wb_ocp.front_ends.bang_bang import sampled as S
@@ -325,10 +326,10 @@ def test_a_failed_probe_is_tried_again_from_the_seed_only_when_asked(monkeypatch
 
     monkeypatch.setattr(S, "_nlp_solve", fake)
     ctx = SimpleNamespace(scenarios=[SimpleNamespace(is_lti=False)], solve_log=[], hold_after=0.0, hold_before=0.0)
-    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=False)
+    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=False, sequential=False)
     assert res.samples == n0 and calls == [(10, True, S.NLP_MAX_ITER), (9, False, 60)]  # cap: 3 x 20 iterations
     calls.clear()
-    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=True)
+    res = S._search_nlp(ctx, rate, n0, seed_cmd, None, 12, 3, probe_from_seed=True, sequential=False)
     assert res.samples == n0 - 1
     assert calls[:3] == [(10, True, S.NLP_MAX_ITER), (9, False, 60), (9, True, 60)]
     probe = [t for t in res.tries if t["samples"] == n0 - 1][0]

@@ -61,12 +61,42 @@ def test_block_nlp_matches_the_opti_formulation(clamp):
     # the same NLP solved to IPOPT's tol 1e-10: the samples agree far below the torque limit (1.69 Nm)
     np.testing.assert_allclose(u_a, u_b, rtol=0, atol=1e-6)
     np.testing.assert_allclose(X_a[0], X_b[0], rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(u_a, u, rtol=0, atol=1e-6)  # and the design's own samples
-    # one sample shorter: the design's probe found no feasible point, nor does the Opti formulation
-    probe = [t for t in sol.checks["drive_rate"]["tries"] if t["samples"] == N - 1]
-    assert len(probe) == 1 and not probe[0]["feasible"]
-    g = S.averaged_samples(sol.command, RATE, N - 1)
-    assert not S._nlp_solve_opti(ctx, N - 1, RATE, g, probe[0]["max_iter"])[0]
+    # and the design's own samples (the Gauss-Newton SQP of sequential.py, exactly on the bounds, where IPOPT
+    # relaxes them by 1e-8: the two differ by ~1e-7 of the limit)
+    np.testing.assert_allclose(u_a, u, rtol=0, atol=1e-6)
+    # N and one sample shorter: the design's min-peak LP decided both; an independent IPOPT solve of the
+    # min-peak problem (Opti, its own derivatives) finds the same least peaks, within and above the limit
+    tries = {t["samples"]: t for t in sol.checks["drive_rate"]["tries"]}
+    assert tries[N]["feasible"] and not tries[N - 1]["feasible"]
+    for n in (N, N - 1):
+        assert tries[n]["method"] == "min-peak SLP"
+        peak = _min_peak_opti(ctx, n, S.averaged_samples(sol.command, RATE, n))
+        assert tries[n]["peak"] == pytest.approx(peak, rel=1e-7)
+    assert tries[N]["peak"] <= 1.0 < tries[N - 1]["peak"]
+
+
+def _min_peak_opti(ctx, N, guess):
+    """min t s.t. |v_k| <= t, RK4 continuity (the plant's sample step), rest at both ends: IPOPT on Opti."""
+    h = 1.0 / RATE
+    p, x0, xe = ctx.scenarios[0], ctx.x_start[0], ctx.x_end[0]
+    F = p.discretize("zoh", S._substeps(RATE), h)
+    Xg = S._propagate(F, x0, guess, h)
+    s = S.state_scales(Xg, xe)
+    opti = ca.Opti()
+    V, t = opti.variable(1, N), opti.variable()
+    Xs = opti.variable(p.nx, N + 1)
+    X = ca.diag(ca.DM(s)) @ Xs
+    U = ctx.limit * V
+    opti.minimize(t)
+    opti.subject_to(((F.map(N)(X[:, :-1], U, U, h) - X[:, 1:]) / ca.repmat(ca.DM(s), 1, N)) == 0)
+    opti.subject_to(Xs[:, 0] == x0 / s)
+    opti.subject_to(Xs[:, N] == xe / s)
+    opti.subject_to(opti.bounded(-t, V, t))
+    opti.set_initial(V, guess[None] / ctx.limit)
+    opti.set_initial(Xs, (Xg / s).T)
+    opti.set_initial(t, float(np.abs(guess).max() / ctx.limit))
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": 1e-12, "sb": "yes"})
+    return float(opti.solve().value(t))
 
 
 def test_same_problem_warm_start_reproduces_the_cold_design(clamp):

@@ -32,21 +32,27 @@ residual at solver tolerances is then polished away: the saturated samples are f
 tip-acceleration amplitude the end error leaves) and the command is re-simulated with scipy
 (:func:`wb_ocp.analysis.evaluate`).
 
-Non-LTI plants (the nonlinear slider crank, with or without the lag): an NLP on the fixed grid
-per ``N`` (IPOPT): decisions the samples and the node states of every scenario, continuity through
-the plant's RK4 step (``plant.discretize("zoh", substeps, Ts)``, ``Function.map`` over the samples),
-rest at both ends (the hold torque after the move keeps the plant there), the crank's operating
-range, ``|u| <= limit``, the same secondary objective. ``N`` goes down from the seed until IPOPT
-finds no feasible point (reports infeasibility, or has not converged within :data:`NLP_PROBE_MIN_ITER`
-or :data:`NLP_PROBE_FACTOR` times the iterations of the last feasible ``N``, whichever is more):
-this minimum is **local** (IPOPT's infeasibility report is not a proof).
+Non-LTI plants (the nonlinear slider crank, with or without the lag): each ``N`` on the fixed grid,
+through the plant's RK4 step (``plant.discretize("zoh", substeps, Ts)``), rest at both ends (the hold
+torque after the move keeps the plant there), the crank's operating range, ``|u| <= limit``.
+With rest at the end (the bond cycle) each ``N`` is decided by the least peak of its samples,
+by sequential LP (:func:`.sequential.min_peak`): feasible when it is within the limit, infeasible when
+a converged min-peak point is above it; the minimal ``N``'s samples then get the secondary objective by
+Gauss-Newton SQP (:func:`.sequential.smoothest`). With a vibration budget, or where those do not
+converge, an NLP per ``N`` (IPOPT): decisions the samples and the node states of every scenario,
+continuity by ``Function.map`` over the samples, the same secondary objective; ``N`` then counts as
+infeasible when IPOPT finds no feasible point (reports infeasibility, or has not converged within
+:data:`NLP_PROBE_MIN_ITER` or :data:`NLP_PROBE_FACTOR` times the iterations of the last feasible ``N``,
+whichever is more). Either way ``N`` goes down from the seed while feasible, and the minimum is
+**local** (a nonlinear problem: a min-peak KKT point above the limit, or IPOPT's report, is no proof).
 The result is re-simulated with scipy on the nominal design plant. The NLP is built by
 :mod:`.sampled_nlp` (per-step dense Jacobian and Hessian blocks, optionally compiled and kept on disk;
 :func:`_nlp_solve_opti` is the same NLP in CasADi ``Opti``, the reference it is tested against).
 Warm-started from a certified sampled solution of the *same* problem (same move, plant, scenarios
-and rate: ``wb-ocp cycle --warm-start DIR`` on the cycle's own files) the search re-solves that ``N``
-from its samples with warm-start IPOPT options and takes the ``N - 1`` probe over from the file's
-record (``"carried": true`` in ``tries``) instead of re-running it.
+and rate: ``wb-ocp cycle --warm-start DIR`` on the cycle's own files) the search keeps that ``N``'s
+samples if they still meet the NLP's constraints (else IPOPT re-solves from them with warm-start
+options) and takes the ``N - 1`` probe over from the file's record (``"carried": true`` in ``tries``)
+instead of re-running it.
 """
 
 from __future__ import annotations
@@ -363,28 +369,17 @@ class _LTIGrid:
         """QP: least ``sum (dv)^2`` (hold inputs at both ends) on the feasible set of ``N`` (:data:`QP_SOLVERS`)."""
         Aeq, beq, Aub, bub = self.rows(N)
         nv = Aeq.shape[1]
-        D = np.zeros((N + 1, nv))
-        D[np.arange(N), np.arange(N)] = 1.0
-        D[np.arange(1, N + 1), np.arange(N)] = -1.0
-        ends = np.zeros(N + 1)
-        ends[0] = self.ctx.hold_before / self.limit
-        ends[N] = -self.ctx.hold_after / self.limit
-        H = 2.0 * D.T @ D + 1e-12 * np.eye(nv)
-        g = -2.0 * D.T @ ends
+        H, g = smoothing_objective(N, nv, self.ctx.hold_before / self.limit, self.ctx.hold_after / self.limit)
         A = np.vstack([Aeq, Aub]) if Aub.size else Aeq
         lba = np.concatenate([beq, np.full(Aub.shape[0], -np.inf)])
         uba = np.concatenate([beq, bub])
         bnd = self.bounds(N)
         lbx = np.array([b[0] for b in bnd])
         ubx = np.array([np.inf if b[1] is None else b[1] for b in bnd])
-        sp = {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}
-        for plugin, opts in QP_SOLVERS:
-            qp = ca.conic("sampled_qp", plugin, sp, {**opts, "error_on_fail": False})
-            out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
-            if qp.stats().get("success", False):
-                return np.array(out["x"]).ravel(), SECONDARY_OBJECTIVE + f" ({plugin})"
-            log.info("smoothing QP (%s) failed: %s", plugin, qp.stats().get("return_status"))
-        return x0, "none: the feasibility LP's point (the smoothing QP failed)"
+        x, plugin = solve_qp(H, g, A, lba, uba, lbx, ubx, x0)
+        if x is None:
+            return x0, "none: the feasibility LP's point (the smoothing QP failed)"
+        return x, SECONDARY_OBJECTIVE + f" ({plugin})"
 
     def polish(self, N: int, x: np.ndarray) -> tuple[np.ndarray, float]:
         """Fix saturated samples, solve the free ones from the exact end conditions (least norm)."""
@@ -424,6 +419,30 @@ class _LTIGrid:
                         "tip_amplitude_m_s2": amp,
                         "robust_copies_error": float(np.abs(d[n:] / m["scale"][n:]).max()) if p.nx > n else 0.0})
         return {"scenarios": out}
+
+
+def smoothing_objective(N: int, nv: int, vb: float, va: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(H, g)`` of the secondary objective ``sum (v_k - v_(k-1))^2`` over the first ``N`` of ``nv`` variables,
+    the scaled hold inputs ``vb`` before and ``va`` after included (``1/2 x' H x + g' x`` up to a constant)."""
+    D = np.zeros((N + 1, nv))
+    D[np.arange(N), np.arange(N)] = 1.0
+    D[np.arange(1, N + 1), np.arange(N)] = -1.0
+    ends = np.zeros(N + 1)
+    ends[0], ends[N] = vb, -va
+    return 2.0 * D.T @ D + 1e-12 * np.eye(nv), -2.0 * D.T @ ends
+
+
+def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray, lba: np.ndarray, uba: np.ndarray, lbx: np.ndarray,
+             ubx: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """A small dense QP by the first of :data:`QP_SOLVERS` that succeeds: ``(x, plugin)``, or ``(None, "")``."""
+    sparsity = {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}
+    for plugin, opts in QP_SOLVERS:
+        qp = ca.conic("sampled_qp", plugin, sparsity, {**opts, "error_on_fail": False})
+        out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+        if qp.stats().get("success", False):
+            return np.array(out["x"]).ravel(), plugin
+        log.info("smoothing QP (%s) failed: %s", plugin, qp.stats().get("return_status"))
+    return None, ""
 
 
 def _search_lti(ctx: Any, rate: float, n0: int, seed_cmd: Command, limit_n: int) -> SampledDesign:
@@ -501,6 +520,13 @@ def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.nd
     return np.array(X)
 
 
+def state_scales(X: np.ndarray, x_end: np.ndarray) -> np.ndarray:
+    """Per-state scale of a non-LTI sampled problem: the largest excursion of each state from the end state
+    along the guess's trajectory ``X`` (floored at 1e-9 of the largest)."""
+    d = np.abs(X - x_end)
+    return np.maximum(d.max(axis=0), 1e-9 * max(d.max(), 1e-300))
+
+
 def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int = NLP_MAX_ITER,
                warm: bool = False) -> tuple[bool, np.ndarray, list[np.ndarray], dict]:
     """The NLP of ``N`` samples from ``u_guess`` (:class:`~.sampled_nlp.SampledNLP`, block-structured exact
@@ -524,7 +550,7 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
     guesses, scales = [], []
     for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
         Xg = _propagate(_sample_step(p, sub, h), x0, u_guess, h)
-        s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
+        s = state_scales(Xg, xe)
         guesses.append(Xg / s)
         scales.append(s)
     args = (np.clip(u_guess / limit, -1, 1), guesses, scales, ctx.x_start, ctx.x_end, ctx.hold_before / limit,
@@ -572,7 +598,7 @@ def _nlp_solve_opti(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
     for p, x0, xe, free in zip(ctx.scenarios, ctx.x_start, ctx.x_end, free_rigid):
         F = p.discretize("zoh", sub, h)
         Xg = _propagate(F, x0, u_guess, h)
-        s = np.maximum(np.abs(Xg - xe).max(axis=0), 1e-9 * max(np.abs(Xg - xe).max(), 1e-300))
+        s = state_scales(Xg, xe)
         Xs = opti.variable(p.nx, N + 1)
         X = ca.diag(ca.DM(s)) @ Xs
         opti.set_initial(Xs, (Xg / s).T)
@@ -620,13 +646,25 @@ def _carried_probes(checks: dict[str, Any] | None, n0: int) -> dict[int, dict[st
 
 def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
                 carried: dict[int, dict[str, Any]] | None = None, limit_n: int | None = None,
-                probe_factor: int | None = None, probe_from_seed: bool = False) -> SampledDesign:
-    """``N`` down from ``n0`` while IPOPT finds a feasible point, up (at most to ``limit_n``, default
-    :func:`search_limit`) while it does not (see the module's docstring). A probe below a feasible ``N``
-    starts from that ``N``'s samples and gets ``probe_factor`` (default :data:`NLP_PROBE_FACTOR`) times its
-    iterations; with ``probe_from_seed`` a failed probe is tried again from ``seed_cmd`` (recorded as
-    ``"guess": "seed"``). Measured on the box cycle's descent_first_bond (nominal + omega edges, 20 kHz):
-    N = 174 is feasible from the robust-order seed's command in 170 IPOPT iterations, not found from
+                probe_factor: int | None = None, probe_from_seed: bool = False,
+                sequential: bool | None = None) -> SampledDesign:
+    """``N`` down from ``n0`` while a feasible point is found, up (at most to ``limit_n``, default
+    :func:`search_limit`) while not (see the module's docstring).
+
+    With ``sequential`` (default: when the end mode is rest, the scope of :mod:`.sequential`) each ``N`` is
+    decided by the least peak of its samples (:func:`~.sequential.min_peak`, sequential LP): feasible when it
+    is within the limit, not when a converged min-peak point is above it (a local certificate); the
+    minimal ``N``'s samples are then smoothed (:func:`~.sequential.smoothest`, Gauss-Newton SQP; IPOPT's NLP
+    from the min-peak point if it does not converge). An ``N`` whose min-peak iteration does not converge is
+    decided by IPOPT as below. Measured on the bond cycle (20 kHz, robust order 2, the lag): 3-5 LPs per ``N``
+    and 4-7 QPs for the smoothing, the same minimal ``N`` of every move as IPOPT's search and the same
+    samples to 2e-6 of the limit (IPOPT's bound relaxation).
+
+    IPOPT (``sequential=False``, the vibration budget, or the fallback): a probe below a feasible ``N`` starts
+    from that ``N``'s samples and gets ``probe_factor`` (default :data:`NLP_PROBE_FACTOR`) times its
+    iterations. With ``probe_from_seed`` a failed probe (either method) is tried again from ``seed_cmd``
+    (recorded as ``"guess": "seed"``). Measured on the box cycle's descent_first_bond (nominal + omega edges,
+    20 kHz): N = 174 is feasible from the robust-order seed's command in 170 IPOPT iterations, not found from
     N = 175's own samples in 340; in the box exchange neither deeper probes (factor 4) nor this retry
     shortened a move (issue 13), so the box design leaves both at their defaults.
 
@@ -634,12 +672,26 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     ``n0`` then starts from the warm start's samples with :data:`~wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`
     and the probe is taken over (recorded with ``"carried": True``) instead of re-run.
     """
+    from .sequential import min_peak
+
     tries: list[dict[str, Any]] = []
     found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
+    peaks: dict[int, Any] = {}  # N -> its min-peak result, when the sequential LP decided it
     status: dict[int, bool] = {}
-    best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None}
+    best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None, "found": False}
     carried = dict(carried or {})
     factor = NLP_PROBE_FACTOR if probe_factor is None else probe_factor
+    if sequential is None:
+        sequential = ctx.end_mode == "rest"
+
+    def by_min_peak(N: int, guess: np.ndarray) -> tuple[Any, dict[str, Any]] | None:
+        mp = min_peak(ctx, N, rate, guess / ctx.limit)
+        st = {"method": "min-peak SLP", "iterations": mp.iterations, "peak": mp.peak, "end_error": mp.end_error}
+        if not mp.converged:
+            log.info("sampled N=%d: the min-peak LP did not converge (%s): IPOPT decides", N, mp.reason)
+            return None
+        st["return_status"] = "min_peak_within_limit" if mp.peak <= 1.0 else "min_peak_above_limit"
+        return mp, st
 
     def feasible(N: int) -> bool:
         if N in status:
@@ -653,32 +705,82 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
         guess = averaged_samples(best_u["cmd"], rate, N)
         it = best_u["iterations"]
         cap = NLP_MAX_ITER if it is None else max(NLP_PROBE_MIN_ITER, factor * it)
-        warm = bool(carried) and N == n0 and it is None
+        warm = bool(carried) and N == n0 and not best_u["found"]
         if warm:  # the warm start's own samples, not their average over a stretched grid
             guess = np.asarray(seed_cmd.values, float) if seed_cmd.values.size == N else guess
-        ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap, warm=warm)
-        if warm and not ok:  # the warm re-solve failed: solve it cold
-            ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
-        if not ok and probe_from_seed and it is not None and best_u["cmd"] is not seed_cmd:
-            first = st["return_status"]
-            ok, u, X, st = _nlp_solve(ctx, N, rate, averaged_samples(seed_cmd, rate, N), cap)
-            st.update(guess="seed", first_guess_status=first)
-        st["max_iter"] = cap
+        decided = None if warm or not sequential else by_min_peak(N, guess)
+        if decided is not None and decided[0].peak > 1.0 and probe_from_seed and best_u["found"]:
+            retry = by_min_peak(N, averaged_samples(seed_cmd, rate, N))
+            if retry is not None:
+                retry[1].update(guess="seed", first_guess_status=decided[1]["return_status"])
+                decided = retry
+        if decided is not None:
+            mp, st = decided
+            ok = mp.peak <= 1.0
+            u, X = mp.v * ctx.limit, mp.states
+            if ok:
+                peaks[N] = mp
+        else:
+            ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap, warm=warm)
+            if warm and not ok:  # the warm re-solve failed: solve it cold
+                ok, u, X, st = _nlp_solve(ctx, N, rate, guess, cap)
+            if not ok and probe_from_seed and best_u["found"]:
+                first = st["return_status"]
+                ok, u, X, st = _nlp_solve(ctx, N, rate, averaged_samples(seed_cmd, rate, N), cap)
+                st.update(guess="seed", first_guess_status=first)
+            st["max_iter"] = cap
+            if ok:
+                best_u["iterations"] = st["iterations"]
         status[N] = ok
         if ok:
             found[N] = (u, X)
             best_u["cmd"] = Command(np.arange(N + 1) / rate, u, "zoh", ctx.hold_after, ctx.hold_before)
-            best_u["iterations"] = st["iterations"]
+            best_u["found"] = True
         _record(ctx, tries, {"samples": N, "move_time_s": N / rate, "feasible": ok, "solve_time_s":
                              time.perf_counter() - t0, **st})
         return ok
 
     N = _search(n0, feasible, search_limit(n0) if limit_n is None else limit_n)
     u, X = found[N]
+    checks: dict[str, Any] = {"substeps": _substeps(rate), "secondary_objective": SECONDARY_OBJECTIVE}
+    if N in peaks:
+        u, X, checks["smoothing"] = _smooth(ctx, N, rate, peaks[N])
     certified = (N - 1) in status and not status[N - 1]
-    minimum = "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"
+    probe = next((t for t in tries if t["samples"] == N - 1), {})
+    if probe.get("method") == "min-peak SLP":
+        minimum = (f"local (the least peak of N - 1 samples, a converged min-peak point, is {probe['peak']:.6f} "
+                   f"x the limit)")
+    else:
+        minimum = "local (IPOPT found no feasible point at N - 1 within the probe's iteration cap)"
     if any(t.get("carried") for t in tries):
         minimum += "; the N - 1 probe taken over from the same problem's warm start"
-    checks = {"substeps": _substeps(rate), "secondary_objective": SECONDARY_OBJECTIVE, "minimum": minimum,
-              "solver": "IPOPT (CasADi nlpsol, block-structured exact derivatives: sampled_nlp.py)"}
-    return SampledDesign(N, u, X[0], tries, certified, checks, "NLP per N (RK4 on the sample grid)")
+    checks.update({"minimum": minimum, "solver": (
+        "sequential LP (HiGHS) for the least peak per N, Gauss-Newton SQP (DAQP) for the secondary objective: "
+        "sequential.py; IPOPT (CasADi nlpsol, block-structured exact derivatives: sampled_nlp.py) where those "
+        "do not apply or converge")})
+    method = "min-peak LP per N" if N in peaks or probe.get("method") == "min-peak SLP" else "NLP per N"
+    return SampledDesign(N, u, X[0], tries, certified, checks, method + " (RK4 on the sample grid)")
+
+
+def _smooth(ctx: Any, N: int, rate: float, mp: Any) -> tuple[np.ndarray, list[np.ndarray], dict[str, Any]]:
+    """The minimal ``N``'s samples with the secondary objective, from its min-peak point ``mp``: the SQP of
+    :func:`~.sequential.smoothest`, else IPOPT's NLP from it, else the min-peak point itself (feasible)."""
+    from .sequential import smoothest
+
+    t0 = time.perf_counter()
+    sm = smoothest(ctx, N, rate, mp.v)
+    rec: dict[str, Any] = {"method": "Gauss-Newton SQP", "iterations": sm.iterations, "converged": sm.converged,
+                           "end_error": sm.end_error}
+    if sm.converged:
+        u, X = sm.v * ctx.limit, sm.states
+    else:
+        log.info("sampled N=%d: the smoothing SQP did not converge (%s): IPOPT from the min-peak point", N, sm.reason)
+        ok, u, X, st = _nlp_solve(ctx, N, rate, mp.v * ctx.limit)
+        rec.update(fallback="IPOPT", fallback_status=st["return_status"], fallback_iterations=st["iterations"])
+        if not ok:
+            u, X = mp.v * ctx.limit, mp.states
+            rec["result"] = "the min-peak point (neither the SQP nor IPOPT converged)"
+    rec["solve_time_s"] = time.perf_counter() - t0
+    ctx.solve_log.append({"stage": f"sampled smoothing N={N}", "iterations": sm.iterations,
+                          "solve_time_s": rec["solve_time_s"], "success": True, "return_status": "smoothed"})
+    return u, X, rec
