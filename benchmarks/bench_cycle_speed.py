@@ -66,6 +66,7 @@ def child(out_dir: str, warm_dir: str | None, workers: int) -> dict[str, Any]:
         st = m.solution.stats
         for s in st["stages"]:
             kind = ("grid" if "grid" in s["stage"] else "arcs" if "arcs" in s["stage"] else
+                    "seed" if "seed" in s["stage"] else "sampled_smoothing" if "smoothing" in s["stage"] else
                     "sampled_feasible" if s.get("success") else "sampled_probe")
             d = stages.setdefault(kind, {"solve_s": 0.0, "iterations": 0, "count": 0})
             d["solve_s"] += s["solve_time_s"]
@@ -242,14 +243,18 @@ def markdown(out: dict[str, Any]) -> str:
         f"| 2-process pool start-up (spawn + import) | {s['pool_startup']['rounds']} | "
         f"{s['pool_startup']['wall_s_median']:.2f} | | | |",
         "",
-        "## Where the cold time goes (first cold round, sums over the five moves, IPOPT wall time per stage)",
+        "## Where the cold time goes (first cold round, sums over the five moves, wall time per stage)",
         "",
-        "| stage | solves | IPOPT iterations | wall (s) |",
+        "Stages: `seed` the linear model's design, `arcs` Newton on the arcs through RK4 (or IPOPT), "
+        "`sampled_feasible` / `sampled_probe` an N found feasible / infeasible (min-peak LPs, or IPOPT's NLP), "
+        "`sampled_smoothing` the minimal N's secondary objective (SQP); iterations are those of each stage's method.",
+        "",
+        "| stage | solves | iterations | wall (s) |",
         "|---|---|---|---|",
     ]
     for k, v in s["cold"]["stages_first_round"].items():
         lines.append(f"| {k} | {v['count']} | {v['iterations']} | {v['solve_s']:.2f} |")
-    lines += [f"| outside the NLPs (builds, guesses, verification simulation, evaluation) | | | "
+    lines += [f"| outside the stages (builds, guesses, verification simulation, evaluation) | | | "
               f"{s['cold']['outside_nlp_s_first_round']:.2f} |", ""]
     if "baseline_cold" in s:
         b = s["baseline_cold"]

@@ -75,6 +75,22 @@ def test_block_nlp_matches_the_opti_formulation(clamp):
     assert tries[N]["peak"] <= 1.0 < tries[N - 1]["peak"]
 
 
+def test_min_peak_off_decides_by_ipopt_with_the_same_answer(clamp):
+    """``min_peak=False``: IPOPT's NLP per N (the search before the min-peak LP) finds the same N, certified,
+    and the same samples up to IPOPT's bound relaxation (1e-8 on each saturated sample, scaled by the end
+    map's conditioning: at most 5e-6 Nm over the 30 nonlinear thesis designs of benchmarks/results/min_peak.md)."""
+    prob, plant, sol = clamp
+    ref = wb_ocp.solve(plant, prob.move, "bang-bang", robust=0, transcription=prob.transcription,
+                       drive_rate_hz=RATE, min_peak=False)
+    dr, dr_ref = sol.checks["drive_rate"], ref.checks["drive_rate"]
+    assert dr_ref["samples"] == dr["samples"] and dr_ref["certified"] and dr["certified"]
+    assert not any(t.get("method") == "min-peak SLP" for t in dr_ref["tries"])
+    assert "IPOPT found no feasible point" in dr_ref["minimum"] and "least peak" in dr["minimum"]
+    np.testing.assert_allclose(sol.decision.samples, ref.decision.samples, rtol=0, atol=1e-5)
+    with pytest.raises(wb_ocp.errors.ProblemError, match="front_end.min_peak"):
+        wb_ocp.solve(plant, prob.move, "bang-bang", drive_rate_hz=RATE, min_peak="yes")
+
+
 def _min_peak_opti(ctx, N, guess):
     """min t s.t. |v_k| <= t, RK4 continuity (the plant's sample step), rest at both ends: IPOPT on Opti."""
     h = 1.0 / RATE

@@ -87,6 +87,9 @@ class BangBangOptions:
     probe_from_seed: bool | None = option(None, "drive-rate designs on non-LTI plants: a probe that fails from "
                                           "the last feasible N's samples is tried again from the seed's command "
                                           "(default false)")
+    min_peak: bool = option(True, "drive-rate designs on non-LTI plants, rest at the end: decide each N by the "
+                            "least peak of its samples (sequential LP) and smooth the minimal N by SQP; false: "
+                            "IPOPT's NLP per N (always so with a vibration budget)")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
@@ -101,6 +104,7 @@ class BangBangOptions:
             integer("front_end.probe_factor", self.probe_factor, 1, 50)
         if self.probe_from_seed is not None:
             boolean("front_end.probe_from_seed", self.probe_from_seed)
+        boolean("front_end.min_peak", self.min_peak)
 
 
 @dataclass(frozen=True)

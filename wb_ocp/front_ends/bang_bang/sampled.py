@@ -142,7 +142,8 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None, optio
     seeds it at its sample count. ``options``: the front end's
     :class:`~wb_ocp.front_ends.bang_bang.BangBangOptions` (None: the defaults); of them ``max_samples``
     bounds the search (:func:`search_limit`; a start above it is lowered to it), ``probe_factor`` and
-    ``probe_from_seed`` set the non-LTI probes below a feasible ``N`` (:func:`_search_nlp`).
+    ``probe_from_seed`` set the non-LTI probes below a feasible ``N``, ``min_peak`` (false) turns the
+    min-peak LP off (:func:`_search_nlp`).
 
     Returns
     -------
@@ -183,7 +184,8 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None, optio
     t0 = time.perf_counter()
     res = _search_lti(ctx, rate, n0, seed_cmd, limit_n) if lti else \
         _search_nlp(ctx, rate, n0, seed_cmd, carried, limit_n, getattr(options, "probe_factor", None),
-                    bool(getattr(options, "probe_from_seed", None)))
+                    bool(getattr(options, "probe_from_seed", None)),
+                    None if getattr(options, "min_peak", True) else False)
     N = res.samples
     if N < MIN_SAMPLES:
         raise ProblemError(f"move.drive_rate_hz: {rate:g} Hz gives the move only {N} samples "
@@ -651,7 +653,8 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     """``N`` down from ``n0`` while a feasible point is found, up (at most to ``limit_n``, default
     :func:`search_limit`) while not (see the module's docstring).
 
-    With ``sequential`` (default: when the end mode is rest, the scope of :mod:`.sequential`) each ``N`` is
+    With ``sequential`` (None, the default: when the end mode is rest, the scope of :mod:`.sequential`; the
+    front end's ``min_peak = false`` passes False) each ``N`` is
     decided by the least peak of its samples (:func:`~.sequential.min_peak`, sequential LP): feasible when it
     is within the limit, not when a converged min-peak point is above it (a local certificate); the
     minimal ``N``'s samples are then smoothed (:func:`~.sequential.smoothest`, Gauss-Newton SQP; IPOPT's NLP

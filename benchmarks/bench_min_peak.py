@@ -1,0 +1,149 @@
+"""The drive-rate search on the nonlinear plant: min-peak LP per N vs IPOPT's NLP per N, same run.
+
+For the five thesis moves on the nonlinear slider-crank (``problems/nonlinear/*.toml``), robust orders
+0, 1, 2, without and with the amplifier lag, at a drive rate (default 10 kHz), each in a **fresh process**
+(cold = build + first solve with its continuous seed, imports and the IPOPT/HiGHS libraries loaded before
+the clock starts; the disk cache off):
+
+* **min-peak** -- ``wb_ocp.solve(plant, move, robust=r, drive_rate_hz=rate)``, the default: each N decided by
+  the least peak of its samples (sequential LP, ``front_ends/bang_bang/sequential.py``), the minimal N
+  smoothed by Gauss-Newton SQP;
+* **ipopt** -- the same with ``min_peak=False``: IPOPT's smoothing NLP per N, the N - 1 probe capped at twice
+  the feasible N's iterations (what every non-LTI drive-rate design did before).
+
+Both must end on the same N, certified; the table gives each method's N, status, cold time, the largest
+sample difference where the N agree and the time ratio (ipopt / min-peak). Rounds are interleaved
+(``_common.interleaved``); medians. Run::
+
+    PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_min_peak.py [--rounds 1] [--rate 10000]
+
+Writes ``benchmarks/results/min_peak.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from _common import (  # noqa: E402
+    environment,
+    fmt_ratio,
+    fmt_s,
+    interleaved,
+    markdown_table,
+    median_or_none,
+    ratio,
+    worker_entry,
+    write_results,
+)
+
+MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
+ROBUST = (0, 1, 2)
+METHODS = {"min_peak": "min-peak LP per N (default)", "ipopt": "IPOPT's NLP per N (min_peak=false)"}
+PROBLEMS = HERE.parent / "problems" / "nonlinear"
+
+
+def run(spec: dict[str, Any]) -> dict[str, Any]:
+    """One drive-rate design in this (fresh) process: ``spec`` = method, move, robust, lag, rate."""
+    from wb_ocp import solve
+    from wb_ocp.io import load_problem
+    from wb_ocp.plants.slider_crank import NonlinearWireBonder
+
+    prob = load_problem(PROBLEMS / f"{spec['move']}.toml")
+    plant = NonlinearWireBonder(prob.plant.params, amplifier_lag=spec["lag"])
+    t0 = time.perf_counter()
+    try:
+        sol = solve(plant, prob.move, "bang-bang", robust=spec["robust"], transcription=prob.transcription,
+                    drive_rate_hz=spec["rate"], min_peak=spec["method"] == "min_peak")
+    except Exception as exc:  # a failed design is a row, not a crash
+        return {"cold_s": time.perf_counter() - t0, "status": f"failed: {type(exc).__name__}: {exc}"[:200],
+                "failed": True}
+    dr = sol.checks["drive_rate"]
+    return {"cold_s": time.perf_counter() - t0, "status": sol.status, "move_time_s": sol.move_time_s,
+            "extra": {"samples": dr["samples"], "certified": dr["certified"], "verified": dr.get("verified"),
+                      "search_time_s": dr["search_time_s"], "values": list(sol.decision.samples),
+                      "tries": [[t["samples"], t["feasible"], t.get("iterations")] for t in dr["tries"]]}}
+
+
+def markdown(data: dict[str, Any]) -> str:
+    rows, ratios, same, search = [], [], 0, []
+    for c in data["cases"]:
+        a, b = c["min_peak"], c["ipopt"]
+        r = ratio(b.get("cold_s"), a.get("cold_s"))
+        both = not a.get("failed") and not b.get("failed")
+        same_n = both and a["extra"]["samples"] == b["extra"]["samples"]
+        diff = (max(abs(x - y) for x, y in zip(a["extra"]["values"], b["extra"]["values"])) if same_n else None)
+        if both and r is not None:
+            ratios.append(r)
+            search.append(ratio(b["extra"]["search_time_s"], a["extra"]["search_time_s"]))
+        same += bool(same_n and a["extra"]["certified"] and b["extra"]["certified"])
+
+        def cell(m: dict[str, Any]) -> list[Any]:
+            if m.get("failed"):
+                return [m.get("status", "failed")[:60], "-", "-", "-"]
+            e = m["extra"]
+            return [e["samples"], f"{m['status']}{'' if e['certified'] else ', uncertified'}",
+                    fmt_s(e["search_time_s"]), fmt_s(m["cold_s"])]
+        rows.append([c["move"], c["robust"], "yes" if c["lag"] else "no", *cell(a), *cell(b),
+                     "-" if diff is None else f"{diff:.1e}", fmt_ratio(r)])
+    env = data["environment"]
+    head = ["move", "r", "lag", "min-peak: N", "status", "search (s)", "cold (s)",
+            "ipopt: N", "status", "search (s)", "cold (s)", "max |Δu| (Nm)", "ipopt / min-peak"]
+    ratios.sort()
+    search = sorted(x for x in search if x is not None)
+    summary = (f"**Result:** the same certified N in {same} of {len(data['cases'])} cases; the min-peak search is "
+               f"{median_or_none(search):.1f}x faster than IPOPT's (median of the searches; range "
+               f"{search[0]:.1f}-{search[-1]:.1f}x), {median_or_none(ratios):.1f}x cold for the whole design "
+               f"(continuous seed included; range {ratios[0]:.2f}-{ratios[-1]:.1f}x)."
+               if ratios else "**Result:** no comparable case.")
+    return "\n".join([
+        f"# Drive-rate search on the nonlinear plant at {data['rate']:g} Hz: min-peak LP vs IPOPT per N\n",
+        f"Generated by `python benchmarks/bench_min_peak.py {' '.join(data['argv'])}` on {env.get('date_utc')} "
+        f"({env.get('cpu_count')} CPUs, casadi {env.get('casadi')}); load average "
+        f"{env.get('load_average_1_5_15')} at start; "
+        f"{data['rounds']} round(s), medians; per-process cap {data['timeout_s']:.0f} s.\n",
+        summary + "\n",
+        "Cold = a fresh process's build + first solve (imports excluded), the continuous seed included; search = "
+        "the N search alone (`checks.drive_rate.search_time_s`). Samples agree to IPOPT's bound relaxation "
+        "(1e-8 of the limit on each saturated sample) and the end map's conditioning.\n",
+        markdown_table(head, rows),
+    ])
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if worker_entry(argv, run):
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--rate", type=float, default=10000.0, help="drive rate, Hz")
+    ap.add_argument("--timeout", type=float, default=300.0, help="per-process cap, s")
+    ap.add_argument("--moves", nargs="*", default=list(MOVES), choices=MOVES)
+    args = ap.parse_args(argv)
+    cases = [(m, r, lag) for lag in (False, True) for r in ROBUST for m in args.moves]
+    groups = [[{"method": k, "move": m, "robust": r, "lag": lag, "rate": args.rate,
+                "label": f"{m} r={r} lag={lag} {k}"} for k in METHODS] for m, r, lag in cases]
+    runs = interleaved(Path(__file__), groups, args.rounds, args.timeout, log=lambda s: print(s, flush=True))
+    out = []
+    for (m, r, lag), per in zip(cases, runs):
+        row: dict[str, Any] = {"move": m, "robust": r, "lag": lag}
+        for k, rs in zip(METHODS, per):
+            ok = [x for x in rs if not x.get("failed")]
+            row[k] = {**(ok[0] if ok else rs[0]), "cold_s": median_or_none([x.get("cold_s") for x in ok]),
+                      "failed": not ok}
+        out.append(row)
+    data = {"environment": environment(), "argv": argv, "rounds": args.rounds, "rate": args.rate,
+            "timeout_s": args.timeout, "cases": out}
+    for p in write_results("min_peak", data, markdown(data)):
+        print("wrote", p)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
