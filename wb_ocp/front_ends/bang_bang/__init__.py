@@ -205,7 +205,10 @@ class BangBang(FrontEnd):
         """The continuous-time design (:meth:`design` without a drive rate). ``as_seed``: it only seeds the
         drive-rate search (:func:`~.sampled.design_on_grid`, whose own feasibility and ``N - 1`` probes decide
         the answer), so the linear-model seed's refined arcs are returned even when the switching-function
-        check does not certify them (status ``"unverified"``), instead of running the grid stage after them."""
+        check does not certify them (status ``"unverified"``), instead of running the grid stage after them,
+        and without the structure repairs of :meth:`_stage2` (measured on the 30 nonlinear thesis designs at
+        10 kHz and the bond cycle at 20 kHz: the same N, certified, in every case; the repairs took 0.9 s of
+        the bond cycle's rise to reset)."""
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
             from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
 
@@ -293,12 +296,14 @@ class BangBang(FrontEnd):
         return {"u": res.p[1:], "h": tf / N, "t_f": tf, "result": res, "N": N}
 
     # -- stage 2: switching-time refinement -----------------------------------------
-    def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True):
+    def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True, repair: bool = True):
         """Refine arcs; repair the structure from zero-length arcs and the switching function.
 
         Keeps the shortest extremal found; stops when a repair no longer shortens the move. ``ipopt``:
         on non-LTI plants the first refinement may fall back to IPOPT when Newton fails (false: a
-        seed that Newton cannot refine is given up, as the linear-model seed is).
+        seed that Newton cannot refine is given up, as the linear-model seed is). ``repair`` false: the
+        first refined arcs are the answer (zero-length arcs are still merged), the switching function
+        asks for no further structure.
         """
         lti = all(p.is_lti for p in ctx.scenarios)
         best = None
@@ -326,6 +331,8 @@ class BangBang(FrontEnd):
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
                 break
             best = (res, list(signs), d, tr)
+            if not repair:
+                break
             if not lti and not newton_applies(ctx):
                 break  # several scenarios or a budget: repairs would be IPOPT solves from poor guesses
             # Pontryagin: where sign(sigma) disagrees with u an arc of the other sign is missing
@@ -425,7 +432,7 @@ class BangBang(FrontEnd):
         try:
             # Newton only: IPOPT from a seed Newton cannot refine took seconds and then failed the check
             res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float),
-                                                     ipopt=False)
+                                                     ipopt=False, repair=not accept_unverified)
         except SolveError:
             log.info("refinement from the linear-model seed failed: grid stage")
             return None
