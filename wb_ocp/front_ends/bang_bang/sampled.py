@@ -436,10 +436,16 @@ def smoothing_objective(N: int, nv: int, vb: float, va: float) -> tuple[np.ndarr
 
 def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray, lba: np.ndarray, uba: np.ndarray, lbx: np.ndarray,
              ubx: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray | None, str]:
-    """A small dense QP by the first of :data:`QP_SOLVERS` that succeeds: ``(x, plugin)``, or ``(None, "")``."""
-    sparsity = {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()}
+    """A small dense QP by the first of :data:`QP_SOLVERS` that succeeds: ``(x, plugin)``, or ``(None, "")``.
+    The solvers are cached by the sparsity of ``H`` and ``A`` (building one costs ~3 ms at 175 samples,
+    about what a solve costs; the smoothing SQP solves 4-7 of the same pattern)."""
+    from ...ocp.cache import CACHE
+
+    pattern = (H.shape, A.shape, np.packbits(H != 0).tobytes(), np.packbits(A != 0).tobytes())
     for plugin, opts in QP_SOLVERS:
-        qp = ca.conic("sampled_qp", plugin, sparsity, {**opts, "error_on_fail": False})
+        qp = CACHE.get(("sampled-qp", plugin, pattern), lambda plugin=plugin, opts=opts: ca.conic(
+            "sampled_qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
+            {**opts, "error_on_fail": False}))
         out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
         if qp.stats().get("success", False):
             return np.array(out["x"]).ravel(), plugin
