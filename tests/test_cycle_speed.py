@@ -9,6 +9,7 @@ the Function it saved.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 from pathlib import Path
@@ -89,6 +90,30 @@ def test_min_peak_off_decides_by_ipopt_with_the_same_answer(clamp):
     np.testing.assert_allclose(sol.decision.samples, ref.decision.samples, rtol=0, atol=1e-5)
     with pytest.raises(wb_ocp.errors.ProblemError, match="front_end.min_peak"):
         wb_ocp.solve(plant, prob.move, "bang-bang", drive_rate_hz=RATE, min_peak="yes")
+
+
+def test_min_peak_or_smoothing_not_converged_falls_back_to_ipopt(clamp, monkeypatch):
+    """Where the min-peak LP does not converge IPOPT decides that N, and where the smoothing SQP does not,
+    IPOPT smooths from the min-peak point: the same N and samples as the design (to 1e-6 Nm, as above)."""
+    from wb_ocp.front_ends.bang_bang import sequential
+
+    prob, plant, sol = clamp
+    kw = dict(robust=0, transcription=prob.transcription, drive_rate_hz=RATE)
+    real = sequential.smoothest
+    monkeypatch.setattr(sequential, "min_peak", lambda ctx, N, rate, v, *a: sequential.SequentialResult(
+        2.0, np.asarray(v), 1.0, 40, False, "iteration limit"))
+    by_ipopt = wb_ocp.solve(plant, prob.move, "bang-bang", **kw)
+    dr = by_ipopt.checks["drive_rate"]
+    assert dr["samples"] == sol.checks["drive_rate"]["samples"] and dr["certified"]
+    assert all(t["min_peak_not_converged"] == "iteration limit" and "max_iter" in t for t in dr["tries"])
+    np.testing.assert_allclose(by_ipopt.decision.samples, sol.decision.samples, rtol=0, atol=1e-6)
+    monkeypatch.undo()
+    monkeypatch.setattr(sequential, "smoothest", lambda *a: dataclasses.replace(real(*a), converged=False,
+                                                                                reason="iteration limit"))
+    smoothed = wb_ocp.solve(plant, prob.move, "bang-bang", **kw)
+    sm = smoothed.checks["drive_rate"]["smoothing"]
+    assert sm["fallback"] == "IPOPT" and sm["fallback_status"] in S.NLP_SUCCESS
+    np.testing.assert_allclose(smoothed.decision.samples, sol.decision.samples, rtol=0, atol=1e-6)
 
 
 def _min_peak_opti(ctx, N, guess):

@@ -38,8 +38,8 @@ def linear():
     A = np.column_stack([step(e, 0.0) for e in np.eye(p.nx)])
     from wb_ocp import solve
 
-    ctx.cont = solve(prob.plant, prob.move, "bang-bang", robust=1).command  # the search's own seed
-    return ctx, A, B
+    cont = solve(prob.plant, prob.move, "bang-bang", robust=1).command  # the search's own seed: the continuous optimum
+    return ctx, A, B, lambda N: S.averaged_samples(cont, RATE, N) / ctx.limit
 
 
 def _end_map(ctx, A, B, N):
@@ -66,26 +66,22 @@ def _lp_peak(ctx, A, B, N):
     return float(res.x[-1])
 
 
-def _guess(ctx, N):
-    return S.averaged_samples(ctx.cont, RATE, N) / ctx.limit
-
-
 def test_min_peak_reaches_the_lp_optimum_on_an_affine_step(linear):
-    ctx, A, B = linear
+    ctx, A, B, guess = linear
     for N in (71, 72, 75):  # 7.1 ms: SPEC 8's exact-LP minimum at 10 kHz, robust order 1 (exact ZOH)
-        res = min_peak(ctx, N, RATE, _guess(ctx, N))
+        res = min_peak(ctx, N, RATE, guess(N))
         assert res.converged and res.iterations <= 15
         assert res.peak == pytest.approx(_lp_peak(ctx, A, B, N), rel=1e-8)
         assert res.end_error <= 1e-9
     # the peaks fall with N and cross the limit between 70 and 71 samples, as the exact-ZOH LP's N = 71
-    peaks = [min_peak(ctx, N, RATE, _guess(ctx, N)).peak for N in (70, 71)]
+    peaks = [min_peak(ctx, N, RATE, guess(N)).peak for N in (70, 71)]
     assert peaks[0] > 1.0 >= peaks[1]
 
 
 def test_smoothest_reaches_the_qp_optimum_on_an_affine_step(linear):
-    ctx, A, B = linear
+    ctx, A, B, guess = linear
     N = 75
-    start = min_peak(ctx, N, RATE, _guess(ctx, N))
+    start = min_peak(ctx, N, RATE, guess(N))
     res = smoothest(ctx, N, RATE, start.v)
     assert res.converged and res.end_error <= 1e-9
     # the convex QP on the affine end map: least sum of squared steps, hold inputs at both ends
@@ -101,9 +97,9 @@ def test_smoothest_reaches_the_qp_optimum_on_an_affine_step(linear):
 
 
 def test_min_peak_outside_the_crank_range_is_not_converged(linear, monkeypatch):
-    ctx, A, B = linear
+    ctx, A, B, guess = linear
     p = ctx.scenarios[0]
-    v0 = _guess(ctx, 75)
+    v0 = guess(75)
     # a range the move leaves (the descent ends at 0 rad): the result is reported as not converged
     monkeypatch.setattr(type(p), "position_range", lambda self: (0.05, 1.0))
     res = min_peak(ctx, 75, RATE, v0)

@@ -686,6 +686,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     tries: list[dict[str, Any]] = []
     found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
     peaks: dict[int, Any] = {}  # N -> its min-peak result, when the sequential LP decided it
+    not_converged: dict[int, str] = {}  # N -> why its min-peak LP did not converge (IPOPT decided it)
     status: dict[int, bool] = {}
     best_u: dict[str, Any] = {"cmd": seed_cmd, "iterations": None, "found": False}
     carried = dict(carried or {})
@@ -698,6 +699,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
         st = {"method": "min-peak SLP", "iterations": mp.iterations, "peak": mp.peak, "end_error": mp.end_error}
         if not mp.converged:
             log.info("sampled N=%d: the min-peak LP did not converge (%s): IPOPT decides", N, mp.reason)
+            not_converged[N] = mp.reason
             return None
         st["return_status"] = "min_peak_within_limit" if mp.peak <= 1.0 else "min_peak_above_limit"
         return mp, st
@@ -738,6 +740,8 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
                 ok, u, X, st = _nlp_solve(ctx, N, rate, averaged_samples(seed_cmd, rate, N), cap)
                 st.update(guess="seed", first_guess_status=first)
             st["max_iter"] = cap
+            if N in not_converged:
+                st["min_peak_not_converged"] = not_converged[N]
             if ok:
                 best_u["iterations"] = st["iterations"]
         status[N] = ok
@@ -754,6 +758,8 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     checks: dict[str, Any] = {"substeps": _substeps(rate), "secondary_objective": SECONDARY_OBJECTIVE}
     if N in peaks:
         u, X, checks["smoothing"] = _smooth(ctx, N, rate, peaks[N])
+        if "result" in checks["smoothing"]:
+            checks["secondary_objective"] = "none: " + checks["smoothing"]["result"]
     certified = (N - 1) in status and not status[N - 1]
     probe = next((t for t in tries if t["samples"] == N - 1), {})
     if probe.get("method") == "min-peak SLP":
