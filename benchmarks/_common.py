@@ -386,3 +386,40 @@ def claim_markdown(cases: Sequence[dict[str, Any]], summary: dict[str, Any], pee
               "quantises the switch times); every command was re-simulated independently.") if dts else ""
     return (f"**Result of this run** (against the fastest converged peer of each case, {len(per)} cases): "
             f"cold, {say(cold)}; warm, {say(warm)}.{longer}\n")
+
+
+#: The five thesis moves on the nonlinear slider crank (``problems/nonlinear/*.toml``) and the robust orders
+#: of the benchmarks that sweep them with and without the amplifier lag.
+NONLINEAR_MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
+NONLINEAR_ROBUST = (0, 1, 2)
+
+
+def nonlinear_case(spec: dict[str, Any]) -> tuple[Any, Any]:
+    """``(problem, plant)`` of a nonlinear sweep's ``spec`` (``move``, ``lag``): the move's problem file and the
+    slider crank of its parameters, with or without the lag."""
+    from wb_ocp.io import load_problem
+    from wb_ocp.plants.slider_crank import NonlinearWireBonder
+
+    prob = load_problem(Path(__file__).resolve().parent.parent / "problems" / "nonlinear" / f"{spec['move']}.toml")
+    return prob, NonlinearWireBonder(prob.plant.params, amplifier_lag=spec["lag"])
+
+
+def nonlinear_sweep(script: Path, methods: Sequence[str], moves: Sequence[str], rounds: int, timeout_s: float,
+                    **extra: Any) -> list[dict[str, Any]]:
+    """Every method on every ``(move, robust order, lag)`` of the nonlinear sweep (:data:`NONLINEAR_ROBUST`, lag
+    off and on), each in a fresh process, interleaved (:func:`interleaved`; ``extra`` goes into every spec).
+    One row per case: ``move``, ``robust``, ``lag`` and per method its first successful run with the median
+    ``cold_s`` over the rounds (``failed`` when no round succeeded)."""
+    cases = [(m, r, lag) for lag in (False, True) for r in NONLINEAR_ROBUST for m in moves]
+    groups = [[{"method": k, "move": m, "robust": r, "lag": lag, **extra, "label": f"{m} r={r} lag={lag} {k}"}
+               for k in methods] for m, r, lag in cases]
+    runs = interleaved(script, groups, rounds, timeout_s, log=lambda s: print(s, flush=True))
+    out = []
+    for (m, r, lag), per in zip(cases, runs):
+        row: dict[str, Any] = {"move": m, "robust": r, "lag": lag}
+        for k, rs in zip(methods, per):
+            ok = [x for x in rs if not x.get("failed")]
+            row[k] = {**(ok[0] if ok else rs[0]), "cold_s": median_or_none([x.get("cold_s") for x in ok]),
+                      "failed": not ok}
+        out.append(row)
+    return out

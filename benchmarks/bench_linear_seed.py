@@ -31,31 +31,27 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from _common import (  # noqa: E402
+    NONLINEAR_MOVES,
     environment,
     fmt_ratio,
     fmt_s,
-    interleaved,
     markdown_table,
     median_or_none,
+    nonlinear_case,
+    nonlinear_sweep,
     ratio,
     worker_entry,
     write_results,
 )
 
-MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
-ROBUST = (0, 1, 2)
 METHODS = {"seed": "linear seed (default)", "grid": "grid stage (linear_seed=false)"}
-PROBLEMS = HERE.parent / "problems" / "nonlinear"
 
 
 def run(spec: dict[str, Any]) -> dict[str, Any]:
     """One design in this (fresh) process: ``spec`` = method, move, robust, lag."""
     from wb_ocp import solve
-    from wb_ocp.io import load_problem
-    from wb_ocp.plants.slider_crank import NonlinearWireBonder
 
-    prob = load_problem(PROBLEMS / f"{spec['move']}.toml")
-    plant = NonlinearWireBonder(prob.plant.params, amplifier_lag=spec["lag"])
+    prob, plant = nonlinear_case(spec)
     t0 = time.perf_counter()
     try:
         sol = solve(plant, prob.move, "bang-bang", robust=spec["robust"], linear_seed=spec["method"] == "seed")
@@ -114,20 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=180.0, help="per-process cap, s")
-    ap.add_argument("--moves", nargs="*", default=list(MOVES), choices=MOVES)
+    ap.add_argument("--moves", nargs="*", default=list(NONLINEAR_MOVES), choices=NONLINEAR_MOVES)
     args = ap.parse_args(argv)
-    cases = [(m, r, lag) for lag in (False, True) for r in ROBUST for m in args.moves]
-    groups = [[{"method": k, "move": m, "robust": r, "lag": lag, "label": f"{m} r={r} lag={lag} {k}"}
-               for k in METHODS] for m, r, lag in cases]
-    runs = interleaved(Path(__file__), groups, args.rounds, args.timeout, log=lambda s: print(s, flush=True))
-    out = []
-    for (m, r, lag), per in zip(cases, runs):
-        row: dict[str, Any] = {"move": m, "robust": r, "lag": lag}
-        for k, rs in zip(METHODS, per):
-            ok = [x for x in rs if not x.get("failed")]
-            row[k] = {**(ok[0] if ok else rs[0]), "cold_s": median_or_none([x.get("cold_s") for x in ok]),
-                      "failed": not ok}
-        out.append(row)
+    out = nonlinear_sweep(Path(__file__), list(METHODS), args.moves, args.rounds, args.timeout)
     data = {"environment": environment(), "argv": argv, "rounds": args.rounds, "timeout_s": args.timeout,
             "cases": out}
     for p in write_results("linear_seed", data, markdown(data)):

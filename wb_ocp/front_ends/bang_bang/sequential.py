@@ -142,8 +142,13 @@ class _Scenarios:
     def jacobian(self, Xs: list[np.ndarray], v: np.ndarray) -> np.ndarray:
         return np.vstack([c.jacobian(X, v) for c, X in zip(self.chains, Xs)])
 
-    def in_range(self, Xs: list[np.ndarray]) -> bool:
-        return all(c.in_range(X) for c, X in zip(self.chains, Xs))
+    def result(self, v: np.ndarray, e: np.ndarray, Xs: list[np.ndarray], iterations: int,
+               reason: str) -> SequentialResult:
+        """The result at ``v``: converged when ``reason`` says so and every trajectory is in the crank's range."""
+        ok = reason == "converged"
+        if ok and not all(c.in_range(X) for c, X in zip(self.chains, Xs)):
+            ok, reason = False, "outside the crank's operating range"
+        return SequentialResult(float(np.abs(v).max()), v, float(np.abs(e).max()), iterations, ok, reason, Xs)
 
 
 def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_ITER) -> SequentialResult:
@@ -206,10 +211,7 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
             if rho < 1e-13:
                 reason = "trust region collapsed"
                 break
-    ok = reason == "converged"
-    if ok and not sc.in_range(Xs):
-        ok, reason = False, "outside the crank's operating range"
-    return SequentialResult(float(np.abs(v).max()), v, float(np.abs(e).max()), it, ok, reason, Xs)
+    return sc.result(v, e, Xs, it, reason)
 
 
 def smoothest(ctx, N: int, rate: float, v_start: np.ndarray, max_iter: int = SQP_MAX_ITER) -> SequentialResult:
@@ -246,10 +248,7 @@ def smoothest(ctx, N: int, rate: float, v_start: np.ndarray, max_iter: int = SQP
         if step <= SQP_STEP_TOL and np.abs(e).max() <= END_TOL:
             reason = "converged"
             break
-    ok = reason == "converged"
-    if ok and not sc.in_range(Xs):
-        ok, reason = False, "outside the crank's operating range"
-    return SequentialResult(float(np.abs(v).max()), v, float(np.abs(e).max()), it, ok, reason, Xs)
+    return sc.result(v, e, Xs, it, reason)
 
 
 def _kkt_step(H: np.ndarray, g: np.ndarray, G: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray | None:
