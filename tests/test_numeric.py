@@ -41,3 +41,26 @@ def test_matrix_inputs_and_outputs_are_column_major_and_arguments_are_counted():
     np.testing.assert_array_equal(out[1].reshape(3, 2, order="F"), Xv.T * 2.0)
     with pytest.raises(TypeError, match="expected 2 arguments"):
         b(Xv)
+
+
+def test_design_plants_and_steady_states_are_made_once_and_never_shared_with_a_copy():
+    """``Plant.design_plant`` keeps one robust copy per order on the plant object, and an LTI plant keeps its
+    rest states per position; a robust copy (made from the base's attributes) must not inherit either. Source:
+    a fresh plant's own solve of ``A x + B u = 0`` at the same position."""
+    from wb_ocp.plants import LinearWireBonder, NonlinearWireBonder
+
+    base = LinearWireBonder()
+    x_base = base.rest_state(0.2)
+    assert base.design_plant(1) is base.design_plant(1) and base.design_plant(2) is not base.design_plant(1)
+    r1 = base.design_plant(1)
+    x1 = r1.rest_state(0.2)  # 6 states, not the base's remembered 4
+    fresh = LinearWireBonder().robustified(1)
+    assert x1.shape == (fresh.nx,) and x_base.shape == (base.nx,)
+    np.testing.assert_array_equal(x1, fresh.rest_state(0.2))
+    u = r1.hold_input(0.2)
+    size = np.abs(r1.A) @ np.abs(x1) + np.abs(r1.B) * abs(u)  # each row's terms (omega^2 entries)
+    assert np.all(np.abs(r1.A @ x1 + r1.B * u) <= 1e-12 * np.maximum(size, 1e-300))
+    x1[0] = 99.0  # a caller changing the returned state does not change the memo
+    assert r1.rest_state(0.2)[0] != 99.0
+    nl = NonlinearWireBonder(amplifier_lag=True)
+    assert nl.design_plant(2) is nl.design_plant(2) and nl.design_plant(2).nx == nl.robustified(2).nx

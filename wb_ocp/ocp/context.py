@@ -241,7 +241,7 @@ def make_context(
         raise ProblemError(f"move: expected a wb_ocp Move, got {type(move).__name__}")
     plant.check_position(move.start, "move.start")
     plant.check_position(move.end, "move.end")
-    design = plant.robustified(robust)
+    design = plant.design_plant(robust)
     scales = validate_scenarios(scenarios)
     kept = [sc for sc in scales if any(v != 1.0 for v in sc.values())]
     plants = [design] + [design.scaled(**sc) for sc in kept]

@@ -176,6 +176,15 @@ class Plant(ABC):
             return self
         raise ProblemError(f"robust: plant kind {self.kind!r} has no robust augmentation")
 
+    def design_plant(self, order: int) -> "Plant":
+        """:meth:`robustified` of this plant object, made once per ``order`` and kept: every design of this
+        plant at that order shares it, and with it the Functions and steady states it has built (a new robust
+        copy per solve rebuilt its ODE Function, ~1.6 ms, and its rest states, ~0.4 ms, every time)."""
+        made = self.__dict__.setdefault("_design_plants", {})
+        if order not in made:
+            made[order] = self.robustified(order)
+        return made[order]
+
     def scaled(self, **scales: float) -> "Plant":
         """Plant with parameters scaled (omega_scale, zeta_scale, inertia_scale, damping_scale)."""
         if all(v == 1.0 for v in scales.values()):

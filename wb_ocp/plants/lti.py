@@ -249,7 +249,16 @@ class LTIPlant(Plant):
 
     def _steady(self, position: float, velocity: float | None = None) -> tuple[np.ndarray, float]:
         """State and input at rest at ``position`` or, with a ``velocity``, in steady motion through it:
-        ``A x + B u = xdot``, ``x[pos] = position`` with ``xdot = 0`` or ``velocity * dx_rest/dposition``."""
+        ``A x + B u = xdot``, ``x[pos] = position`` with ``xdot = 0`` or ``velocity * dx_rest/dposition``
+        (solved once per ``(position, velocity)`` and plant object; a copy of the state is returned)."""
+        key = (float(position), None if velocity is None else float(velocity))
+        known = self.__dict__.setdefault("_steady_states", {})
+        if key not in known:
+            known[key] = self._solve_steady(position, velocity)
+        x, u = known[key]
+        return x.copy(), u
+
+    def _solve_steady(self, position: float, velocity: float | None) -> tuple[np.ndarray, float]:
         n = self.nx
         M = np.zeros((n + 1, n + 1))
         M[:n, :n] = self.A
@@ -356,8 +365,8 @@ class LTIPlant(Plant):
         fo = np.concatenate([base.flexible_output, np.zeros(n - n0)])
         plant = type(self).__new__(type(self))
         plant.__dict__.update(base.__dict__)
-        for key in ("ode", "tip_acceleration", "ode_jacobian"):
-            plant.__dict__.pop(key, None)
+        for key in ("ode", "tip_acceleration", "ode_jacobian", "_steady_states", "_design_plants"):
+            plant.__dict__.pop(key, None)  # the base's built Functions and memos are not the copy's
         plant._functions = {}
         plant.A, plant.B, plant.tip_row, plant.flexible_output = A, B, tip, fo
         plant.state_names = tuple(names)

@@ -98,6 +98,23 @@ FAR_PEAK = 1.05
 BOUND_SLACK = 1e-9
 
 
+def _modal_basis(A: np.ndarray, B: np.ndarray) -> tuple:
+    """``(V, V^-1, A_modal, B_modal, w_max, Mb, |Mb|_1, ratio)`` of :class:`ArcModel`: the block-modal basis,
+    the fastest mode (rad/s) and the hold matrix balanced once (omega^2 entries would otherwise cost expm
+    digits, as in :func:`wb_ocp.plants.expm.zoh_discretize`) with its 1-norm and the balancing ratios."""
+    from scipy.linalg import matrix_balance
+
+    from ...plants.expm import hold_matrix
+    from ...plants.lti import block_modal_transform
+
+    V = block_modal_transform(A)
+    V_inv = np.linalg.inv(V)
+    Am, Bm = V_inv @ A @ V, V_inv @ B
+    Mb, T = matrix_balance(hold_matrix(Am, Bm), permute=False, separate=False)
+    t = np.diag(T)
+    return V, V_inv, Am, Bm, lam_max(A), Mb, float(np.abs(Mb).sum(axis=0).max()), t[:, None] / t[None, :]
+
+
 class ArcModel:
     """Exact arcs of one LTI plant: ``x_{j+1} = Phi(d_j) x_j + Gamma(d_j) u_j`` and their derivatives.
 
@@ -116,27 +133,16 @@ class ArcModel:
     """
 
     def __init__(self, A: np.ndarray, B: np.ndarray, limit: float, x0: np.ndarray, xf: np.ndarray) -> None:
-        from scipy.linalg import matrix_balance
+        from ...ocp.cache import CACHE
 
-        from ...plants.expm import hold_matrix
-        from ...plants.lti import block_modal_transform
-
-        A = np.asarray(A, float)
-        self.V = block_modal_transform(A)
-        self.V_inv = np.linalg.inv(self.V)
-        self.A = self.V_inv @ A @ self.V
-        self.B = self.V_inv @ np.asarray(B, float).ravel()
+        A, B = np.asarray(A, float), np.asarray(B, float).ravel()
+        # the plant's part (modal basis, balanced hold matrix) is made once per (A, B) and shared
+        (self.V, self.V_inv, self.A, self.B, self.w_max, self._Mb, self._norm1, self._ratio) = CACHE.get(
+            ("arc-model", A.shape, A.tobytes(), B.tobytes()), lambda: _modal_basis(A, B))
         self.n = self.A.shape[0]
         self.limit = float(limit)
         self.x0 = self.V_inv @ np.asarray(x0, float)
         self.xf = self.V_inv @ np.asarray(xf, float)
-        self.w_max = lam_max(A)  # the fastest mode, rad/s
-        # balance once: omega^2 entries would otherwise cost expm digits (as plants.expm.zoh_discretize)
-        Mb, T = matrix_balance(hold_matrix(self.A, self.B), permute=False, separate=False)
-        self._Mb = Mb
-        self._norm1 = float(np.abs(Mb).sum(axis=0).max())
-        t = np.diag(T)
-        self._ratio = t[:, None] / t[None, :]
 
     def step(self, d: float) -> tuple[np.ndarray, np.ndarray]:
         """``(Phi, Gamma)`` of one zero-order-hold step of length ``d`` (any sign)."""
