@@ -394,29 +394,39 @@ NONLINEAR_MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "
 NONLINEAR_ROBUST = (0, 1, 2)
 
 
-def nonlinear_case(spec: dict[str, Any]) -> tuple[Any, Any]:
-    """``(problem, plant)`` of a nonlinear sweep's ``spec`` (``move``, ``lag``): the move's problem file and the
-    slider crank of its parameters, with or without the lag."""
+def nonlinear_case(spec: dict[str, Any]) -> tuple[Any, Any, Any]:
+    """``(problem, plant, move)`` of a nonlinear sweep's ``spec``: the move's problem file (``move``), the slider
+    crank of its parameters with or without the lag (``lag``), and its move, or the one between ``start_deg``
+    and ``end_deg`` if given (a random case, on the problem file's settings)."""
+    import math
+
     from wb_ocp.io import load_problem
     from wb_ocp.plants.slider_crank import NonlinearWireBonder
 
     prob = load_problem(Path(__file__).resolve().parent.parent / "problems" / "nonlinear" / f"{spec['move']}.toml")
-    return prob, NonlinearWireBonder(prob.plant.params, amplifier_lag=spec["lag"])
+    move = prob.move
+    if "start_deg" in spec:
+        move = move.replace(start=math.radians(spec["start_deg"]), end=math.radians(spec["end_deg"]))
+    return prob, NonlinearWireBonder(prob.plant.params, amplifier_lag=spec["lag"]), move
 
 
-def nonlinear_sweep(script: Path, methods: Sequence[str], moves: Sequence[str], rounds: int, timeout_s: float,
-                    **extra: Any) -> list[dict[str, Any]]:
-    """Every method on every ``(move, robust order, lag)`` of the nonlinear sweep (:data:`NONLINEAR_ROBUST`, lag
-    off and on), each in a fresh process, interleaved (:func:`interleaved`; ``extra`` goes into every spec).
-    One row per case: ``move``, ``robust``, ``lag`` and per method its first successful run with the median
-    ``cold_s`` over the rounds (``failed`` when no round succeeded)."""
-    cases = [(m, r, lag) for lag in (False, True) for r in NONLINEAR_ROBUST for m in moves]
-    groups = [[{"method": k, "move": m, "robust": r, "lag": lag, **extra, "label": f"{m} r={r} lag={lag} {k}"}
-               for k in methods] for m, r, lag in cases]
+def nonlinear_thesis_cases(moves: Sequence[str]) -> list[dict[str, Any]]:
+    """The nonlinear sweep: every move at every robust order of :data:`NONLINEAR_ROBUST`, lag off and on."""
+    return [{"move": m, "robust": r, "lag": lag} for lag in (False, True) for r in NONLINEAR_ROBUST for m in moves]
+
+
+def nonlinear_sweep(script: Path, methods: Sequence[str], cases: Sequence[dict[str, Any]], rounds: int,
+                    timeout_s: float, **extra: Any) -> list[dict[str, Any]]:
+    """Every method on every case (a dict with ``move``, ``robust``, ``lag`` and whatever else the worker reads),
+    each in a fresh process, interleaved (:func:`interleaved`; ``extra`` goes into every spec). One row per
+    case: the case's keys and per method its first successful run with the median ``cold_s`` over the rounds
+    (``failed`` when no round succeeded)."""
+    groups = [[{"method": k, **extra, **c, "label": f"{c.get('label', c['move'])} r={c['robust']} lag={c['lag']} {k}"}
+               for k in methods] for c in cases]
     runs = interleaved(script, groups, rounds, timeout_s, log=lambda s: print(s, flush=True))
     out = []
-    for (m, r, lag), per in zip(cases, runs):
-        row: dict[str, Any] = {"move": m, "robust": r, "lag": lag}
+    for c, per in zip(cases, runs):
+        row: dict[str, Any] = dict(c)
         for k, rs in zip(methods, per):
             ok = [x for x in rs if not x.get("failed")]
             row[k] = {**(ok[0] if ok else rs[0]), "cold_s": median_or_none([x.get("cold_s") for x in ok]),

@@ -39,6 +39,7 @@ from _common import (  # noqa: E402
     median_or_none,
     nonlinear_case,
     nonlinear_sweep,
+    nonlinear_thesis_cases,
     ratio,
     worker_entry,
     write_results,
@@ -51,7 +52,7 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     """One design in this (fresh) process: ``spec`` = method, move, robust, lag."""
     from wb_ocp import solve
 
-    prob, plant = nonlinear_case(spec)
+    prob, plant, _ = nonlinear_case(spec)
     t0 = time.perf_counter()
     try:
         sol = solve(plant, prob.move, "bang-bang", robust=spec["robust"], linear_seed=spec["method"] == "seed")
@@ -112,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=180.0, help="per-process cap, s")
     ap.add_argument("--moves", nargs="*", default=list(NONLINEAR_MOVES), choices=NONLINEAR_MOVES)
     args = ap.parse_args(argv)
-    out = nonlinear_sweep(Path(__file__), list(METHODS), args.moves, args.rounds, args.timeout)
+    out = nonlinear_sweep(Path(__file__), list(METHODS), nonlinear_thesis_cases(args.moves), args.rounds,
+                          args.timeout)
     data = {"environment": environment(), "argv": argv, "rounds": args.rounds, "timeout_s": args.timeout,
             "cases": out}
     for p in write_results("linear_seed", data, markdown(data)):

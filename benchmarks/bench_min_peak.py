@@ -15,7 +15,10 @@ Both must end on the same N, certified; the table gives each method's N, status,
 sample difference where the N agree and the time ratio (ipopt / min-peak). Rounds are interleaved
 (``_common.interleaved``); medians. Run::
 
-    PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_min_peak.py [--rounds 1] [--rate 10000]
+    PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_min_peak.py [--rounds 1] [--rate 10000] \
+        [--random 24 --seed 20261220]
+
+``--random K`` adds K random moves on the descent's problem file (:func:`random_cases`), each at its own rate.
 
 Writes ``benchmarks/results/min_peak.{json,md}``.
 """
@@ -40,6 +43,7 @@ from _common import (  # noqa: E402
     median_or_none,
     nonlinear_case,
     nonlinear_sweep,
+    nonlinear_thesis_cases,
     ratio,
     worker_entry,
     write_results,
@@ -52,10 +56,10 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     """One drive-rate design in this (fresh) process: ``spec`` = method, move, robust, lag, rate."""
     from wb_ocp import solve
 
-    prob, plant = nonlinear_case(spec)
+    prob, plant, move = nonlinear_case(spec)
     t0 = time.perf_counter()
     try:
-        sol = solve(plant, prob.move, "bang-bang", robust=spec["robust"], transcription=prob.transcription,
+        sol = solve(plant, move, "bang-bang", robust=spec["robust"], transcription=prob.transcription,
                     drive_rate_hz=spec["rate"], min_peak=spec["method"] == "min_peak")
     except Exception as exc:  # a failed design is a row, not a crash
         return {"cold_s": time.perf_counter() - t0, "status": f"failed: {type(exc).__name__}: {exc}"[:200],
@@ -67,8 +71,26 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
                       "tries": [[t["samples"], t["feasible"], t.get("iterations")] for t in dr["tries"]]}}
 
 
+def random_cases(n: int, seed: int) -> list[dict[str, Any]]:
+    """``n`` random drive-rate designs on the descent's problem file: start and end uniform in 0-30 deg (the
+    crank's working range; an end within 2 deg of the start moved 3 deg away), robust order 0-2, lag off or
+    on, 5 or 20 kHz (numpy's default generator, ``seed``)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        a, b = (round(float(x), 2) for x in rng.uniform(0.0, 30.0, 2))
+        if abs(a - b) < 2.0:
+            b = round(a + 3.0 if a < 27.0 else a - 3.0, 2)
+        out.append({"move": "descent_first_bond", "label": f"random {i} ({a:g} to {b:g} deg)", "start_deg": a,
+                    "end_deg": b, "robust": int(rng.integers(0, 3)), "lag": bool(rng.integers(0, 2)),
+                    "rate": float(rng.choice([5000.0, 20000.0]))})
+    return out
+
+
 def markdown(data: dict[str, Any]) -> str:
-    rows, ratios, same, search = [], [], 0, []
+    rows, ratios, same, search, both_failed = [], [], 0, [], 0
     for c in data["cases"]:
         a, b = c["min_peak"], c["ipopt"]
         r = ratio(b.get("cold_s"), a.get("cold_s"))
@@ -79,6 +101,7 @@ def markdown(data: dict[str, Any]) -> str:
             ratios.append(r)
             search.append(ratio(b["extra"]["search_time_s"], a["extra"]["search_time_s"]))
         same += bool(same_n and a["extra"]["certified"] and b["extra"]["certified"])
+        both_failed += bool(a.get("failed") and b.get("failed"))
 
         def cell(m: dict[str, Any]) -> list[Any]:
             if m.get("failed"):
@@ -86,20 +109,23 @@ def markdown(data: dict[str, Any]) -> str:
             e = m["extra"]
             return [e["samples"], f"{m['status']}{'' if e['certified'] else ', uncertified'}",
                     fmt_s(e["search_time_s"]), fmt_s(m["cold_s"])]
-        rows.append([c["move"], c["robust"], "yes" if c["lag"] else "no", *cell(a), *cell(b),
+        rows.append([c.get("label", c["move"]), c["robust"], "yes" if c["lag"] else "no", f"{c['rate'] / 1e3:g}",
+                     *cell(a), *cell(b),
                      "-" if diff is None else f"{diff:.1e}", fmt_ratio(r)])
     env = data["environment"]
-    head = ["move", "r", "lag", "min-peak: N", "status", "search (s)", "cold (s)",
+    head = ["move", "r", "lag", "kHz", "min-peak: N", "status", "search (s)", "cold (s)",
             "ipopt: N", "status", "search (s)", "cold (s)", "max |Δu| (Nm)", "ipopt / min-peak"]
     ratios.sort()
     search = sorted(x for x in search if x is not None)
-    summary = (f"**Result:** the same certified N in {same} of {len(data['cases'])} cases; the min-peak search is "
-               f"{median_or_none(search):.1f}x faster than IPOPT's (median of the searches; range "
+    failed = f" (both methods fail in {both_failed}: see the table)" if both_failed else ""
+    summary = (f"**Result:** the same certified N in {same} of {len(data['cases'])} cases{failed}; the min-peak "
+               f"search is {median_or_none(search):.1f}x faster than IPOPT's (median of the searches; range "
                f"{search[0]:.1f}-{search[-1]:.1f}x), {median_or_none(ratios):.1f}x cold for the whole design "
                f"(continuous seed included; range {ratios[0]:.2f}-{ratios[-1]:.1f}x)."
                if ratios else "**Result:** no comparable case.")
     return "\n".join([
-        f"# Drive-rate search on the nonlinear plant at {data['rate']:g} Hz: min-peak LP vs IPOPT per N\n",
+        f"# Drive-rate search on the nonlinear plant (thesis moves at {data['rate']:g} Hz"
+        f"{', and random moves' if data.get('random') else ''}): min-peak LP vs IPOPT per N\n",
         f"Generated by `python benchmarks/bench_min_peak.py {' '.join(data['argv'])}` on {env.get('date_utc')} "
         f"({env.get('cpu_count')} CPUs, casadi {env.get('casadi')}); load average "
         f"{env.get('load_average_1_5_15')} at start; "
@@ -121,9 +147,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=10000.0, help="drive rate, Hz")
     ap.add_argument("--timeout", type=float, default=300.0, help="per-process cap, s")
     ap.add_argument("--moves", nargs="*", default=list(NONLINEAR_MOVES), choices=NONLINEAR_MOVES)
+    ap.add_argument("--random", type=int, default=0, help="also this many random moves (start, end in the crank's "
+                    "0-30 deg, at least 2 deg apart; r 0-2, lag, 5 or 20 kHz drawn too)")
+    ap.add_argument("--seed", type=int, default=20261220, help="seed of the random moves")
     args = ap.parse_args(argv)
-    out = nonlinear_sweep(Path(__file__), list(METHODS), args.moves, args.rounds, args.timeout, rate=args.rate)
-    data = {"environment": environment(), "argv": argv, "rounds": args.rounds, "rate": args.rate,
+    cases = [{**c, "rate": args.rate} for c in nonlinear_thesis_cases(args.moves)]
+    cases += random_cases(args.random, args.seed)
+    out = nonlinear_sweep(Path(__file__), list(METHODS), cases, args.rounds, args.timeout)
+    data = {"environment": environment(), "argv": argv, "rounds": args.rounds, "rate": args.rate, "random": args.random,
             "timeout_s": args.timeout, "cases": out}
     for p in write_results("min_peak", data, markdown(data)):
         print("wrote", p)

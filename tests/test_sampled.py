@@ -185,6 +185,27 @@ def test_uncertified_continuous_seed_seeds_the_drive_rate_search_without_the_gri
     assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == 41
 
 
+def test_unrefinable_linear_seed_still_seeds_the_drive_rate_search():
+    """The lagged 1.39 -> 8.61 deg move at robust order 2: Newton cannot refine the linear model's arcs on the
+    slider crank, and the grid stage after it failed (3000 IPOPT iterations, 77 s). As a drive-rate seed the
+    linear model's own arcs are used: the min-peak search lands on 25 samples at 5 kHz, the same N as IPOPT's
+    search from that seed (min_peak=false), certified and verified by the DOP853 re-simulation."""
+    import math
+
+    prob = load_problem(PROBLEMS / "nonlinear" / "descent_first_bond.toml")
+    move = prob.move.replace(start=math.radians(1.39), end=math.radians(8.61))
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    kw = dict(robust=2, transcription=prob.transcription, drive_rate_hz=5000.0)
+    sol = wb_ocp.solve(plant, move, "bang-bang", **kw)
+    stages = [s["stage"] for s in sol.stats["stages"]]
+    assert stages[0] == "linear-model seed" and not any("grid" in s or "arcs" in s for s in stages)
+    assert "not refined" in sol.decision["continuous"]["source"]
+    dr = sol.checks["drive_rate"]
+    assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == 25
+    ref = wb_ocp.solve(plant, move, "bang-bang", min_peak=False, **kw).checks["drive_rate"]
+    assert ref["samples"] == dr["samples"] and ref["certified"]
+
+
 def test_scenarios_with_budget_every_scenario_within_limit():
     prob = load_problem(THESIS / "ascent_clamp.toml")
     scen = [{"omega_scale": 0.97}, {"omega_scale": 1.03}]

@@ -204,11 +204,14 @@ class BangBang(FrontEnd):
     def _design_continuous(self, ctx, as_seed: bool = False) -> FrontEndResult:
         """The continuous-time design (:meth:`design` without a drive rate). ``as_seed``: it only seeds the
         drive-rate search (:func:`~.sampled.design_on_grid`, whose own feasibility and ``N - 1`` probes decide
-        the answer), so the linear-model seed's refined arcs are returned even when the switching-function
-        check does not certify them (status ``"unverified"``), instead of running the grid stage after them,
-        and without the structure repairs of :meth:`_stage2` (measured on the 30 nonlinear thesis designs at
-        10 kHz and the bond cycle at 20 kHz: the same N, certified, in every case; the repairs took 0.9 s of
-        the bond cycle's rise to reset)."""
+        the answer), so the linear-model seed's arcs are refined once, without the structure repairs of
+        :meth:`_stage2`, and returned even when the switching-function check does not certify them (status
+        ``"unverified"``) instead of running the grid stage after them; where Newton cannot refine them on
+        this plant, the linear model's own arcs are the seed (``checks["source"]`` says so; the grid stage
+        ran before and failed after 3000 IPOPT iterations on such moves, e.g. the lagged 1.39 -> 8.61 deg at
+        robust order 2, 5 kHz: now 25 samples, certified, in 0.9 s). Measured without the repairs on the 30
+        nonlinear thesis designs at 10 kHz and the bond cycle at 20 kHz: the same N, certified, in every
+        case; the repairs took 0.9 s of the bond cycle's rise to reset."""
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):
             from .lti import design_lti  # LP structure + exact Newton; None: run the IPOPT stages below
 
@@ -434,6 +437,10 @@ class BangBang(FrontEnd):
             res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float),
                                                      ipopt=False, repair=not accept_unverified)
         except SolveError:
+            if accept_unverified:  # a seed of the drive-rate search: the linear model's own arcs will do
+                log.info("refinement from the linear-model seed failed: the linear model's arcs seed the search")
+                return dataclasses.replace(lin, status="unverified", checks={
+                    "source": "the linear model's arcs, not refined on this plant (Newton failed)"})
             log.info("refinement from the linear-model seed failed: grid stage")
             return None
         out = self._arc_result(ctx, res, signs, durations, tr, None)

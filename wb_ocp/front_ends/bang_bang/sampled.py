@@ -172,7 +172,8 @@ def design_on_grid(ctx: Any, continuous: Any, seed: dict[str, Any] | None, optio
         seed_cmd = first.command
         n0 = math.ceil(seed_cmd.duration_s * rate * (1 - 1e-12))
         cont = {"move_time_s": seed_cmd.duration_s, "status": first.status,
-                "switch_times_s": [float(t) for t in seed_cmd.switch_times()]}
+                "switch_times_s": [float(t) for t in seed_cmd.switch_times()],
+                **({"source": first.checks["source"]} if "source" in (first.checks or {}) else {})}
         seed_from = "continuous optimum"
     if n0 < MIN_SAMPLES:
         raise ProblemError(
