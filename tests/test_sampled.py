@@ -185,25 +185,56 @@ def test_uncertified_continuous_seed_seeds_the_drive_rate_search_without_the_gri
     assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == 41
 
 
-def test_unrefinable_linear_seed_still_seeds_the_drive_rate_search():
-    """The lagged 1.39 -> 8.61 deg move at robust order 2: Newton cannot refine the linear model's arcs on the
-    slider crank, and the grid stage after it failed (3000 IPOPT iterations, 77 s). As a drive-rate seed the
-    linear model's own arcs are used: the min-peak search lands on 25 samples at 5 kHz, the same N as IPOPT's
-    search from that seed (min_peak=false), certified and verified by the DOP853 re-simulation."""
+def test_unrefinable_linear_seed_still_seeds_the_drive_rate_search(monkeypatch):
+    """Where Newton cannot refine the linear model's arcs on the slider crank (here forced: the lagged
+    1.39 -> 8.61 deg at robust order 2 failed so before the log-T secant of the structure LP, and the grid
+    stage after it failed after 3000 IPOPT iterations, 77 s), a drive-rate design is seeded by the linear
+    model's own arcs: the min-peak search lands on 25 samples at 5 kHz (the N of the refined seed), the same
+    N as IPOPT's search from that seed (min_peak=false), certified and verified by the DOP853 re-simulation."""
     import math
+
+    from wb_ocp.errors import SolveError
+    from wb_ocp.front_ends.bang_bang import BangBang
 
     prob = load_problem(PROBLEMS / "nonlinear" / "descent_first_bond.toml")
     move = prob.move.replace(start=math.radians(1.39), end=math.radians(8.61))
     plant = NonlinearWireBonder(amplifier_lag=True)
     kw = dict(robust=2, transcription=prob.transcription, drive_rate_hz=5000.0)
+    refined = wb_ocp.solve(plant, move, "bang-bang", **kw).checks["drive_rate"]
+
+    def no_newton(self, *a, **k):
+        raise SolveError("Newton on the arcs failed (forced)", "forced")
+
+    monkeypatch.setattr(BangBang, "_stage2", no_newton)
     sol = wb_ocp.solve(plant, move, "bang-bang", **kw)
     stages = [s["stage"] for s in sol.stats["stages"]]
     assert stages[0] == "linear-model seed" and not any("grid" in s or "arcs" in s for s in stages)
     assert "not refined" in sol.decision["continuous"]["source"]
     dr = sol.checks["drive_rate"]
-    assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == 25
+    assert sol.status == "optimal" and dr["certified"] and dr["verified"] and dr["samples"] == refined["samples"] == 25
     ref = wb_ocp.solve(plant, move, "bang-bang", min_peak=False, **kw).checks["drive_rate"]
     assert ref["samples"] == dr["samples"] and ref["certified"]
+
+
+def test_short_robust_lagged_move_finds_its_structure():
+    """The lagged 19.09 -> 16.23 deg at robust order 2 failed before any search: the LTI fast path's trial times
+    (a secant in T through peaks 106, 0.011, 0.037, 42 at 2.3, 24, 13, 2.6 ms) never came near its 3.75 ms
+    minimum, and both grid stages then hit IPOPT's 3000 iterations. With the secant in log T (the peak a power
+    law in T) the linear model's fast path certifies 3.749572 ms (the IPOPT path's answer at 60 intervals,
+    ``solve(lin, move, robust=2, intervals=60)``, to 1e-9), and the nonlinear drive-rate design lands."""
+    import math
+
+    prob = load_problem(PROBLEMS / "nonlinear" / "descent_first_bond.toml")
+    move = prob.move.replace(start=math.radians(19.09), end=math.radians(16.23))
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    lin = wb_ocp.plants.from_spec({**plant.linear_model(move.start, move.end).spec(), "robust_order": 0})
+    fast = wb_ocp.solve(lin, move, "bang-bang", robust=2)
+    assert fast.status == "optimal" and "lti_fast" in fast.checks
+    ipopt = wb_ocp.solve(lin, move, "bang-bang", robust=2, intervals=60, lti_fast=False)
+    assert fast.move_time_s == pytest.approx(ipopt.move_time_s, rel=1e-9)
+    sol = wb_ocp.solve(plant, move, "bang-bang", robust=2, transcription=prob.transcription, drive_rate_hz=5000.0)
+    dr = sol.checks["drive_rate"]
+    assert sol.status == "optimal" and dr["certified"] and dr["verified"]
 
 
 def test_scenarios_with_budget_every_scenario_within_limit():

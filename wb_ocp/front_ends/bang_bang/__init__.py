@@ -208,8 +208,9 @@ class BangBang(FrontEnd):
         :meth:`_stage2`, and returned even when the switching-function check does not certify them (status
         ``"unverified"``) instead of running the grid stage after them; where Newton cannot refine them on
         this plant, the linear model's own arcs are the seed (``checks["source"]`` says so; the grid stage
-        ran before and failed after 3000 IPOPT iterations on such moves, e.g. the lagged 1.39 -> 8.61 deg at
-        robust order 2, 5 kHz: now 25 samples, certified, in 0.9 s). Measured without the repairs on the 30
+        ran before and failed after 3000 IPOPT iterations on such moves: the lagged 1.39 -> 8.61 deg at
+        robust order 2, 5 kHz, before the structure LP's log-T secant, lands so on 25 samples, certified, in
+        0.9 s). Measured without the repairs on the 30
         nonlinear thesis designs at 10 kHz and the bond cycle at 20 kHz: the same N, certified, in every
         case; the repairs took 0.9 s of the bond cycle's rise to reset."""
         if self.refine and self.lti_fast is not False and all(p.is_lti for p in ctx.scenarios):

@@ -90,7 +90,7 @@ KKT_MAX_ITER = 30
 HALVINGS = 8
 STALL_ITER = 8
 #: Trial times of the LP beyond the first (a secant on the peak input) when Newton fails from the first.
-MAX_LP = 4
+MAX_LP = 8
 #: A first LP needing a peak input above this (in units of the limit) is too far below the minimum
 #: time to trust its arcs first.
 FAR_PEAK = 1.05
@@ -483,13 +483,17 @@ def _candidates(lp: dict[str, Any], nx: int):
 
 
 def _next_time(lps: list[dict[str, Any]]) -> float:
+    """The next trial time of the structure LP: where the peak input of the last two LPs, a power law in ``T``
+    (``log peak`` linear in ``log T``), reaches the limit; from one LP the rigid body's ``peak ~ T^-2``. A secant
+    in ``T`` itself (before) could not follow the steep law of a short robust move with the lag (lagged
+    19.09 -> 16.23 deg at r = 2: peaks 106, 0.011, 0.037, 42 at 2.3, 24, 13, 2.6 ms; the minimum is 3.75 ms)."""
     a = lps[-1]
     if len(lps) >= 2 and abs(lps[-2]["peak"] - a["peak"]) > 1e-12:
         b = lps[-2]
         la, lb = np.log(a["peak"]), np.log(b["peak"])
-        T = a["T"] - la * (a["T"] - b["T"]) / (la - lb)
-        if np.isfinite(T) and T > 0:
-            return float(T)
+        lt = np.log(a["T"]) - la * (np.log(a["T"]) - np.log(b["T"])) / (la - lb)
+        if np.isfinite(lt):
+            return float(np.exp(lt))
     return float(a["T"] * np.sqrt(max(a["peak"], 1e-3)))
 
 
