@@ -520,9 +520,10 @@ def _substeps(rate: float) -> int:
     return max(NLP_MIN_SUBSTEPS, math.ceil(1.0 / (rate * NLP_STEP_S) - 1e-9))
 
 
-def _propagate(F: ca.Function, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
-    """States at the sample instants of the samples ``u`` from ``x0`` (``F``'s steps, called through its buffer)."""
-    step = Buffered(F)
+def _propagate(F: ca.Function | Buffered, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+    """States at the sample instants of the samples ``u`` from ``x0`` (``F``'s steps, called through its buffer;
+    a caller that simulates many times passes the :class:`~wb_ocp.numeric.Buffered` step, ~70 us to make)."""
+    step = F if isinstance(F, Buffered) else Buffered(F)
     X = [np.asarray(x0, float)]
     for uk in u:
         X.append(step(X[-1], uk, uk, h))

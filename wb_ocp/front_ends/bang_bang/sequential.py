@@ -82,14 +82,13 @@ class _Chain:
     """One scenario's sample steps: simulation and the scaled end-state Jacobian."""
 
     def __init__(self, p, x0, xe, N: int, rate: float, substeps: int, limit: float, v_guess: np.ndarray):
-        from .sampled import _propagate, _sample_step, state_scales
+        from .sampled import _sample_step, state_scales
 
         h = 1.0 / rate
         self.h, self.limit, self.N, self.nx = h, limit, N, p.nx
-        F = _sample_step(p, substeps, h)
-        self.step = Buffered(F)
+        self.step = Buffered(_sample_step(p, substeps, h))
         self.x0, self.xe = np.asarray(x0, float), np.asarray(xe, float)
-        self.s = state_scales(_propagate(F, x0, v_guess * limit, h), xe)
+        self.s = state_scales(self.simulate(v_guess), self.xe)
         _, Jb, _, theta = step_blocks(p, substeps, h)
         self.jac = Jb.map(N)
         self.fixed = [np.repeat(self.s[:, None], N, 1), np.full((1, N), limit)]
@@ -98,12 +97,9 @@ class _Chain:
         self.range = (p.position_index, p.position_range())
 
     def simulate(self, v: np.ndarray) -> np.ndarray:
-        X = np.empty((self.N + 1, self.nx))
-        X[0] = self.x0
-        L, h = self.limit, self.h
-        for k, vk in enumerate(v):
-            X[k + 1] = self.step(X[k], vk * L, vk * L, h)
-        return X
+        from .sampled import _propagate
+
+        return _propagate(self.step, self.x0, np.asarray(v, float) * self.limit, self.h)
 
     def end_error(self, X: np.ndarray) -> np.ndarray:
         return (X[-1] - self.xe) / self.s
