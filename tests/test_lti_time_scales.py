@@ -130,7 +130,7 @@ def test_stiff_zero_order_hold_is_propagated_exactly_and_agrees_with_dop853(monk
     ref = simulate(sol, p)
     monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
     exact = simulate(sol, p)
-    assert (ref.method, exact.method) == ("DOP853", "exact zoh")
+    assert (ref.method, exact.method) == ("DOP853 grid", "exact zoh")
     assert np.array_equal(ref.t, exact.t)
     scale = np.abs(ref.x).max(axis=0)
     assert np.abs(exact.x - ref.x).max(axis=0) == pytest.approx(0.0, abs=1e-9 * scale.max())

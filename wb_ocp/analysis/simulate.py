@@ -1,9 +1,23 @@
 """Open-loop simulation of any command on any plant, independent of the OCP's integrator.
 
-scipy's ``solve_ivp`` (DOP853, explicit Runge-Kutta of order 8 with error control) with
-``rtol = 1e-10`` and ``atol = 1e-12`` per state scaled by the state's magnitude, restarted
-at every command breakpoint so the input is smooth on each piece. The OCP uses the exact
-matrix exponential (LTI) or fixed-step RK4 (nonlinear); this one shares neither.
+Dormand and Prince's 8th-order Runge-Kutta method (DOP853, scipy's tableau) with ``rtol = 1e-10`` and
+``atol = 1e-12`` per state scaled by the state's magnitude, restarted at every command breakpoint so the
+input is smooth on each piece. The OCP uses the exact matrix exponential (LTI) or fixed-step RK4
+(nonlinear); this one shares neither.
+
+It runs in two ways, and ``Trajectory.method`` says which:
+
+* ``"DOP853 grid"`` (tried first): one DOP853 step per output interval, every step of the whole
+  simulation evaluated in one CasADi call (:func:`_grid_step`, a ``mapaccum`` of the step built from the
+  plant's ODE; ~10 us a step on the slider crank, against ~0.1 ms a step through ``solve_ivp`` in Python).
+  The result is kept only if **every** step passes the acceptance test scipy's adaptive DOP853 applies to
+  its own steps (its error norm, from the embedded 5th- and 3rd-order estimates, below 1 with the same
+  ``rtol`` and ``atol``): each step's local error is then within the tolerance the adaptive run would have
+  allowed (the bond cycle's largest error norm is ~0.006);
+* ``"DOP853"``: scipy's adaptive ``solve_ivp(method="DOP853")``, one call per piece, when a grid step
+  fails that test (or the plant's ODE takes extra inputs).
+
+The output grid is the same in both (every piece ``linspace``-d at steps of at most ``dt_out``).
 
 One exception, for time: a zero-order-hold command on a **stiff** LTI plant (its fastest mode
 turns more than :data:`STIFF_RADIANS` radians over the simulated span, e.g. a two-mass plant at
@@ -13,7 +27,7 @@ right-hand sides, 40 s) is propagated exactly on the output grid:
 in the plant's own coordinates) of one output step, applied step by step. A continuous design's arcs
 use a Taylor-series exponential in block-modal coordinates, so the two share no code; a drive-rate
 design on an LTI plant is built from the same ``zoh_discretize``, so there this checks the samples,
-holds and end state the drive plays, not the discretisation. ``Trajectory.method`` says which ran.
+holds and end state the drive plays, not the discretisation. ``Trajectory.method`` is then ``"exact zoh"``.
 """
 
 from __future__ import annotations
@@ -132,37 +146,60 @@ def simulate(
     w_max = max((m[0] for m in modes), default=2 * math.pi / max(T, 1e-9) * 20)
     dt_out = max(2 * math.pi / w_max / SAMPLES_PER_PERIOD, (T + after) / MAX_SAMPLES)
 
+    knots = np.unique(np.concatenate([cmd.breakpoints_s, [T + after]]))
+    # the output grid: every piece linspace-d at steps of at most dt_out
+    pieces = [(float(a), float(b), max(2, int(math.ceil((b - a) / dt_out)) + 1))
+              for a, b in zip(knots[:-1], knots[1:]) if b - a > 0]
+    exact = plant.is_lti and cmd.hold == "zoh" and w_max * (T + after) > STIFF_RADIANS
+    scale = np.maximum(np.abs(x0), 1.0)
+    if exact:
+        t, X, method = *_exact_pieces(plant, cmd, pieces, x0, dt_out), "exact zoh"
+    else:
+        grid = _grid_dop853(plant, cmd, pieces, x0, rtol, atol * scale)
+        if grid is not None:
+            t, X, method = *grid, "DOP853 grid"
+        else:
+            t, X, method = *_adaptive_pieces(plant, cmd, pieces, x0, rtol, atol * scale), "DOP853"
+    # the input is evaluated left-continuous at the exact knots so the end of the move uses
+    # the hold value only after the end
+    u = cmd.torque(t)
+    tip = _tip(plant, X, u)
+    return Trajectory(t, X, u, tip, T, plant, method)
+
+
+def _exact_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
+                  dt_out: float) -> tuple[np.ndarray, np.ndarray]:
+    steps = _ExactSteps(plant)
+    ts, xs = [np.array([0.0])], [x0[None]]
+    x = x0
+    for a, b, _ in pieces:
+        t_piece, x_piece = steps.piece(x, float(cmd.torque(np.array([0.5 * (a + b)]))[0]), a, b, dt_out)
+        x = x_piece[-1]
+        ts.append(t_piece)
+        xs.append(x_piece)
+    return np.concatenate(ts), np.vstack(xs)
+
+
+def _adaptive_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
+                     rtol: float, atol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's adaptive DOP853, one ``solve_ivp`` per piece, output at each piece's ``linspace``."""
+    from scipy.integrate import solve_ivp  # lazy: ~0.4 s to import (issue 11 item 4)
+
     if plant.is_lti:
         A, B = plant.A, plant.B
 
         def rhs(t: float, x: np.ndarray, u: float) -> np.ndarray:
             return A @ x + B * u
-
-        def jac(t: float, x: np.ndarray, u: float) -> np.ndarray:
-            return A
     else:
         f = plant.ode_numeric  # the plant's CasADi ODE through its buffer (not the OCP's RK4)
 
         def rhs(t: float, x: np.ndarray, u: float) -> np.ndarray:
             return f(x, u)
 
-        jac = None  # noqa: F841
-
-    knots = np.unique(np.concatenate([cmd.breakpoints_s, [T + after]]))
-    exact = plant.is_lti and cmd.hold == "zoh" and w_max * (T + after) > STIFF_RADIANS
-    scale = np.maximum(np.abs(x0), 1.0)
+    T = cmd.duration_s
     ts, xs = [np.array([0.0])], [x0[None]]
     x = x0
-    steps = _ExactSteps(plant) if exact else None
-    for a, b in zip(knots[:-1], knots[1:]):
-        if b - a <= 0:
-            continue
-        if steps is not None:
-            t_piece, x_piece = steps.piece(x, float(cmd.torque(np.array([0.5 * (a + b)]))[0]), a, b, dt_out)
-            x = x_piece[-1]
-            ts.append(t_piece)
-            xs.append(x_piece)
-            continue
+    for a, b, n in pieces:
         if cmd.hold == "zoh" or a >= T:
             u_const = float(cmd.torque(np.array([0.5 * (a + b)]))[0])
 
@@ -172,23 +209,90 @@ def simulate(
             def fun(t: float, x: np.ndarray) -> np.ndarray:
                 return rhs(t, x, float(cmd.torque(np.array([t]))[0]))
 
-        n = max(2, int(math.ceil((b - a) / dt_out)) + 1)
-        t_eval = np.linspace(a, b, n)
-        from scipy.integrate import solve_ivp  # lazy: ~0.4 s to import (issue 11 item 4)
-
-        sol = solve_ivp(fun, (a, b), x, method="DOP853", t_eval=t_eval, rtol=rtol, atol=atol * scale)
+        sol = solve_ivp(fun, (a, b), x, method="DOP853", t_eval=np.linspace(a, b, n), rtol=rtol, atol=atol)
         if not sol.success:
             raise ProblemError(f"simulation failed at t = {a:g} s: {sol.message}")
         x = sol.y[:, -1]
         ts.append(sol.t[1:])
         xs.append(sol.y.T[1:])
-    t = np.concatenate(ts)
-    X = np.vstack(xs)
-    # the input is evaluated left-continuous at the exact knots so the end of the move uses
-    # the hold value only after the end
-    u = cmd.torque(t)
-    tip = _tip(plant, X, u)
-    return Trajectory(t, X, u, tip, T, plant, "exact zoh" if exact else "DOP853")
+    return np.concatenate(ts), np.vstack(xs)
+
+
+#: Steps per call of the grid integrator's ``mapaccum`` (the last call is padded with steps of length 0).
+GRID_CHUNK = 256
+#: Grid integrators kept, by the serialised ODE they integrate.
+_GRID_STEPS: dict[str, Any] = {}
+_GRID_STEPS_SIZE = 8
+
+
+def _grid_step(ode: Any) -> Any:
+    """``mapaccum`` over :data:`GRID_CHUNK` DOP853 steps of ``ode(x, u)``: ``(x0, U[13 x CH], h[1 x CH], atol,
+    rtol) -> (X[nx x CH], error_norm[1 x CH])``; ``U`` holds the input at the step's 12 stages and at its
+    end (the error estimate's extra evaluation), ``error_norm`` is scipy's ``_estimate_error_norm`` of the
+    step (accepted there when below 1)."""
+    import casadi as ca
+    from scipy.integrate._ivp import dop853_coefficients as d  # the tableau only (no solve_ivp)
+
+    key = ode.serialize()
+    if key in _GRID_STEPS:
+        return _GRID_STEPS[key]
+    n, S = ode.size1_in(0), d.N_STAGES
+    A, B, E3, E5 = d.A[:S, :S], d.B, d.E3, d.E5
+    x, U, h = ca.SX.sym("x", n), ca.SX.sym("U", S + 1), ca.SX.sym("h")
+    atol, rtol = ca.SX.sym("atol", n), ca.SX.sym("rtol")
+
+    def comb(w: np.ndarray, K: list[Any]) -> Any:
+        return sum((float(c) * k for c, k in zip(w, K) if c != 0.0), ca.SX.zeros(n))
+
+    K = [ode(x, U[0])]
+    for s in range(1, S):
+        K.append(ode(x + h * comb(A[s, :s], K), U[s]))
+    x_new = x + h * comb(B, K)
+    K.append(ode(x_new, U[S]))
+    sc = atol + ca.fmax(ca.fabs(x), ca.fabs(x_new)) * rtol
+    e5, e3 = ca.sumsqr(comb(E5, K) / sc), ca.sumsqr(comb(E3, K) / sc)
+    # scipy: |h| e5 / sqrt((e5 + 0.01 e3) n), and 0 when both are 0 (the tiny constant keeps that case finite)
+    err = ca.fabs(h) * e5 / ca.sqrt((e5 + 0.01 * e3) * n + 1e-300)
+    step = ca.Function("dop853_step", [x, U, h, atol, rtol], ca.cse([x_new, err]))  # cse: ~6 % fewer operations
+    acc = step.mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
+    if len(_GRID_STEPS) >= _GRID_STEPS_SIZE:
+        _GRID_STEPS.pop(next(iter(_GRID_STEPS)))
+    _GRID_STEPS[key] = acc
+    return acc
+
+
+def _grid_dop853(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
+                 rtol: float, atol: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """One DOP853 step per output interval (see the module's docstring); None if any step fails scipy's
+    acceptance test (or the plant's ODE is not ``(x, u) -> xdot`` with a scalar input)."""
+    ode = plant.ode
+    if ode.n_in() != 2 or ode.numel_in(1) != 1:
+        return None
+    from scipy.integrate._ivp import dop853_coefficients as d
+
+    t = np.concatenate([[0.0]] + [np.linspace(a, b, n)[1:] for a, b, n in pieces])
+    piece_end = np.concatenate([np.full(n - 1, b) for a, b, n in pieces])
+    h = np.diff(t)
+    c = np.concatenate([d.C[:d.N_STAGES], [1.0]])
+    # the input at each stage, inside the stage's piece (its end belongs to the next piece)
+    stage_t = np.minimum(t[:-1, None] + c[None, :] * h[:, None], np.nextafter(piece_end, -np.inf)[:, None])
+    U = cmd.torque(stage_t)
+    acc = _grid_step(ode)
+    M, CH = h.size, GRID_CHUNK
+    X = np.empty((M, plant.nx))
+    x = x0
+    for k in range(0, M, CH):
+        m = min(CH, M - k)
+        Uc, hc = np.zeros((CH, c.size)), np.zeros(CH)
+        Uc[:m], hc[:m] = U[k:k + m], h[k:k + m]
+        xs, err = acc(x, Uc.T, hc[None, :], atol, rtol)
+        xs, err = np.asarray(xs), np.asarray(err).ravel()[:m]
+        if not (np.all(err < 1.0) and np.all(np.isfinite(xs))):
+            return None
+        X[k:k + m] = xs[:, :m].T
+        x = X[k + m - 1]
+    return t, np.vstack([x0[None], X])
+
 
 
 class _ExactSteps:

@@ -365,7 +365,7 @@ class LTIPlant(Plant):
         fo = np.concatenate([base.flexible_output, np.zeros(n - n0)])
         plant = type(self).__new__(type(self))
         plant.__dict__.update(base.__dict__)
-        for key in ("ode", "tip_acceleration", "ode_jacobian", "_steady_states", "_design_plants"):
+        for key in ("ode", "ode_numeric", "tip_acceleration", "ode_jacobian", "_steady_states", "_design_plants"):
             plant.__dict__.pop(key, None)  # the base's built Functions and memos are not the copy's
         plant._functions = {}
         plant.A, plant.B, plant.tip_row, plant.flexible_output = A, B, tip, fo

@@ -1,0 +1,90 @@
+"""The independent simulation's two ways of running DOP853 (:mod:`wb_ocp.analysis.simulate`).
+
+The fast way takes one DOP853 step per output interval in one CasADi call and keeps the result only if every
+step passes scipy's own acceptance test; the source it is checked against is scipy's adaptive
+``solve_ivp(method="DOP853")`` at the same tolerances (``rtol = 1e-10``, ``atol = 1e-12`` scaled), run by
+forcing the fallback, and, on an LTI plant, the exact zero-order-hold propagation (a matrix exponential).
+Both are accurate to ~1e-9 of the states' scale, so they must agree to 1e-8 of it (the tip acceleration, a
+difference of large terms, to 1e-7 of its peak).
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+
+import numpy as np
+import pytest
+
+from wb_ocp.command import Command
+from wb_ocp.plants import LinearWireBonder, NonlinearWireBonder
+
+sim_mod = importlib.import_module("wb_ocp.analysis.simulate")
+
+
+def _adaptive(monkeypatch: pytest.MonkeyPatch, cmd: Command, plant, **kw):
+    with monkeypatch.context() as m:
+        m.setattr(sim_mod, "_grid_dop853", lambda *a, **k: None)
+        return sim_mod.simulate(cmd, plant, **kw)
+
+
+def _agree(a, b) -> None:
+    assert np.array_equal(a.t, b.t)  # the same output grid
+    scale = np.abs(b.x).max(axis=0)
+    assert np.all(np.abs(a.x - b.x).max(axis=0) <= 1e-8 * scale)
+    assert np.abs(a.tip - b.tip).max() <= 1e-7 * np.abs(b.tip).max()
+
+
+def _drive_samples(plant, start: float, n: int, rate: float) -> Command:
+    # a sampled command (the shape of a drive-rate design: 1.5 Nm bang-bang with a few intermediate samples),
+    # then the gravity hold of the start position
+    k = np.arange(n)
+    v = np.where(k < n // 2, 1.5, -1.5) * np.cos(0.05 * k) ** 2
+    return Command(np.arange(n + 1) / rate, v, "zoh", hold_after=plant.hold_input(start),
+                   hold_before=plant.hold_input(start))
+
+
+def test_grid_dop853_matches_adaptive_on_the_nonlinear_plant_with_lag(monkeypatch):
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    start = math.radians(30.3)
+    cmd = _drive_samples(plant, start, 120, 20e3)
+    fast = sim_mod.simulate(cmd, plant, start=start)
+    ref = _adaptive(monkeypatch, cmd, plant, start=start)
+    assert (fast.method, ref.method) == ("DOP853 grid", "DOP853")
+    _agree(fast, ref)
+
+
+def test_grid_dop853_matches_adaptive_on_a_first_order_hold(monkeypatch):
+    # a first-order hold: the input changes within each piece, so each stage sees its own input
+    plant = LinearWireBonder()
+    knots = np.linspace(0.0, 6e-3, 13)
+    cmd = Command(knots, 1.2 * np.sin(2 * math.pi * knots / 6e-3), "foh")
+    fast = sim_mod.simulate(cmd, plant)
+    ref = _adaptive(monkeypatch, cmd, plant)
+    assert (fast.method, ref.method) == ("DOP853 grid", "DOP853")
+    _agree(fast, ref)
+
+
+def test_grid_dop853_matches_the_exact_zero_order_hold(monkeypatch):
+    # LTI plant, zero-order hold: the exact propagation (matrix exponential of each output step) is the source
+    plant = LinearWireBonder()
+    cmd = _drive_samples(plant, 0.0, 100, 10e3)
+    fast = sim_mod.simulate(cmd, plant)
+    monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
+    exact = sim_mod.simulate(cmd, plant)
+    assert (fast.method, exact.method) == ("DOP853 grid", "exact zoh")
+    _agree(fast, exact)
+
+
+def test_a_coarse_output_grid_fails_the_acceptance_test_and_runs_adaptive(monkeypatch):
+    # 200 output samples over the move and its ~40 ms window: steps of ~0.2 ms, a third of a radian of the
+    # 660 Hz mode, far outside rtol = 1e-10 for one 8th-order step: the grid is rejected and scipy's adaptive
+    # DOP853 runs (its own steps, output on the same coarse grid), still agreeing with the exact propagation
+    plant = LinearWireBonder()
+    cmd = _drive_samples(plant, 0.0, 100, 10e3)
+    monkeypatch.setattr(sim_mod, "MAX_SAMPLES", 200)
+    coarse = sim_mod.simulate(cmd, plant)
+    assert coarse.method == "DOP853"
+    assert np.diff(coarse.t).max() > 1e-4
+    monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
+    _agree(coarse, sim_mod.simulate(cmd, plant))
