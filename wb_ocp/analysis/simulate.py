@@ -233,6 +233,8 @@ def _grid_step(ode: Any) -> Any:
     import casadi as ca
     from scipy.integrate._ivp import dop853_coefficients as d  # the tableau only (no solve_ivp)
 
+    from ..ocp.cache import compiled_function
+
     key = ode.serialize()
     if key in _GRID_STEPS:
         return _GRID_STEPS[key]
@@ -254,7 +256,8 @@ def _grid_step(ode: Any) -> Any:
     # scipy: |h| e5 / sqrt((e5 + 0.01 e3) n), and 0 when both are 0 (the tiny constant keeps that case finite)
     err = ca.fabs(h) * e5 / ca.sqrt((e5 + 0.01 * e3) * n + 1e-300)
     step = ca.Function("dop853_step", [x, U, h, atol, rtol], ca.cse([x_new, err]))  # cse: ~6 % fewer operations
-    acc = step.mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
+    # compiled to C where enabled (WB_OCP_COMPILE, kept on disk), else CasADi's SX virtual machine
+    acc = compiled_function(step, optimise="-O2").mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
     if len(_GRID_STEPS) >= _GRID_STEPS_SIZE:
         _GRID_STEPS.pop(next(iter(_GRID_STEPS)))
     _GRID_STEPS[key] = acc

@@ -582,10 +582,12 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
 
 
 def _sample_step(p: Any, sub: int, h: float) -> ca.Function:
-    """The plant's RK4 step over one sample, cached by the plant's spec."""
-    from ...ocp.cache import CACHE, structure_key
+    """The plant's RK4 step over one sample, cached by the plant's spec (compiled to C where enabled:
+    :func:`~wb_ocp.ocp.cache.compiled_function`; it is only evaluated on numbers, never differentiated)."""
+    from ...ocp.cache import CACHE, compiled_function, structure_key
 
-    return CACHE.get(("sample-step", structure_key(p.spec(), sub, h)), lambda: p.discretize("zoh", sub, h))
+    return CACHE.get(("sample-step", structure_key(p.spec(), sub, h)),
+                     lambda: compiled_function(p.discretize("zoh", sub, h), optimise="-O2"))
 
 
 def _nlp_solve_opti(ctx: Any, N: int, rate: float, u_guess: np.ndarray,

@@ -18,7 +18,9 @@ Each iteration:
 * simulate every scenario (the sample step through its buffer, :class:`~wb_ocp.numeric.Buffered`);
 * the end-state Jacobian ``G`` (scaled rows) from the dense per-step blocks of :func:`~.sampled_nlp.step_blocks`
   (``Function.map`` over the samples at the simulated states, then ``G[:, k] = Phi(N, k + 1) B_k`` backwards);
-* the LP of the l1 penalty ``t + MU * sum |e|`` linearised, in a trust region on ``v`` (HiGHS);
+* the LP of the l1 penalty ``t + MU * sum |e|`` linearised, in a trust region on ``v`` (HiGHS through
+  ``highspy``, one solver kept across the iterations, each LP started from the previous one's basis:
+  :class:`_WarmLP`);
 * a second-order correction: the trial point's end error removed by a least-squares step in the LP's active
   set (the free samples and ``t``, the samples at ``+-t`` moving with ``t``), which keeps full steps
   acceptable (without it the same moves took 40-60 iterations: the end map's curvature rejected them);
@@ -36,7 +38,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 from ...numeric import Buffered
 from .sampled_nlp import step_blocks
@@ -147,6 +148,46 @@ class _Scenarios:
         return SequentialResult(float(np.abs(v).max()), v, float(np.abs(e).max()), iterations, ok, reason, Xs)
 
 
+class _WarmLP:
+    """HiGHS (``highspy``) kept across the iterations of one :func:`min_peak`: each LP (the same shape, other
+    ``G``, ``e``, ``v`` and trust region) starts from the previous one's optimal basis. On the bond cycle's 36 LPs
+    (359 rows, 194 columns) the simplex took 200-400 iterations from scratch and 0-16 from the last basis: 2.4 ms a
+    solve instead of 11 ms through ``scipy.optimize.linprog`` (the same HiGHS, a new model and no basis each call),
+    the same optima (objectives within 2e-10)."""
+
+    def __init__(self) -> None:
+        import highspy
+
+        self._hs = highspy
+        self.h = highspy.Highs()
+        self.h.setOptionValue("output_flag", False)
+        for k, v in HIGHS_OPTIONS.items():
+            self.h.setOptionValue(k, v)
+        self.basis = None
+
+    def solve(self, c: np.ndarray, A: sp.csc_matrix, row_lo: np.ndarray, row_hi: np.ndarray, col_lo: np.ndarray,
+              col_hi: np.ndarray) -> tuple[np.ndarray, float] | str:
+        """``min c x  s.t.  row_lo <= A x <= row_hi,  col_lo <= x <= col_hi``: ``(x, c x)``, or HiGHS's model
+        status as text when it is not optimal."""
+        hs = self._hs
+        lp = hs.HighsLp()
+        lp.num_col_, lp.num_row_ = A.shape[1], A.shape[0]
+        lp.col_cost_, lp.col_lower_, lp.col_upper_ = c, col_lo, col_hi
+        lp.row_lower_, lp.row_upper_ = row_lo, row_hi
+        lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
+        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = A.indptr, A.indices, A.data
+        self.h.passModel(lp)
+        if self.basis is not None:
+            self.h.setBasis(self.basis)
+        self.h.run()
+        status = self.h.getModelStatus()
+        if status != hs.HighsModelStatus.kOptimal:
+            self.basis = None
+            return self.h.modelStatusToString(status)
+        self.basis = self.h.getBasis()
+        return np.array(self.h.getSolution().col_value), float(self.h.getInfo().objective_function_value)
+
+
 def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_ITER) -> SequentialResult:
     """The least peak of ``N`` samples landing every scenario of ``ctx`` at rest, from ``v_guess`` (scaled
     samples; they also set the state scales, :func:`~.sampled.state_scales`). See the module's docstring."""
@@ -167,18 +208,22 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
     A_ub = sp.vstack([sp.hstack([eye, -ones, sp.csr_matrix((N, 2 * m))]),
                       sp.hstack([-eye, -ones, sp.csr_matrix((N, 2 * m))])], format="csr")
     slack = np.hstack([-np.eye(m), np.eye(m)])
+    col_hi = np.concatenate([np.full(N, np.inf), np.full(1 + 2 * m, np.inf)])
+    col_lo = np.concatenate([np.full(N, -np.inf), np.zeros(1 + 2 * m)])
+    lp = _WarmLP()
     reason, it = "iteration limit", 0
     G = sc.jacobian(Xs, v)
     while it < max_iter:
         it += 1
-        res = linprog(c, A_ub=A_ub, b_ub=np.concatenate([-v, v]), A_eq=np.hstack([G, np.zeros((m, 1)), slack]),
-                      b_eq=-e, bounds=[(-rho, rho)] * N + [(0, None)] * (1 + 2 * m), method="highs",
-                      options=HIGHS_OPTIONS)
-        if res.status != 0:
-            reason = f"HiGHS: {res.message}"
+        col_lo[:N], col_hi[:N] = -rho, rho
+        out = lp.solve(c, sp.vstack([A_ub, sp.csr_matrix(np.hstack([G, np.zeros((m, 1)), slack]))], format="csc"),
+                       np.concatenate([np.full(2 * N, -np.inf), -e]), np.concatenate([-v, v, -e]), col_lo, col_hi)
+        if isinstance(out, str):
+            reason = f"HiGHS: {out}"
             break
-        dv, t_lp = res.x[:N], res.x[N]
-        pred = phi - res.fun
+        x_lp, f_lp = out
+        dv, t_lp = x_lp[:N], x_lp[N]
+        pred = phi - f_lp
         if pred <= PRED_TOL and np.abs(e).max() <= END_TOL:
             reason = "converged"
             break
