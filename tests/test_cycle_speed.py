@@ -121,7 +121,7 @@ def _min_peak_opti(ctx, N, guess):
     h = 1.0 / RATE
     p, x0, xe = ctx.scenarios[0], ctx.x_start[0], ctx.x_end[0]
     F = p.discretize("zoh", S._substeps(RATE), h)
-    Xg = S._propagate(F, x0, guess, h)
+    Xg = S._propagate(S._sample_chain(p, S._substeps(RATE), h), x0, guess, h)  # the guess and the scales
     s = S.state_scales(Xg, xe)
     opti = ca.Opti()
     V, t = opti.variable(1, N), opti.variable()

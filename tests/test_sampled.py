@@ -349,3 +349,22 @@ def test_cli_cycle_and_sweep_take_the_drive_rate(tmp_path, capsys):
     assert res["samples"] == 39  # SPEC 8: ascent to clamp, robust 0, 10 kHz
     assert main(["sweep", str(s), "--param", "omega_scale=1:1:1", "--drive-rate", "-1"]) == 2
     assert "--drive-rate" in capsys.readouterr().err
+
+
+def test_chained_sample_steps_equal_the_step_applied_one_sample_at_a_time():
+    # _propagate runs CHAIN_CHUNK steps a call and pads the last call with steps of length 0; source: the plant's
+    # own RK4 step Function applied sample by sample here (the same arithmetic: equal to round-off), over 150
+    # samples (two full calls and a padded one) of the lagged robust plant
+    from wb_ocp.front_ends.bang_bang import sampled as S
+
+    p = NonlinearWireBonder(amplifier_lag=True).robustified(1)
+    h, sub = 1 / 20e3, S._substeps(20e3)
+    F = p.discretize("zoh", sub, h)
+    x0 = p.rest_state(math.radians(30.3))
+    u = 1.5 * np.sin(np.arange(150) * 0.07)
+    X = S._propagate(S._sample_chain(p, sub, h), x0, u, h)
+    ref = [x0]
+    for uk in u:
+        ref.append(np.asarray(F(ref[-1], uk, uk, h)).ravel())
+    assert X.shape == (151, p.nx) and 150 > S.CHAIN_CHUNK and 150 % S.CHAIN_CHUNK != 0  # several calls, one padded
+    np.testing.assert_allclose(X, np.array(ref), rtol=1e-13, atol=1e-13 * np.abs(ref).max())

@@ -520,14 +520,37 @@ def _substeps(rate: float) -> int:
     return max(NLP_MIN_SUBSTEPS, math.ceil(1.0 / (rate * NLP_STEP_S) - 1e-9))
 
 
-def _propagate(F: ca.Function | Buffered, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
-    """States at the sample instants of the samples ``u`` from ``x0`` (``F``'s steps, called through its buffer;
-    a caller that simulates many times passes the :class:`~wb_ocp.numeric.Buffered` step, ~70 us to make)."""
-    step = F if isinstance(F, Buffered) else Buffered(F)
-    X = [np.asarray(x0, float)]
-    for uk in u:
-        X.append(step(X[-1], uk, uk, h))
-    return np.array(X)
+#: Sample steps per call of :func:`_sample_chain` (the last call of a simulation is padded with steps of length 0,
+#: which leave the state as it is).
+CHAIN_CHUNK = 64
+
+
+def _sample_chain(p: Any, sub: int, h: float) -> ca.Function:
+    """:data:`CHAIN_CHUNK` sample steps of :func:`_sample_step` in one call (``Function.mapaccum``):
+    ``(x0, u0, u1, h) -> X (nx x CHAIN_CHUNK)``, cached by the plant's spec."""
+    from ...ocp.cache import CACHE, structure_key
+
+    return CACHE.get(("sample-chain", structure_key(p.spec(), sub, h)),
+                     lambda: _sample_step(p, sub, h).mapaccum("sample_chain", CHAIN_CHUNK))
+
+
+def _propagate(chain: ca.Function | Buffered, x0: np.ndarray, u: np.ndarray, h: float) -> np.ndarray:
+    """States at the sample instants of the samples ``u`` from ``x0``: :func:`_sample_chain`'s steps,
+    :data:`CHAIN_CHUNK` a call through its buffer (a caller that simulates many times passes the
+    :class:`~wb_ocp.numeric.Buffered` chain, ~70 us to make)."""
+    step = chain if isinstance(chain, Buffered) else Buffered(chain)
+    u = np.asarray(u, float)
+    N, x = u.size, np.asarray(x0, float)
+    X = np.empty((N + 1, x.size))
+    X[0] = x
+    uc, hc = np.zeros(CHAIN_CHUNK), np.zeros(CHAIN_CHUNK)
+    for k in range(0, N, CHAIN_CHUNK):
+        m = min(CHAIN_CHUNK, N - k)
+        uc[:m], uc[m:], hc[:m], hc[m:] = u[k:k + m], 0.0, h, 0.0
+        out = step(x, uc, uc, hc).reshape(CHAIN_CHUNK, x.size)  # column-major (nx x CH): one row per step
+        X[k + 1:k + m + 1] = out[:m]
+        x = X[k + m]
+    return X
 
 
 def state_scales(X: np.ndarray, x_end: np.ndarray) -> np.ndarray:
@@ -559,7 +582,7 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
     build = time.perf_counter() - t0
     guesses, scales = [], []
     for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
-        Xg = _propagate(_sample_step(p, sub, h), x0, u_guess, h)
+        Xg = _propagate(_sample_chain(p, sub, h), x0, u_guess, h)
         s = state_scales(Xg, xe)
         guesses.append(Xg / s)
         scales.append(s)
@@ -609,7 +632,7 @@ def _nlp_solve_opti(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
     free_rigid = list(ctx.free_rigid_end) or [False] * len(ctx.scenarios)
     for p, x0, xe, free in zip(ctx.scenarios, ctx.x_start, ctx.x_end, free_rigid):
         F = p.discretize("zoh", sub, h)
-        Xg = _propagate(F, x0, u_guess, h)
+        Xg = _propagate(_sample_chain(p, sub, h), x0, u_guess, h)
         s = state_scales(Xg, xe)
         Xs = opti.variable(p.nx, N + 1)
         X = ca.diag(ca.DM(s)) @ Xs

@@ -15,7 +15,7 @@ the min-peak problem above the limit) instead of an iteration cap.
 
 Each iteration:
 
-* simulate every scenario (the sample step through its buffer, :class:`~wb_ocp.numeric.Buffered`);
+* simulate every scenario (the sample steps chained, :func:`~.sampled._sample_chain`, through a buffer);
 * the end-state Jacobian ``G`` (scaled rows) from the dense per-step blocks of :func:`~.sampled_nlp.step_blocks`
   (``Function.map`` over the samples at the simulated states, then ``G[:, k] = Phi(N, k + 1) B_k`` backwards);
 * the LP of the l1 penalty ``t + MU * sum |e|`` linearised, in a trust region on ``v`` (HiGHS through
@@ -83,11 +83,11 @@ class _Chain:
     """One scenario's sample steps: simulation and the scaled end-state Jacobian."""
 
     def __init__(self, p, x0, xe, N: int, rate: float, substeps: int, limit: float, v_guess: np.ndarray):
-        from .sampled import _sample_step, state_scales
+        from .sampled import _sample_chain, state_scales
 
         h = 1.0 / rate
         self.h, self.limit, self.N, self.nx = h, limit, N, p.nx
-        self.step = Buffered(_sample_step(p, substeps, h))
+        self.step = Buffered(_sample_chain(p, substeps, h))
         self.x0, self.xe = np.asarray(x0, float), np.asarray(xe, float)
         self.s = state_scales(self.simulate(v_guess), self.xe)
         _, Jb, _, theta = step_blocks(p, substeps, h)
