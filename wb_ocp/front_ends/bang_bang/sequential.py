@@ -91,7 +91,7 @@ class _Chain:
         self.x0, self.xe = np.asarray(x0, float), np.asarray(xe, float)
         self.s = state_scales(self.simulate(v_guess), self.xe)
         _, Jb, _, theta = step_blocks(p, substeps, h)
-        self.jac = Jb.map(N)
+        self.jac = Buffered(Jb.map(N))  # through its buffer: the (nx x N (nx + 1)) blocks without a DM copy
         self.fixed = [np.repeat(self.s[:, None], N, 1), np.full((1, N), limit)]
         if theta is not None:
             self.fixed.append(np.repeat(np.asarray(theta, float).reshape(-1, 1), N, 1))
@@ -109,7 +109,8 @@ class _Chain:
         """``d e / d v`` (``nx x N``) of the scaled end error."""
         nx, N = self.nx, self.N
         Z = np.vstack([(X[:-1] / self.s).T, v[None]])
-        J = np.asarray(self.jac(Z, *self.fixed)).reshape(nx, N, nx + 1)  # per step: [A_k | B_k]
+        # per step k: [A_k | B_k] (nx x (nx + 1)); the buffer is column-major
+        J = self.jac(Z, *self.fixed).reshape(N * (nx + 1), nx).T.reshape(nx, N, nx + 1)
         G = np.empty((nx, N))
         P = np.eye(nx)
         for k in range(N - 1, -1, -1):
