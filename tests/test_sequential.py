@@ -104,3 +104,30 @@ def test_min_peak_outside_the_crank_range_is_not_converged(linear, monkeypatch):
     monkeypatch.setattr(type(p), "position_range", lambda self: (0.05, 1.0))
     res = min_peak(ctx, 75, RATE, v0)
     assert not res.converged and "range" in res.reason
+
+
+@pytest.mark.parametrize("case", ["optimum", "perturbed", "outside_range"])
+def test_rest_violation_equals_the_nlps_own(linear, monkeypatch, case):
+    # a same-problem warm start is accepted by S._rest_violation without building the NLP; source: the NLP's
+    # own violation (SampledNLP.violation, its constraint Function and bounds) at the same point, which must agree
+    # to round-off: at the min-peak optimum (end errors ~1e-12), at samples moved off it (end errors ~1e-2) and
+    # with a crank range the states leave (a bound violation)
+    ctx, A, B, guess = linear
+    N = 75
+    v = min_peak(ctx, N, RATE, guess(N)).v
+    if case == "perturbed":
+        v = np.clip(v + 0.01 * np.sin(np.arange(N)), -1, 1)
+    if case == "outside_range":
+        monkeypatch.setattr(type(ctx.scenarios[0]), "position_range", lambda self: (0.05, 1.0))
+    h, sub = 1 / RATE, S._substeps(RATE)
+    X = [S._propagate(S._sample_chain(p, sub, h), x0, v * ctx.limit, h) for p, x0 in zip(ctx.scenarios, ctx.x_start)]
+    scales = [S.state_scales(Xi, xe) for Xi, xe in zip(X, ctx.x_end)]
+    guesses = [Xi / s for Xi, s in zip(X, scales)]
+    from wb_ocp.front_ends.bang_bang.sampled_nlp import SampledNLP  # built here (not the cached one: the range)
+
+    nlp = SampledNLP(ctx.scenarios, N, RATE, sub, None, None, 1e-10, 10, True, ())
+    ref = nlp.violation(v, guesses, scales, ctx.x_start, ctx.x_end, ctx.hold_before / ctx.limit,
+                        ctx.hold_after / ctx.limit, ctx.limit)
+    mine = S._rest_violation(ctx, v, guesses, scales)
+    assert mine == pytest.approx(ref, rel=1e-9, abs=1e-13)
+    assert (ref < 1e-9) if case == "optimum" else (ref > 1e-4)

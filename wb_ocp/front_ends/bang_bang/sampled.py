@@ -566,8 +566,10 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
     derivatives); ``(feasible, u, node states per scenario, stats)``.
 
     ``warm`` (the same problem's own solution as the guess): if the guess already meets every constraint
-    and bound of the NLP to :data:`WARM_ACCEPT_TOL` (:meth:`~.sampled_nlp.SampledNLP.violation`, on the states
-    its own RK4 steps give), it is kept as it is, with no IPOPT iteration (``return_status = "feasible_start"``):
+    and bound of the NLP to :data:`WARM_ACCEPT_TOL` (on the states its own RK4 steps give: at rest
+    :func:`_rest_violation`, with no NLP built; with a vibration budget
+    :meth:`~.sampled_nlp.SampledNLP.violation`), it is kept as it is, with no IPOPT iteration
+    (``return_status = "feasible_start"``):
     IPOPT would start at that optimum and move it by ~1e-8 of the limit in 4-6 iterations (measured on the
     bond cycle: 50-170 ms a move). Else IPOPT solves from it with warm-start options."""
     from .sampled_nlp import sampled_nlp
@@ -576,10 +578,6 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
     sub = _substeps(rate)
     limit = ctx.limit
     budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
-    t0 = time.perf_counter()
-    nlp = sampled_nlp(ctx.scenarios, N, rate, sub, ctx.x_end if budget is not None else None, budget,
-                      max(ctx.solver.tol, 1e-10), max_iter, warm, ctx.free_rigid_end if budget is not None else ())
-    build = time.perf_counter() - t0
     guesses, scales = [], []
     for p, x0, xe in zip(ctx.scenarios, ctx.x_start, ctx.x_end):
         Xg = _propagate(_sample_chain(p, sub, h), x0, u_guess, h)
@@ -588,7 +586,15 @@ def _nlp_solve(ctx: Any, N: int, rate: float, u_guess: np.ndarray, max_iter: int
         scales.append(s)
     args = (np.clip(u_guess / limit, -1, 1), guesses, scales, ctx.x_start, ctx.x_end, ctx.hold_before / limit,
             ctx.hold_after / limit, limit)
-    if warm:
+    viol = _rest_violation(ctx, u_guess / limit, guesses, scales) if warm and budget is None else None
+    if viol is not None and viol <= WARM_ACCEPT_TOL:
+        return True, args[0] * limit, [Xs * s for Xs, s in zip(guesses, scales)], {
+            "return_status": "feasible_start", "iterations": 0, "build_time_s": 0.0, "start_violation": viol}
+    t0 = time.perf_counter()
+    nlp = sampled_nlp(ctx.scenarios, N, rate, sub, ctx.x_end if budget is not None else None, budget,
+                      max(ctx.solver.tol, 1e-10), max_iter, warm, ctx.free_rigid_end if budget is not None else ())
+    build = time.perf_counter() - t0
+    if warm and viol is None:
         viol = nlp.violation(*args)
         if viol <= WARM_ACCEPT_TOL:
             return True, args[0] * limit, [Xs * s for Xs, s in zip(guesses, scales)], {
@@ -677,6 +683,21 @@ def _carried_probes(checks: dict[str, Any] | None, n0: int) -> dict[int, dict[st
         if t.get("samples") == n0 - 1 and t.get("feasible") is False:
             return {n0 - 1: dict(t)}
     return {}
+
+
+def _rest_violation(ctx: Any, v: np.ndarray, guesses: list[np.ndarray], scales: list[np.ndarray]) -> float:
+    """The largest violation of the rest-mode NLP's constraints and bounds (scaled, as
+    :meth:`~.sampled_nlp.SampledNLP.violation` measures them) at scaled samples ``v`` and the scaled states
+    ``guesses`` their sample steps give (so continuity and the start hold by construction): the end state, the
+    sample bounds ``|v| <= 1`` and the crank's range. No NLP is built (~11 ms a move of the bond cycle)."""
+    out = float(np.max(np.abs(v) - 1.0, initial=0.0))
+    for p, Xs, s, xe in zip(ctx.scenarios, guesses, scales, ctx.x_end):
+        out = max(out, float(np.abs(Xs[-1] - np.asarray(xe) / s).max()))
+        rng, pi = p.position_range(), p.position_index
+        if rng is not None:
+            out = max(out, float(np.max(rng[0] / s[pi] - Xs[:, pi], initial=0.0)),
+                      float(np.max(Xs[:, pi] - rng[1] / s[pi], initial=0.0)))
+    return out
 
 
 def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
