@@ -76,8 +76,8 @@ def test_check_flags_a_wrong_arc_structure() -> None:
     signs = [-1, 1, -1, 1, -1, 1]
     d0 = np.array([2.9417, 1.0462, 1.2997, 1.2517, 0.2118, 1.6892]) * 1e-3
     tr = ctx.transcription
-    res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
-                                   tr.nodes_per_segment, tr.substeps, position_range=ctx.plant.position_range())
+    res, sigma, _ = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                      tr.nodes_per_segment, tr.substeps, position_range=ctx.plant.position_range())
     assert res.p.sum() > 7.80100e-3 * 1.05  # a longer extremal of the wrong structure
     cmd = Command(np.concatenate([[0.0], np.cumsum(res.p)]), np.asarray(signs, float) * ctx.limit, "zoh", 0.0, 0.0)
     chk = switching_function_check(ctx.scenarios, res, cmd, tr.nodes_per_segment, sigma=sigma)
@@ -101,8 +101,8 @@ def test_repair_inserts_the_missing_arc(optimum) -> None:
 
 def test_newton_reaches_the_ipopt_optimum(optimum) -> None:
     ctx, ref, tr = optimum
-    res, sigma = solve_arcs_newton(ctx.plant, SIGNS, SEED, ctx.x_start[0], ctx.x_end[0], ctx.limit,
-                                   tr.m, tr.tr.substeps, position_range=ctx.plant.position_range())
+    res, sigma, _ = solve_arcs_newton(ctx.plant, SIGNS, SEED, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                      tr.m, tr.tr.substeps, position_range=ctx.plant.position_range())
     # the same transcription's optimum: IPOPT's tolerance is 1e-10, both solve the same RK4 steps
     np.testing.assert_allclose(res.p, ref.p, rtol=1e-9, atol=1e-15)
     xs = np.abs(ref.x[0]).max(axis=0)
@@ -149,3 +149,29 @@ def test_linear_model_seed_reaches_the_grid_stage_extremal(robust, lag) -> None:
     assert seeded.checks["switching_function"]["sign_agreement"] == 1.0
     assert seeded.move_time_s == pytest.approx(grid.move_time_s, rel=1e-9)
     assert list(seeded.decision.signs) == list(grid.decision.signs)
+
+
+@pytest.mark.parametrize("hessian", ["nearby", "wrong"])
+def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None:
+    # robust order 1: 8 arcs, 6 end conditions, so Newton runs on the KKT conditions and needs the Hessian of
+    # nu^T x_N. A nearby move's converged Hessian (the move ending 0.5 deg lower) saves the K = 8 chains of its
+    # differences; a wrong one (a negative multiple of the identity) must still end at the same point (a failing
+    # step gets a fresh difference Hessian). Source: the same KKT point from the difference Hessian (cold), which
+    # matches IPOPT's (test_newton_reaches_the_ipopt_optimum at r = 0; the transcription notes give 7.80100 ms)
+    ctx = make_context(NonlinearWireBonder(), MOVE, robust=1)
+    near = make_context(NonlinearWireBonder(), MOVE.replace(end=math.radians(-0.5)), robust=1)
+    tr = ctx.transcription
+    signs = [-1, 1, -1, 1, -1, 1, -1, 1]
+    cold_d = np.array([3.24, 0.14, 0.55, 0.22, 0.34, 3.04, 0.10, 0.16]) * 1e-3  # the optimum's arcs, rounded
+
+    def run(c, d, h0=None):
+        return solve_arcs_newton(c.plant, signs, d, c.x_start[0], c.x_end[0], c.limit, tr.nodes_per_segment,
+                                 tr.substeps, position_range=c.plant.position_range(), hessian0=h0)
+
+    ref, _, h_ref = run(ctx, cold_d)
+    assert ref.p.sum() == pytest.approx(7.80100e-3, rel=1e-5) and h_ref.shape == (8, 8)
+    nres, _, h_near = run(near, cold_d)
+    h0 = h_near if hessian == "nearby" else -1e3 * np.abs(h_near).max() * np.eye(8)
+    res, _, h = run(ctx, nres.p, h0)
+    np.testing.assert_allclose(res.p, ref.p, rtol=1e-9, atol=1e-15)
+    assert np.all(np.isfinite(h))

@@ -184,6 +184,7 @@ class BangBang(FrontEnd):
 
         return {"signs": list(dec.signs), "durations_s": rescaled_durations(dec.durations_s, ctx.plant, warm.move,
                                                                             ctx.move),
+                "arc_hessian": (warm.checks.get("arc_newton") or {}).get("lagrangian_hessian"),
                 "same_problem": warm.move == ctx.move and warm.plant_spec == ctx.plant.spec()
                         and list(warm.scenario_specs) == [p.spec() for p in ctx.scenarios]}
 
@@ -390,6 +391,8 @@ class BangBang(FrontEnd):
         # extremal of the minimum-time problem (a two-mass plant with omega_n = 1e4 rad/s: 0.709, where an
         # LP on the grid proves a shorter move): not "optimal"
         ok = checks["switching_function"]["sign_agreement"] >= EXTREMAL_AGREEMENT
+        if isinstance(tr, _NewtonArcs) and tr.hessian is not None:  # seeds a nearby move's refinement (seed())
+            checks["arc_newton"] = {"lagrangian_hessian": tr.hessian.tolist()}
         return FrontEndResult("optimal" if ok else "unverified", cmd, decision, res.node_times, res.x[0], checks)
 
     # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
@@ -462,13 +465,16 @@ class BangBang(FrontEnd):
         tr = ctx.transcription
         K = len(signs)
         d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
-        res, sigma = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
-                                       tr.nodes_per_segment, tr.substeps,
-                                       position_range=ctx.plant.position_range())
+        seed = ctx.seed or {}
+        h0 = seed.get("arc_hessian") if list(seed.get("signs", ())) == list(signs) else None
+        res, sigma, hess = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                             tr.nodes_per_segment, tr.substeps,
+                                             position_range=ctx.plant.position_range(), hessian0=h0)
         ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "solver": "newton",
                               "iterations": res.iterations, "solve_time_s": res.solve_time_s,
-                              "return_status": res.return_status, "success": True})
-        return res, _NewtonArcs(tr.nodes_per_segment, tr.substeps, sigma)
+                              "return_status": res.return_status, "success": True,
+                              "seed_hessian": h0 is not None})
+        return res, _NewtonArcs(tr.nodes_per_segment, tr.substeps, sigma, hess)
 
     def _nonlinear_sigma(self, ctx, res: NLPResult, signs, tr) -> tuple[np.ndarray, np.ndarray]:
         """The nonlinear switching function ``(t, sigma)`` of a refined arc result (IPOPT's or Newton's)."""
@@ -512,6 +518,7 @@ class _NewtonArcs:
     m: int
     substeps: int
     sigma: tuple[np.ndarray, np.ndarray]
+    hessian: np.ndarray | None = None  # the KKT Lagrangian's (physical durations), when arcs outnumber states
 
 
 def newton_applies(ctx) -> bool:
@@ -545,8 +552,8 @@ def resolve_nonlinear(solution: Any, design: Any, move: Any) -> FrontEndResult |
     signs = [int(v) for v in dec.signs]
     x0, xf = boundary_states(design, move)
     try:
-        res, sigma = solve_arcs_newton(design, signs, np.asarray(dec.durations_s, float), x0, xf,
-                                       move.design_torque_limit, m, sub, position_range=design.position_range())
+        res, sigma, _ = solve_arcs_newton(design, signs, np.asarray(dec.durations_s, float), x0, xf,
+                                          move.design_torque_limit, m, sub, position_range=design.position_range())
     except SolveError as exc:
         log.info("nonlinear re-solve by arc Newton failed (%s)", exc)
         return None

@@ -150,14 +150,18 @@ class ArcChain:
 
 def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.ndarray, x_end: np.ndarray,
                       limit: float, nodes_per_segment: int, substeps: int, x_scale: np.ndarray | None = None,
-                      position_range: tuple[float, float] | None = None) -> tuple[NLPResult, tuple]:
+                      position_range: tuple[float, float] | None = None,
+                      hessian0: np.ndarray | None = None) -> tuple[NLPResult, tuple, np.ndarray | None]:
     """The stage-2 optimum of the arcs ``signs`` from durations ``d0`` by Newton (module docstring).
 
     Returns the :class:`NLPResult` (durations ``p``, node states, continuity multipliers, physical
-    units) and the switching function ``(t, sigma)`` at every RK4 step boundary (as
-    :func:`~.switching.nonlinear_switching_on_intervals`). Raises :class:`SolveError` when Newton
-    does not converge, an arc shrinks to zero (``return_status = "zero_arc"``) or a node leaves the
-    position range.
+    units), the switching function ``(t, sigma)`` at every RK4 step boundary (as
+    :func:`~.switching.nonlinear_switching_on_intervals`) and, when arcs outnumber the end conditions, the
+    Hessian of the Lagrangian ``nu^T x_N`` in the durations (physical units, ``K x K``: the rank-one-updated
+    one at convergence), else None. ``hessian0``: such a Hessian of a nearby move's solve with the same arcs;
+    the first KKT steps use it instead of ``K`` chains of differences (a step that fails still gets a fresh
+    difference Hessian). Raises :class:`SolveError` when Newton does not converge, an arc shrinks to zero
+    (``return_status = "zero_arc"``) or a node leaves the position range.
     """
     wall = time.perf_counter()
     K, nx = len(signs), plant.nx
@@ -202,6 +206,10 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     # (K - nx chains) was 458 / 136: fewer chains warm, but poor steps cold (the robust ascent to clamp 215
     # chains instead of 18)
     H, exact_h = None, False
+    if K > nx and hessian0 is not None:
+        h0 = np.asarray(hessian0, float)
+        if h0.shape == (K, K) and np.all(np.isfinite(h0)):
+            H = 0.5 * (h0 + h0.T) * t_ref**2  # in z = d / T_ref
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
             break
@@ -276,4 +284,5 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
         s_list.append(sig_b[a:e + 1])
     res = NLPResult(p=d, x=[X[node_idx]], node_times=node_t, lam_dyn=[lam[node_idx[1:] - 1]], success=True,
                     return_status="Solve_Succeeded", iterations=it, solve_time_s=time.perf_counter() - wall)
-    return res, (np.concatenate(t_list), np.concatenate(s_list))
+    hess = H / t_ref**2 if K > nx and H is not None else None
+    return res, (np.concatenate(t_list), np.concatenate(s_list)), hess
