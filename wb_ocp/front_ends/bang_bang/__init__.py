@@ -226,7 +226,8 @@ class BangBang(FrontEnd):
             if seed["same_problem"]:  # the same problem: start from its optimum
                 ctx.solver = warm_solver_options(cold_solver)
             try:
-                res, signs, durations, tr = self._stage2(ctx, seed["signs"], seed["durations_s"])
+                res, signs, durations, tr = self._stage2(ctx, seed["signs"], seed["durations_s"],
+                                                         hessian0=seed.get("arc_hessian"))
                 return self._arc_result(ctx, res, signs, durations, tr, None)
             except SolveError:
                 log.info("warm start failed, solving cold")
@@ -301,21 +302,24 @@ class BangBang(FrontEnd):
         return {"u": res.p[1:], "h": tf / N, "t_f": tf, "result": res, "N": N}
 
     # -- stage 2: switching-time refinement -----------------------------------------
-    def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True, repair: bool = True):
+    def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True, repair: bool = True,
+                hessian0: Any = None):
         """Refine arcs; repair the structure from zero-length arcs and the switching function.
 
         Keeps the shortest extremal found; stops when a repair no longer shortens the move. ``ipopt``:
         on non-LTI plants the first refinement may fall back to IPOPT when Newton fails (false: a
         seed that Newton cannot refine is given up, as the linear-model seed is). ``repair`` false: the
         first refined arcs are the answer (zero-length arcs are still merged), the switching function
-        asks for no further structure.
+        asks for no further structure. ``hessian0``: the Lagrangian Hessian of these arcs from a warm start's
+        solve, for the first Newton refinement (:func:`~.arc_newton.solve_arcs_newton`).
         """
         lti = all(p.is_lti for p in ctx.scenarios)
         best = None
         for _ in range(MAX_REFINEMENTS):
             try:
                 # non-LTI repairs by Newton only: IPOPT from an inserted arc took hundreds of iterations
-                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or (ipopt and best is None))
+                h0, hessian0 = hessian0, None  # for the first refinement only: a repair's arcs are other arcs
+                res, tr = self._solve_arcs(ctx, signs, durations, ipopt=lti or (ipopt and best is None), hessian0=h0)
             except SolveError as exc:
                 if getattr(exc, "durations", None) is not None:  # Newton: an arc shrinks to zero
                     d = exc.durations
@@ -351,10 +355,10 @@ class BangBang(FrontEnd):
             raise SolveError("bang-bang switching-time refinement found no arcs", "no_arcs")
         return best
 
-    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True):
+    def _solve_arcs(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True, hessian0: Any = None):
         if newton_applies(ctx):  # non-LTI, one scenario, equality end: Newton on the KKT conditions first
             try:
-                return self._solve_arcs_newton(ctx, signs, durations)
+                return self._solve_arcs_newton(ctx, signs, durations, hessian0)
             except SolveError as exc:
                 if not ipopt:
                     raise
@@ -458,15 +462,14 @@ class BangBang(FrontEnd):
         """The bang-bang design of the linear model (the LTI path of :meth:`design`)."""
         return self.design(lctx)
 
-    def _solve_arcs_newton(self, ctx, signs: list[int], durations: np.ndarray):
-        """Stage 2 by :func:`~.arc_newton.solve_arcs_newton` (the same transcription's optimum, no IPOPT)."""
+    def _solve_arcs_newton(self, ctx, signs: list[int], durations: np.ndarray, h0: Any = None):
+        """Stage 2 by :func:`~.arc_newton.solve_arcs_newton` (the same transcription's optimum, no IPOPT;
+        ``h0``: a first Lagrangian Hessian of these arcs, physical durations)."""
         from .arc_newton import solve_arcs_newton
 
         tr = ctx.transcription
         K = len(signs)
         d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
-        seed = ctx.seed or {}
-        h0 = seed.get("arc_hessian") if list(seed.get("signs", ())) == list(signs) else None
         res, sigma, hess = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
                                              tr.nodes_per_segment, tr.substeps,
                                              position_range=ctx.plant.position_range(), hessian0=h0)

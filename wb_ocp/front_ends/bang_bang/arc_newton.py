@@ -157,11 +157,15 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     Returns the :class:`NLPResult` (durations ``p``, node states, continuity multipliers, physical
     units), the switching function ``(t, sigma)`` at every RK4 step boundary (as
     :func:`~.switching.nonlinear_switching_on_intervals`) and, when arcs outnumber the end conditions, the
-    Hessian of the Lagrangian ``nu^T x_N`` in the durations (physical units, ``K x K``: the rank-one-updated
-    one at convergence), else None. ``hessian0``: such a Hessian of a nearby move's solve with the same arcs;
-    the first KKT steps use it instead of ``K`` chains of differences (a step that fails still gets a fresh
-    difference Hessian). Raises :class:`SolveError` when Newton does not converge, an arc shrinks to zero
-    (``return_status = "zero_arc"``) or a node leaves the position range.
+    Hessian of the Lagrangian ``sum(d) + nu^T (x_N - x_end)`` in the durations (``K x K``, physical units:
+    ``nu`` the multiplier with ``1 + J^T nu = 0`` for ``J = dx_N/dd``, independent of the state and time
+    scaling; the rank-one-updated one at convergence), else None. ``hessian0``: such a Hessian of the same
+    arcs from a warm start's solve; the first KKT steps use it instead of ``K`` chains of differences (a step
+    that fails still gets a fresh difference Hessian). The linear model's closed-form Hessian as ``hessian0``
+    of a cold refinement was tried and dropped: 3 of 10 nonlinear thesis moves at r = 1, 2 faster by 15-25 %,
+    the robust descent r = 1 1.8x slower (its first steps failed). Raises
+    :class:`SolveError` when Newton does not converge, an arc shrinks to zero (``return_status = "zero_arc"``)
+    or a node leaves the position range.
     """
     wall = time.perf_counter()
     K, nx = len(signs), plant.nx
@@ -209,7 +213,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     if K > nx and hessian0 is not None:
         h0 = np.asarray(hessian0, float)
         if h0.shape == (K, K) and np.all(np.isfinite(h0)):
-            H = 0.5 * (h0 + h0.T) * t_ref**2  # in z = d / T_ref
+            H = 0.5 * (h0 + h0.T) * t_ref  # in z = d / T_ref (the z-Lagrangian is the physical one / T_ref)
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
             break
@@ -284,5 +288,5 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
         s_list.append(sig_b[a:e + 1])
     res = NLPResult(p=d, x=[X[node_idx]], node_times=node_t, lam_dyn=[lam[node_idx[1:] - 1]], success=True,
                     return_status="Solve_Succeeded", iterations=it, solve_time_s=time.perf_counter() - wall)
-    hess = H / t_ref**2 if K > nx and H is not None else None
+    hess = H / t_ref if K > nx and H is not None else None
     return res, (np.concatenate(t_list), np.concatenate(s_list)), hess
