@@ -17,8 +17,8 @@ residual). With ``K == nx`` the system ``r(d) = 0`` is square.
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
-one chain with its Jacobian is a few ms (one call of K arc Functions that accumulate the arc's
-sensitivities with the states; with ``WB_OCP_COMPILE=1`` the RK4 step is compiled to C and kept on
+one chain with its Jacobian is a few ms (one call per arc of a Function that accumulates the arc's
+sensitivities with its states, chained in numpy; with ``WB_OCP_COMPILE=1`` the RK4 step is compiled to C and kept on
 disk, :func:`wb_ocp.ocp.cache.compiled_function`, about 6x faster), and the stage needs no solver build.
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ...errors import SolveError
+from ...numeric import Buffered
 from ...ocp.cache import CACHE, compiled_function, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
@@ -72,28 +73,19 @@ def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
     return CACHE.get(("arc_sensitivity", structure_key(plant.spec()), steps), build)
 
 
-def _chain_function(plant: Plant, K: int, steps: int) -> ca.Function:
-    """``(x0, u (K), d (K)) -> [x_N; vec(dx_N/dd); max |x| per state]``: the whole arc chain in one call
-    (an MX graph of K arc calls), so a Newton step converts one output to numpy."""
+def _arc_end(plant: Plant, steps: int) -> ca.Function:
+    """``(x0, u, h) -> (x, Phi, w, peak)`` at the end of one arc of ``steps`` RK4 steps of length ``h = d / steps``
+    under ``u``: its end state, transition ``dx/dx0``, ``w = dx/dd`` and the largest ``|x|`` per state over its
+    steps. One call per arc; the chain rule over the arcs is in numpy (:meth:`ArcChain.end`), so a new number
+    of arcs builds nothing (an MX graph of the K arc calls was ~40 ms to build per arc count)."""
     def build() -> ca.Function:
         nx = plant.nx
         G = _arc_sensitivity(plant, steps)
-        x0, u, d = ca.MX.sym("x0", nx), ca.MX.sym("u", K), ca.MX.sym("d", K)
-        x, Phis, ws, peak = x0, [], [], ca.fabs(x0)
-        for j in range(K):
-            X, Phi, w = G(x, ca.DM.eye(nx), ca.DM.zeros(nx), u[j], d[j] / steps)
-            x = X[:, -1]
-            Phis.append(Phi[:, -nx:])
-            ws.append(w[:, -1])
-            peak = ca.fmax(peak, _row_max(X))
-        cols = [None] * K
-        P = ca.DM.eye(nx)
-        for j in range(K - 1, -1, -1):
-            cols[j] = ca.mtimes(P, ws[j])
-            P = ca.mtimes(P, Phis[j])
-        return ca.Function("arc_chain", [x0, u, d], [ca.vertcat(x, ca.vec(ca.horzcat(*cols)), peak)])
+        x0, u, h = ca.MX.sym("x0", nx), ca.MX.sym("u"), ca.MX.sym("h")
+        X, Phi, w = G(x0, ca.DM.eye(nx), ca.DM.zeros(nx), u, h)
+        return ca.Function("arc_end", [x0, u, h], [X[:, -1], Phi[:, -nx:], w[:, -1], _row_max(X)])
 
-    return CACHE.get(("arc_chain_fn", structure_key(plant.spec()), K, steps), build)
+    return CACHE.get(("arc_end", structure_key(plant.spec()), steps), build)
 
 
 def _row_max(X: ca.MX) -> ca.MX:
@@ -110,15 +102,27 @@ class ArcChain:
         self.m, self.S = nodes_per_segment, substeps
         self.n = nodes_per_segment * substeps
         self.F = _arc_function(plant, self.n)
-        self.chain = _chain_function(plant, len(signs), self.n)
+        self.arc = Buffered(_arc_end(plant, self.n))
         self._B_end = rk4_substep(plant)
 
     def end(self, d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The end state, ``dx_N/dd (nx, K)`` and the largest ``|x|`` per state over every step
-        (arc-level chain rule: one call of K arcs)."""
+        """The end state, ``dx_N/dd (nx, K)`` and the largest ``|x|`` per state over every step (one call per
+        arc, then the chain rule ``dx_N/dd_j = Phi_K ... Phi_{j+1} w_j`` backwards)."""
         nx, K = self.nx, len(d)
-        out = np.array(self.chain(x0, self.u, d)).ravel()
-        return out[:nx], out[nx:nx + nx * K].reshape(K, nx).T, out[nx + nx * K:]
+        x = np.asarray(x0, float)
+        peak = np.abs(x)
+        phis, ws = [], []
+        for j in range(K):
+            x, Phi, w, pk = self.arc(x, self.u[j], d[j] / self.n)
+            phis.append(Phi.reshape(nx, nx, order="F"))
+            ws.append(w)
+            peak = np.maximum(peak, pk)
+        J = np.empty((nx, K))
+        P = np.eye(nx)
+        for j in range(K - 1, -1, -1):
+            J[:, j] = P @ ws[j]
+            P = P @ phis[j]
+        return x, J, peak
 
     def run(self, d: np.ndarray, x0: np.ndarray) -> dict[str, Any]:
         """States after every step ``X (K*n + 1, nx)``, the end state, ``dx_N/dd (nx, K)`` and the step data."""
