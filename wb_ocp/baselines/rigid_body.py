@@ -11,6 +11,7 @@ It is the lower bound of every move time on a plant with that rigid body.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -96,6 +97,13 @@ def time_from_amplitude(amplitude: float, torque_limit: float, inertia: float, d
         Tm, b = positive("torque_limit", torque_limit), positive("damping", damping)
         return RigidBangBang(b * d / Tm, 1.0, d, Tm, 0.0, b)
     Tm, J, b = positive("torque_limit", torque_limit), positive("inertia", inertia), nonnegative("damping", damping)
+    return _time_from_amplitude(float(d), float(Tm), float(J), float(b))
+
+
+@functools.lru_cache(maxsize=256)
+def _time_from_amplitude(d: float, Tm: float, J: float, b: float) -> RigidBangBang:
+    """:func:`time_from_amplitude` of validated numbers, memoised (the result is frozen): every design's context
+    asks for its move's rigid-body time (~0.15 ms of a ~2 ms linear warm start)."""
     t0 = 2.0 * math.sqrt(d * J / Tm)  # b = 0 answer, a lower bound
     hi = t0
     while amplitude_from_time(hi, Tm, J, b).amplitude < d:

@@ -143,6 +143,8 @@ class ArcModel:
         self.limit = float(limit)
         self.x0 = self.V_inv @ np.asarray(x0, float)
         self.xf = self.V_inv @ np.asarray(xf, float)
+        self._last: tuple[tuple[bytes, bytes], dict[str, Any]] | None = None  # the last arcs(): Newton's last
+        # evaluation is the extremal's point (read-only results)
 
     def step(self, d: float) -> tuple[np.ndarray, np.ndarray]:
         """``(Phi, Gamma)`` of one zero-order-hold step of length ``d`` (any sign)."""
@@ -175,7 +177,11 @@ class ArcModel:
 
     def arcs(self, signs: np.ndarray, d: np.ndarray) -> dict[str, Any]:
         """Node states ``X`` (K+1, nx), ``J = d x_K / d d`` (nx, K), ``P[j] = Phi_{K-1} ... Phi_{j+1}``
-        and ``xdot`` at the end of each arc."""
+        and ``xdot`` at the end of each arc (the same dict again for the same arguments as the last call:
+        do not modify it)."""
+        key = (np.asarray(signs, float).tobytes(), np.asarray(d, float).tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         K, n = len(signs), self.n
         X = np.empty((K + 1, n))
         X[0] = self.x0
@@ -194,7 +200,9 @@ class ArcModel:
             after[j] = P
             J[:, j] = P @ xdots[j]
             P = P @ phis[j]
-        return {"X": X, "J": J, "after": after}
+        out = {"X": X, "J": J, "after": after}
+        self._last = (key, out)
+        return out
 
     def plant_states(self, Z: np.ndarray) -> np.ndarray:
         """States ``(..., nx)`` of these coordinates in the plant's: ``x = V z``."""

@@ -107,20 +107,23 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
     for which the minimum-time input is ``u = Tm sign(sigma)``; summing over scenarios gives
     the switching function of the shared command. Each interval is sampled at ``samples + 2``
     evenly spaced times, both ends included, by powers of one matrix exponential (one ``expm``
-    per interval, not per sample). Returns ``(t, sigma)``, sorted by time; an interior knot
+    per interval, not per sample), its powers by doubling (``B^T E^j`` for ``j < 2m`` from ``j < m`` times
+    ``E^m``: ~log2(n) stacked products). Returns ``(t, sigma)``, sorted by time; an interior knot
     appears twice (the limits from either side).
     """
     tk = np.asarray(res.node_times, float)
     K, n = len(tk) - 1, samples + 2
     dt = np.diff(tk) / (n - 1)  # per interval
     sig = np.zeros((K, n))
-    for s, pl in enumerate(plants):  # batched over the intervals: one stacked expm, n stacked products
-        step = expm(pl.A.T[None] * dt[:, None, None])
+    for s, pl in enumerate(plants):  # batched over the intervals: one stacked expm
+        step = expm(pl.A.T[None] * dt[:, None, None])  # lambda one sample earlier = step @ lambda
         lam = np.array([res.lam_dyn[s][k] for k in range(K)], float)
-        B = np.asarray(pl.B, float).ravel()
-        for j in range(n):  # j steps back from t_{k+1}
-            sig[:, n - 1 - j] += lam @ B
-            lam = np.einsum("kij,kj->ki", step, lam)
+        R = np.broadcast_to(np.asarray(pl.B, float).ravel(), (K, 1, pl.nx))  # rows B^T step^j, j = 0, 1, ...
+        P = step  # step^m, m = the rows so far
+        while R.shape[1] < n:
+            R = np.concatenate([R, R @ P], axis=1)
+            P = P @ P
+        sig += np.einsum("kjn,kn->kj", R[:, :n], lam)[:, ::-1]  # j steps back from t_{k+1}
     t = tk[:-1, None] + dt[:, None] * np.arange(n)[None]
     return t.ravel(), sig.ravel()
 
