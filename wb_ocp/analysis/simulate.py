@@ -69,7 +69,8 @@ class Trajectory:
     tip : (M,) tip acceleration, m/s^2
     move_end_s : end of the command (s)
     plant : the simulated plant
-    method : ``"DOP853"`` (scipy's adaptive Runge-Kutta) or ``"exact zoh"`` (stiff LTI plants)
+    method : ``"DOP853 grid"`` (one checked step per output interval), ``"DOP853"`` (scipy's adaptive
+        Runge-Kutta) or ``"exact zoh"`` (stiff LTI plants): see the module's docstring
     """
 
     t: np.ndarray
@@ -220,24 +221,25 @@ def _adaptive_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float
 
 #: Steps per call of the grid integrator's ``mapaccum`` (the last call is padded with steps of length 0).
 GRID_CHUNK = 256
-#: Grid integrators kept, by the serialised ODE they integrate.
-_GRID_STEPS: dict[str, Any] = {}
-_GRID_STEPS_SIZE = 8
 
 
 def _grid_step(ode: Any) -> Any:
     """``mapaccum`` over :data:`GRID_CHUNK` DOP853 steps of ``ode(x, u)``: ``(x0, U[13 x CH], h[1 x CH], atol,
     rtol) -> (X[nx x CH], error_norm[1 x CH])``; ``U`` holds the input at the step's 12 stages and at its
     end (the error estimate's extra evaluation), ``error_norm`` is scipy's ``_estimate_error_norm`` of the
-    step (accepted there when below 1)."""
+    step (accepted there when below 1). Cached by the serialised ODE (another plant object of the same
+    spec shares it)."""
+    from ..ocp.cache import CACHE, structure_key
+
+    return CACHE.get(("dop853-grid", structure_key(ode.serialize())), lambda: _build_grid_step(ode))
+
+
+def _build_grid_step(ode: Any) -> Any:
     import casadi as ca
     from scipy.integrate._ivp import dop853_coefficients as d  # the tableau only (no solve_ivp)
 
     from ..ocp.cache import compiled_function
 
-    key = ode.serialize()
-    if key in _GRID_STEPS:
-        return _GRID_STEPS[key]
     n, S = ode.size1_in(0), d.N_STAGES
     A, B, E3, E5 = d.A[:S, :S], d.B, d.E3, d.E5
     x, U, h = ca.SX.sym("x", n), ca.SX.sym("U", S + 1), ca.SX.sym("h")
@@ -257,11 +259,7 @@ def _grid_step(ode: Any) -> Any:
     err = ca.fabs(h) * e5 / ca.sqrt((e5 + 0.01 * e3) * n + 1e-300)
     step = ca.Function("dop853_step", [x, U, h, atol, rtol], ca.cse([x_new, err]))  # cse: ~6 % fewer operations
     # compiled to C where enabled (WB_OCP_COMPILE, kept on disk), else CasADi's SX virtual machine
-    acc = compiled_function(step, optimise="-O2").mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
-    if len(_GRID_STEPS) >= _GRID_STEPS_SIZE:
-        _GRID_STEPS.pop(next(iter(_GRID_STEPS)))
-    _GRID_STEPS[key] = acc
-    return acc
+    return compiled_function(step, optimise="-O2").mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
 
 
 def _grid_dop853(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
@@ -295,7 +293,6 @@ def _grid_dop853(plant: Plant, cmd: Command, pieces: list[tuple[float, float, in
         X[k:k + m] = xs[:, :m].T
         x = X[k + m - 1]
     return t, np.vstack([x0[None], X])
-
 
 
 class _ExactSteps:
