@@ -94,6 +94,10 @@ MAX_LP = 8
 #: A first LP needing a peak input above this (in units of the limit) is too far below the minimum
 #: time to trust its arcs first.
 FAR_PEAK = 1.05
+#: A second LP needing less than this is well above the minimum time: its arcs may lack the minimum's
+#: (the robust ascent to clamp at r = 3: 0.57 at 1.24 x the minimum, whose arcs Newton could not refine:
+#: 44 ms of failed refinements before the third trial time's arcs converged in 4 ms).
+FAR_LOW = 0.8
 #: Relative slack of the LP-proven upper bound (the LP is exact; this is round-off room).
 BOUND_SLACK = 1e-9
 
@@ -449,11 +453,16 @@ def design_lti(ctx: Any, intervals: int) -> FrontEndResult | None:
         if len(lps) == 1 and (len(first[0][0]) != model.n or lp["peak"] > FAR_PEAK):
             # the first trial time is well below the minimum (more arcs than end conditions, or a peak
             # input well above the limit): the next trial time, nearer the minimum, usually shows
-            # the structure; the first one's arcs are tried after it
-            lp2 = lp_at(T)
-            if lp2 is not None:
+            # the structure; the first one's arcs are tried after it. If that one is well above the minimum
+            # (peak below FAR_LOW), one more trial time first, its arcs tried first
+            for _ in range(2):
+                lp2 = lp_at(T)
+                if lp2 is None:
+                    break
                 T = _next_time(lps)
                 first = list(_candidates(lp2, model.n)) + first
+                if lp2["peak"] >= FAR_LOW:
+                    break
         for signs, d0 in first:
             out = attempt(signs, d0)
             if out is not None:
