@@ -394,6 +394,18 @@ NONLINEAR_MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "
 NONLINEAR_ROBUST = (0, 1, 2)
 
 
+def timed_design(call: Callable[[], Any]) -> tuple[Any, dict[str, Any]]:
+    """``call()`` (a design) timed: ``(solution, row)`` with the row's ``cold_s``, ``status`` and ``move_time_s``;
+    if it raises, ``(None, row)`` with the failure as the row's status (a failed design is a row, not a crash)."""
+    t0 = time.perf_counter()
+    try:
+        sol = call()
+    except Exception as exc:
+        return None, {"cold_s": time.perf_counter() - t0, "status": f"failed: {type(exc).__name__}: {exc}"[:200],
+                      "failed": True}
+    return sol, {"cold_s": time.perf_counter() - t0, "status": sol.status, "move_time_s": sol.move_time_s}
+
+
 def nonlinear_case(spec: dict[str, Any]) -> tuple[Any, Any, Any]:
     """``(problem, plant, move)`` of a nonlinear sweep's ``spec``: the move's problem file (``move``), the slider
     crank of its parameters with or without the lag (``lag``), and its move, or the one between ``start_deg``

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,7 @@ from _common import (  # noqa: E402
     nonlinear_sweep,
     nonlinear_thesis_cases,
     ratio,
+    timed_design,
     worker_entry,
     write_results,
 )
@@ -53,16 +53,13 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     from wb_ocp import solve
 
     prob, plant, _ = nonlinear_case(spec)
-    t0 = time.perf_counter()
-    try:
-        sol = solve(plant, prob.move, "bang-bang", robust=spec["robust"], linear_seed=spec["method"] == "seed")
-    except Exception as exc:  # a failed design is a row, not a crash
-        return {"cold_s": time.perf_counter() - t0, "status": f"failed: {type(exc).__name__}: {exc}"[:200],
-                "failed": True}
-    return {"cold_s": time.perf_counter() - t0, "status": sol.status, "move_time_s": sol.move_time_s,
-            "extra": {"sign_agreement": sol.checks["switching_function"]["sign_agreement"],
-                      "first_stage": (sol.stats.get("stages") or [{}])[0].get("stage"),
-                      "solver": sol.stats.get("solver")}}
+    sol, row = timed_design(lambda: solve(plant, prob.move, "bang-bang", robust=spec["robust"],
+                                          linear_seed=spec["method"] == "seed"))
+    if sol is None:
+        return row
+    return {**row, "extra": {"sign_agreement": sol.checks["switching_function"]["sign_agreement"],
+                             "first_stage": (sol.stats.get("stages") or [{}])[0].get("stage"),
+                             "solver": sol.stats.get("solver")}}
 
 
 def markdown(data: dict[str, Any]) -> str:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +44,7 @@ from _common import (  # noqa: E402
     nonlinear_sweep,
     nonlinear_thesis_cases,
     ratio,
+    timed_design,
     worker_entry,
     write_results,
 )
@@ -57,18 +57,15 @@ def run(spec: dict[str, Any]) -> dict[str, Any]:
     from wb_ocp import solve
 
     prob, plant, move = nonlinear_case(spec)
-    t0 = time.perf_counter()
-    try:
-        sol = solve(plant, move, "bang-bang", robust=spec["robust"], transcription=prob.transcription,
-                    drive_rate_hz=spec["rate"], min_peak=spec["method"] == "min_peak")
-    except Exception as exc:  # a failed design is a row, not a crash
-        return {"cold_s": time.perf_counter() - t0, "status": f"failed: {type(exc).__name__}: {exc}"[:200],
-                "failed": True}
+    sol, row = timed_design(lambda: solve(plant, move, "bang-bang", robust=spec["robust"],
+                                          transcription=prob.transcription, drive_rate_hz=spec["rate"],
+                                          min_peak=spec["method"] == "min_peak"))
+    if sol is None:
+        return row
     dr = sol.checks["drive_rate"]
-    return {"cold_s": time.perf_counter() - t0, "status": sol.status, "move_time_s": sol.move_time_s,
-            "extra": {"samples": dr["samples"], "certified": dr["certified"], "verified": dr.get("verified"),
-                      "search_time_s": dr["search_time_s"], "values": list(sol.decision.samples),
-                      "tries": [[t["samples"], t["feasible"], t.get("iterations")] for t in dr["tries"]]}}
+    return {**row, "extra": {"samples": dr["samples"], "certified": dr["certified"], "verified": dr.get("verified"),
+                             "search_time_s": dr["search_time_s"], "values": list(sol.decision.samples),
+                             "tries": [[t["samples"], t["feasible"], t.get("iterations")] for t in dr["tries"]]}}
 
 
 def random_cases(n: int, seed: int) -> list[dict[str, Any]]:
