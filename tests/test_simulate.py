@@ -1,7 +1,8 @@
 """The independent simulation's two ways of running DOP853 (:mod:`wb_ocp.analysis.simulate`).
 
-The fast way takes one DOP853 step per output interval in one CasADi call and keeps the result only if every
-step passes scipy's own acceptance test; the source it is checked against is scipy's adaptive
+The fast way plans its DOP853 steps on the output grid (up to 16 output intervals a step, filled by DOP853's
+dense output; one interval a step after a step fails), evaluates them in CasADi and keeps the result only if
+every step passes scipy's own acceptance test; the source it is checked against is scipy's adaptive
 ``solve_ivp(method="DOP853")`` at the same tolerances (``rtol = 1e-10``, ``atol = 1e-12`` scaled), run by
 forcing the fallback, and, on an LTI plant, the exact zero-order-hold propagation (a matrix exponential).
 Both are accurate to ~1e-9 of the states' scale, so they must agree to 1e-8 of it (the tip acceleration, a
@@ -88,3 +89,63 @@ def test_a_coarse_output_grid_fails_the_acceptance_test_and_runs_adaptive(monkey
     assert np.diff(coarse.t).max() > 1e-4
     monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
     _agree(coarse, sim_mod.simulate(cmd, plant))
+
+
+class _StepLog:
+    """Wraps the grid integrator's CasADi call: the length of every step it is given (padding excluded)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.h: list[float] = []
+        build = sim_mod._grid_step
+
+        def logged(ode):
+            acc = build(ode)
+
+            def call(x, U, h, atol, rtol):
+                self.h.extend(float(v) for v in np.ravel(h) if v > 0)
+                return acc(x, U, h, atol, rtol)
+            return call
+        monkeypatch.setattr(sim_mod, "_grid_step", logged)
+
+
+def test_a_quiet_window_is_stepped_16_output_intervals_at_a_time(monkeypatch):
+    # a pulse through a zero-vibration input shaper (two steps pi / omega_d apart, amplitudes 1 : K with
+    # K = exp(-zeta pi / sqrt(1 - zeta^2))) leaves the LTI plant's flexible mode exactly at rest after it: the
+    # move rings (its steps fail the 16-interval test and go on one interval a step), the window after it does
+    # not, and is stepped 16 output intervals at a time; the samples inside those steps (DOP853's dense output)
+    # agree with the exact zero-order-hold propagation to the same 1e-8 of each state's range
+    plant = LinearWireBonder()
+    (w, z), = plant.flexible_modes()
+    tau = math.pi / (w * math.sqrt(1 - z * z))
+    K = math.exp(-z * math.pi / math.sqrt(1 - z * z))
+    a1, a2, T1 = 1 / (1 + K), K / (1 + K), 3e-3
+    cmd = Command(np.array([0.0, tau, T1, T1 + tau]), 0.5 * np.array([a1, 1.0, a2]), "zoh")
+    log = _StepLog(monkeypatch)
+    fast = sim_mod.simulate(cmd, plant)
+    assert fast.method == "DOP853 grid"
+    window = int(np.count_nonzero(fast.t > cmd.duration_s))
+    h_out = np.diff(fast.t)[-1]
+    coarse = sum(1 for h in log.h if abs(h - 16 * h_out) < 1e-6 * h_out)
+    assert coarse >= window // 16 - 1 and len(log.h) < 0.5 * (fast.t.size - 1)
+    monkeypatch.setattr(sim_mod, "STIFF_RADIANS", 0.0)
+    exact = sim_mod.simulate(cmd, plant)
+    assert exact.method == "exact zoh"
+    _agree(fast, exact)
+
+
+def test_a_ringing_window_goes_on_one_output_interval_a_step(monkeypatch):
+    # the drive samples above leave the 660 Hz mode ringing at ~1e3 m/s^2: a step of 16 output intervals (1.5
+    # rad of it) fails the acceptance test, and the window goes on one interval a step from there; the
+    # result still agrees with scipy's adaptive DOP853
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    start = math.radians(30.3)
+    cmd = _drive_samples(plant, start, 120, 20e3)
+    log = _StepLog(monkeypatch)
+    fast = sim_mod.simulate(cmd, plant, start=start)
+    assert fast.method == "DOP853 grid"
+    window = int(np.count_nonzero(fast.t > cmd.duration_s))
+    h_out = np.diff(fast.t)[-1]
+    fine = sum(1 for h in log.h if abs(h - h_out) < 1e-3 * h_out)
+    assert fine >= window - 16  # the first coarse step of the window fails
+    assert np.abs(fast.tip[fast.t > cmd.duration_s]).max() > 100.0
+    _agree(fast, _adaptive(monkeypatch, cmd, plant, start=start))

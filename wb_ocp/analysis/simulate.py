@@ -7,17 +7,24 @@ input is smooth on each piece. The OCP uses the exact matrix exponential (LTI) o
 
 It runs in two ways, and ``Trajectory.method`` says which:
 
-* ``"DOP853 grid"`` (tried first): one DOP853 step per output interval, every step of the whole
-  simulation evaluated in one CasADi call (:func:`_grid_step`, a ``mapaccum`` of the step built from the
-  plant's ODE; ~10 us a step on the slider crank, against ~0.1 ms a step through ``solve_ivp`` in Python).
-  The result is kept only if **every** step passes the acceptance test scipy's adaptive DOP853 applies to
-  its own steps (its error norm, from the embedded 5th- and 3rd-order estimates, below 1 with the same
-  ``rtol`` and ``atol``): each step's local error is then within the tolerance the adaptive run would have
-  allowed (the bond cycle's largest error norm is ~0.006);
-* ``"DOP853"``: scipy's adaptive ``solve_ivp(method="DOP853")``, one call per piece, when a grid step
-  fails that test (or the plant's ODE takes extra inputs).
+* ``"DOP853 grid"`` (tried first): DOP853 with its steps planned ahead on the output grid, evaluated
+  :data:`GRID_CHUNK` steps per CasADi call (:func:`_grid_step`, a ``mapaccum`` of the step built from the
+  plant's ODE; ~17 us a step on the slider crank, against ~0.1 ms a step through ``solve_ivp`` in Python).
+  A step spans up to :data:`GRID_STRIDE` output intervals, never a piece boundary; the samples inside it
+  come from DOP853's own 7th-order dense output (scipy's ``Dop853DenseOutput``, what ``solve_ivp`` returns
+  at ``t_eval``). The result is kept only if **every** step passes the acceptance test scipy's adaptive
+  DOP853 applies to its own steps (its error norm, from the embedded 5th- and 3rd-order estimates, below 1
+  with the same ``rtol`` and ``atol``): each step's local error is then within the tolerance the adaptive
+  run would have allowed. After a failed step its segment (the move, or the window after it) goes on at
+  one output interval per step; a failure there too falls back to scipy. On the bond cycle every step of
+  the long ones passes (one step per 20 kHz sample in the move, 16 output intervals, ~0.4 ms, after it;
+  largest error norm ~0.05; scipy's adaptive run takes ~0.6 ms steps after the move): 270 steps instead
+  of 2000 a move (one per output interval), the same trajectory to 2e-11 of each state's range;
+* ``"DOP853"``: scipy's adaptive ``solve_ivp(method="DOP853")``, one call per piece, when a grid step of
+  one output interval fails that test (or the plant's ODE takes extra inputs).
 
-The output grid is the same in both (every piece ``linspace``-d at steps of at most ``dt_out``).
+The output grid is the same in both (:class:`_OutputGrid`: every piece ``linspace``-d at steps of at most
+``dt_out``).
 
 One exception, for time: a zero-order-hold command on a **stiff** LTI plant (its fastest mode
 turns more than :data:`STIFF_RADIANS` radians over the simulated span, e.g. a two-mass plant at
@@ -69,7 +76,7 @@ class Trajectory:
     tip : (M,) tip acceleration, m/s^2
     move_end_s : end of the command (s)
     plant : the simulated plant
-    method : ``"DOP853 grid"`` (one checked step per output interval), ``"DOP853"`` (scipy's adaptive
+    method : ``"DOP853 grid"`` (checked steps planned on the output grid), ``"DOP853"`` (scipy's adaptive
         Runge-Kutta) or ``"exact zoh"`` (stiff LTI plants): see the module's docstring
     """
 
@@ -147,20 +154,16 @@ def simulate(
     w_max = max((m[0] for m in modes), default=2 * math.pi / max(T, 1e-9) * 20)
     dt_out = max(2 * math.pi / w_max / SAMPLES_PER_PERIOD, (T + after) / MAX_SAMPLES)
 
-    knots = np.unique(np.concatenate([cmd.breakpoints_s, [T + after]]))
-    # the output grid: every piece linspace-d at steps of at most dt_out
-    pieces = [(float(a), float(b), max(2, int(math.ceil((b - a) / dt_out)) + 1))
-              for a, b in zip(knots[:-1], knots[1:]) if b - a > 0]
+    grid = _OutputGrid.of(np.unique(np.concatenate([cmd.breakpoints_s, [T + after]])), dt_out)
     exact = plant.is_lti and cmd.hold == "zoh" and w_max * (T + after) > STIFF_RADIANS
     scale = np.maximum(np.abs(x0), 1.0)
     if exact:
-        t, X, method = *_exact_pieces(plant, cmd, pieces, x0, dt_out), "exact zoh"
+        X, method = _exact_pieces(plant, cmd, grid, x0), "exact zoh"
     else:
-        grid = _grid_dop853(plant, cmd, pieces, x0, rtol, atol * scale)
-        if grid is not None:
-            t, X, method = *grid, "DOP853 grid"
-        else:
-            t, X, method = *_adaptive_pieces(plant, cmd, pieces, x0, rtol, atol * scale), "DOP853"
+        X, method = _grid_dop853(plant, cmd, grid, x0, rtol, atol * scale), "DOP853 grid"
+        if X is None:
+            X, method = _adaptive_pieces(plant, cmd, grid, x0, rtol, atol * scale), "DOP853"
+    t = grid.t
     # the input is evaluated left-continuous at the exact knots so the end of the move uses
     # the hold value only after the end
     u = cmd.torque(t)
@@ -168,22 +171,20 @@ def simulate(
     return Trajectory(t, X, u, tip, T, plant, method)
 
 
-def _exact_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
-                  dt_out: float) -> tuple[np.ndarray, np.ndarray]:
+def _exact_pieces(plant: Plant, cmd: Command, grid: _OutputGrid, x0: np.ndarray) -> np.ndarray:
     steps = _ExactSteps(plant)
-    ts, xs = [np.array([0.0])], [x0[None]]
-    x = x0
-    for a, b, _ in pieces:
-        t_piece, x_piece = steps.piece(x, float(cmd.torque(np.array([0.5 * (a + b)]))[0]), a, b, dt_out)
+    X = np.empty((grid.t.size, plant.nx))
+    X[0] = x = x0
+    for lo, (a, b, n) in zip(grid.first, grid.pieces()):
+        X[lo + 1:lo + n] = x_piece = steps.piece(x, float(cmd.torque(np.array([0.5 * (a + b)]))[0]), (b - a) / (n - 1),
+                                                 n - 1)
         x = x_piece[-1]
-        ts.append(t_piece)
-        xs.append(x_piece)
-    return np.concatenate(ts), np.vstack(xs)
+    return X
 
 
-def _adaptive_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
-                     rtol: float, atol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """scipy's adaptive DOP853, one ``solve_ivp`` per piece, output at each piece's ``linspace``."""
+def _adaptive_pieces(plant: Plant, cmd: Command, grid: _OutputGrid, x0: np.ndarray, rtol: float,
+                     atol: np.ndarray) -> np.ndarray:
+    """scipy's adaptive DOP853, one ``solve_ivp`` per piece, output at the piece's samples."""
     from scipy.integrate import solve_ivp  # lazy: ~0.4 s to import (issue 11 item 4)
 
     if plant.is_lti:
@@ -198,9 +199,9 @@ def _adaptive_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float
             return f(x, u)
 
     T = cmd.duration_s
-    ts, xs = [np.array([0.0])], [x0[None]]
-    x = x0
-    for a, b, n in pieces:
+    X = np.empty((grid.t.size, plant.nx))
+    X[0] = x = x0
+    for lo, (a, b, n) in zip(grid.first, grid.pieces()):
         if cmd.hold == "zoh" or a >= T:
             u_const = float(cmd.torque(np.array([0.5 * (a + b)]))[0])
 
@@ -210,25 +211,29 @@ def _adaptive_pieces(plant: Plant, cmd: Command, pieces: list[tuple[float, float
             def fun(t: float, x: np.ndarray) -> np.ndarray:
                 return rhs(t, x, float(cmd.torque(np.array([t]))[0]))
 
-        sol = solve_ivp(fun, (a, b), x, method="DOP853", t_eval=np.linspace(a, b, n), rtol=rtol, atol=atol)
+        sol = solve_ivp(fun, (a, b), x, method="DOP853", t_eval=grid.t[lo:lo + n], rtol=rtol, atol=atol)
         if not sol.success:
             raise ProblemError(f"simulation failed at t = {a:g} s: {sol.message}")
+        X[lo + 1:lo + n] = sol.y.T[1:]
         x = sol.y[:, -1]
-        ts.append(sol.t[1:])
-        xs.append(sol.y.T[1:])
-    return np.concatenate(ts), np.vstack(xs)
+    return X
 
 
 #: Steps per call of the grid integrator's ``mapaccum`` (the last call is padded with steps of length 0).
-GRID_CHUNK = 256
+GRID_CHUNK = 64
+#: Output intervals per grid step tried first (at most; a piece of fewer intervals is one step): the samples
+#: in between come from DOP853's dense output. After a step fails the acceptance test, the rest of its
+#: segment (the move, or the window after it) takes one step per output interval.
+GRID_STRIDE = 16
 
 
 def _grid_step(ode: Any) -> Any:
-    """``mapaccum`` over :data:`GRID_CHUNK` DOP853 steps of ``ode(x, u)``: ``(x0, U[13 x CH], h[1 x CH], atol,
-    rtol) -> (X[nx x CH], error_norm[1 x CH])``; ``U`` holds the input at the step's 12 stages and at its
-    end (the error estimate's extra evaluation), ``error_norm`` is scipy's ``_estimate_error_norm`` of the
-    step (accepted there when below 1). Cached by the serialised ODE (another plant object of the same
-    spec shares it)."""
+    """``mapaccum`` over :data:`GRID_CHUNK` DOP853 steps of ``ode(x, u)``: ``(x0, U[16 x CH], h[1 x CH], atol,
+    rtol) -> (X[nx x CH], error_norm[1 x CH], F[7 nx x CH])``; ``U`` holds the input at the step's 12 stages,
+    at its end (the error estimate's extra evaluation) and at the dense output's 3 extra stages,
+    ``error_norm`` is scipy's ``_estimate_error_norm`` of the step (accepted there when below 1) and ``F`` the
+    coefficients of its dense output (scipy's ``Dop853DenseOutput``: :func:`_dense`). Cached by the serialised
+    ODE (another plant object of the same spec shares it)."""
     from ..ocp.cache import CACHE, structure_key
 
     return CACHE.get(("dop853-grid", structure_key(ode.serialize())), lambda: _build_grid_step(ode))
@@ -240,13 +245,14 @@ def _build_grid_step(ode: Any) -> Any:
 
     from ..ocp.cache import compiled_function
 
-    n, S = ode.size1_in(0), d.N_STAGES
-    A, B, E3, E5 = d.A[:S, :S], d.B, d.E3, d.E5
-    x, U, h = ca.SX.sym("x", n), ca.SX.sym("U", S + 1), ca.SX.sym("h")
+    n, S, SX = ode.size1_in(0), d.N_STAGES, d.N_STAGES_EXTENDED
+    A, B, E3, E5, D = d.A, d.B, d.E3, d.E5, d.D
+    x, U, h = ca.SX.sym("x", n), ca.SX.sym("U", SX), ca.SX.sym("h")
     atol, rtol = ca.SX.sym("atol", n), ca.SX.sym("rtol")
 
-    def comb(w: np.ndarray, K: list[Any]) -> Any:
-        return sum((float(c) * k for c, k in zip(w, K) if c != 0.0), ca.SX.zeros(n))
+    def comb(w: np.ndarray, K: list[Any]) -> Any:  # sum_i w_i K_i as one product (5x faster to build than a sum)
+        i = [j for j in range(len(K)) if w[j] != 0.0]
+        return ca.mtimes(ca.horzcat(*[K[j] for j in i]), ca.DM(w[i]))
 
     K = [ode(x, U[0])]
     for s in range(1, S):
@@ -257,42 +263,137 @@ def _build_grid_step(ode: Any) -> Any:
     e5, e3 = ca.sumsqr(comb(E5, K) / sc), ca.sumsqr(comb(E3, K) / sc)
     # scipy: |h| e5 / sqrt((e5 + 0.01 e3) n), and 0 when both are 0 (the tiny constant keeps that case finite)
     err = ca.fabs(h) * e5 / ca.sqrt((e5 + 0.01 * e3) * n + 1e-300)
-    step = ca.Function("dop853_step", [x, U, h, atol, rtol], ca.cse([x_new, err]))  # cse: ~6 % fewer operations
+    # the dense output (scipy's DOP853._dense_output_impl): three more stages, then 7 coefficient vectors
+    for s in range(S + 1, SX):
+        K.append(ode(x + h * comb(A[s, :s], K), U[s]))
+    dy = x_new - x
+    F = [dy, h * K[0] - dy, 2 * dy - h * (K[S] + K[0])] + [h * comb(D[i], K) for i in range(D.shape[0])]
+    # (no cse: 5 % fewer operations, the same speed, 3x the build time)
+    step = ca.Function("dop853_step", [x, U, h, atol, rtol], [x_new, err, ca.vertcat(*F)])
     # compiled to C where enabled (WB_OCP_COMPILE, kept on disk), else CasADi's SX virtual machine
     return compiled_function(step, optimise="-O2").mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
 
 
-def _grid_dop853(plant: Plant, cmd: Command, pieces: list[tuple[float, float, int]], x0: np.ndarray,
-                 rtol: float, atol: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """One DOP853 step per output interval (see the module's docstring); None if any step fails scipy's
-    acceptance test (or the plant's ODE is not ``(x, u) -> xdot`` with a scalar input)."""
+def _dense(F: np.ndarray, x_start: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """scipy's ``Dop853DenseOutput`` at the fractions ``theta`` (M,) of the steps whose start states are
+    ``x_start`` (M, nx) and coefficients ``F`` (M, 7, nx)."""
+    y = np.zeros_like(x_start)
+    th = theta[:, None]
+    for i in range(F.shape[1]):
+        y += F[:, F.shape[1] - 1 - i]
+        y *= th if i % 2 == 0 else 1.0 - th
+    return y + x_start
+
+
+def _grid_dop853(plant: Plant, cmd: Command, grid: _OutputGrid, x0: np.ndarray, rtol: float,
+                 atol: np.ndarray) -> np.ndarray | None:
+    """DOP853 on the output grid with steps planned ahead (see the module's docstring); None if a step of one
+    output interval fails scipy's acceptance test (or the plant's ODE is not ``(x, u) -> xdot`` with a
+    scalar input)."""
     ode = plant.ode
     if ode.n_in() != 2 or ode.numel_in(1) != 1:
         return None
+    acc = _grid_step(ode)
+    t = grid.t
+    X = np.empty((t.size, plant.nx))
+    X[0] = x0
+    # the segments, as sample index ranges: the move's pieces, and the window's
+    in_move = int(np.count_nonzero(grid.a < cmd.duration_s))
+    split = int(grid.first[in_move]) if in_move < grid.a.size else t.size - 1
+    for lo, hi in ((0, split), (split, t.size - 1)):
+        if hi > lo and not _grid_segment(acc, cmd, grid, X, lo, hi, rtol, atol):
+            return None
+    return X
+
+
+def _grid_segment(acc: Any, cmd: Command, grid: _OutputGrid, X: np.ndarray, lo: int, hi: int, rtol: float,
+                  atol: np.ndarray) -> bool:
+    """Fill ``X[lo + 1 : hi + 1]`` (``X[lo]`` given): steps of up to :data:`GRID_STRIDE` output intervals
+    inside each piece until one fails the acceptance test, then one interval per step; False if one of those
+    fails too."""
     from scipy.integrate._ivp import dop853_coefficients as d
 
-    t = np.concatenate([[0.0]] + [np.linspace(a, b, n)[1:] for a, b, n in pieces])
-    piece_end = np.concatenate([np.full(n - 1, b) for a, b, n in pieces])
-    h = np.diff(t)
-    c = np.concatenate([d.C[:d.N_STAGES], [1.0]])
-    # the input at each stage, inside the stage's piece (its end belongs to the next piece)
-    stage_t = np.minimum(t[:-1, None] + c[None, :] * h[:, None], np.nextafter(piece_end, -np.inf)[:, None])
-    U = cmd.torque(stage_t)
-    acc = _grid_step(ode)
-    M, CH = h.size, GRID_CHUNK
-    X = np.empty((M, plant.nx))
-    x = x0
-    for k in range(0, M, CH):
-        m = min(CH, M - k)
-        Uc, hc = np.zeros((CH, c.size)), np.zeros(CH)
-        Uc[:m], hc[:m] = U[k:k + m], h[k:k + m]
-        xs, err = acc(x, Uc.T, hc[None, :], atol, rtol)
-        xs, err = np.asarray(xs), np.asarray(err).ravel()[:m]
-        if not (np.all(err < 1.0) and np.all(np.isfinite(xs))):
-            return None
-        X[k:k + m] = xs[:, :m].T
-        x = X[k + m - 1]
-    return t, np.vstack([x0[None], X])
+    c = d.C[:d.N_STAGES_EXTENDED]
+    t, stride, CH, nx = grid.t, GRID_STRIDE, GRID_CHUNK, X.shape[1]
+    piece_end = grid.b[grid.piece]  # per output interval
+    while lo < hi:
+        # steps from sample lo: each ends at a sample, at most `stride` intervals after its start, in its piece
+        ends = _step_ends(lo, hi, stride, grid.first)
+        starts = np.concatenate([[lo], ends[:-1]])
+        done = 0
+        for k in range(0, ends.size, CH):
+            s0, s1 = starts[k:k + CH], ends[k:k + CH]
+            m = s1.size
+            h = t[s1] - t[s0]
+            # the input at each stage, inside the step's piece (its end belongs to the next piece)
+            stage_t = np.minimum(t[s0, None] + c[None, :] * h[:, None], np.nextafter(piece_end[s0], -np.inf)[:, None])
+            Uc, hc = np.zeros((CH, c.size)), np.zeros(CH)
+            Uc[:m], hc[:m] = cmd.torque(stage_t), h
+            xs, err, F = acc(X[s0[0]], Uc.T, hc[None, :], atol, rtol)
+            xs, err = np.asarray(xs)[:, :m].T, np.asarray(err).ravel()[:m]
+            bad = ~((err < 1.0) & np.all(np.isfinite(xs), axis=1))
+            ok = int(np.argmax(bad)) if bad.any() else m
+            X[s1[:ok]] = xs[:ok]
+            # the samples inside the accepted steps: DOP853's dense output
+            span = s1[:ok] - s0[:ok]
+            if np.any(span > 1):
+                j = np.repeat(np.arange(ok), span - 1)
+                idx = s0[j] + _within(span - 1) + 1
+                Fk = np.asarray(F)[:, :m].T.reshape(m, -1, nx)
+                X[idx] = _dense(Fk[j], X[s0[j]], (t[idx] - t[s0[j]]) / h[j])
+            done = k + ok
+            if ok < m:
+                break
+        if done == ends.size:
+            return True
+        if stride == 1:
+            return False
+        lo, stride = int(starts[done]), 1
+    return True
+
+
+def _step_ends(lo: int, hi: int, stride: int, first: np.ndarray) -> np.ndarray:
+    """The end samples of steps from sample ``lo`` to ``hi``: at most ``stride`` output intervals each, none
+    across a piece boundary (``first``: each piece's first sample index, its start)."""
+    bounds = np.concatenate([[lo], first[(first > lo) & (first < hi)], [hi]])
+    a, b = bounds[:-1], bounds[1:]
+    count = -(-(b - a) // stride)
+    return np.minimum(np.repeat(a, count) + stride * (_within(count) + 1), np.repeat(b, count))
+
+
+def _within(count: np.ndarray) -> np.ndarray:
+    """``0, 1, .., count[0] - 1, 0, 1, .., count[1] - 1, ...``"""
+    return np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+
+
+@dataclass
+class _OutputGrid:
+    """The output samples: every piece ``[a, b]`` between the command's breakpoints (and the window's end)
+    ``np.linspace``-d at steps of at most ``dt_out`` (the same numbers, vectorised), the pieces' shared ends
+    once. ``first[i]`` is the index of piece ``i``'s start sample, ``piece[j]`` the piece of interval ``j``
+    (samples ``j`` to ``j + 1``)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    n: np.ndarray
+    t: np.ndarray
+    first: np.ndarray
+    piece: np.ndarray
+
+    @classmethod
+    def of(cls, knots: np.ndarray, dt_out: float) -> _OutputGrid:
+        keep = np.diff(knots) > 0
+        a, b = knots[:-1][keep], knots[1:][keep]
+        n = np.maximum(2, np.ceil((b - a) / dt_out).astype(int) + 1)
+        first = np.concatenate([[0], np.cumsum(n - 1)[:-1]])
+        piece = np.repeat(np.arange(a.size), n - 1)
+        # np.linspace(a, b, n): k * ((b - a) / (n - 1)) + a, its last sample b itself
+        t = (_within(n - 1) + 1) * ((b - a) / (n - 1))[piece] + a[piece]
+        t[first + n - 2] = b
+        return cls(a, b, n, np.concatenate([[0.0], t]), first, piece)
+
+    def pieces(self) -> Any:
+        return zip(self.a.tolist(), self.b.tolist(), self.n.tolist())
 
 
 class _ExactSteps:
@@ -309,18 +410,15 @@ class _ExactSteps:
             self._cache[h] = self.plant.exact_step(h)
         return self._cache[h]
 
-    def piece(self, x: np.ndarray, u: float, a: float, b: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """The samples after ``a`` of the piece ``[a, b]`` with constant input ``u``: the output grid of the
-        DOP853 path (``linspace(a, b, n)``, steps at most ``dt``), one exact step at a time."""
-        n = max(2, int(math.ceil((b - a) / dt)) + 1)
-        t = np.linspace(a, b, n)
-        Phi, Gam = self.step((b - a) / (n - 1))
+    def piece(self, x: np.ndarray, u: float, h: float, m: int) -> np.ndarray:
+        """``m`` exact steps of length ``h`` from ``x`` with constant input ``u``: the states after each."""
+        Phi, Gam = self.step(h)
         g = Gam * u
-        out = np.empty((n - 1, self.n))
-        for i in range(n - 1):
+        out = np.empty((m, self.n))
+        for i in range(m):
             x = Phi @ x + g
             out[i] = x
-        return t[1:], out
+        return out
 
 
 def _given_start_state(plant: Plant, move: Any, start: float) -> np.ndarray | None:
