@@ -132,9 +132,21 @@ class Outcome:
 
 
 def preload_libraries() -> None:
-    """Load the IPOPT plugin and HiGHS on trivial problems, so that no method's cold time pays it."""
+    """Load the IPOPT plugin and HiGHS on trivial problems, and import every module of wb_ocp, so that no
+    method's cold time pays a library's loading or an import (wb_ocp imports some of its modules only when
+    a design needs them; on a machine that writes no bytecode cache, ``PYTHONDONTWRITEBYTECODE``, each of
+    those imports compiles its source again: ~30 ms in a warm bond cycle)."""
+    import importlib
+    import pkgutil
+
     import casadi as ca
     from scipy.optimize import linprog
+
+    import wb_ocp
+
+    for m in pkgutil.walk_packages(wb_ocp.__path__, "wb_ocp."):
+        if not m.name.endswith("__main__"):  # (that one runs the command line)
+            importlib.import_module(m.name)
 
     x = ca.SX.sym("x")
     ca.nlpsol("preload", "ipopt", {"x": x, "f": (x - 1) ** 2},
