@@ -255,6 +255,14 @@ class Plant(ABC):
         :class:`~wb_ocp.ocp.transcription.MultipleShooting` for the measured choice of RK4
         and of this graph); LTI plants are integrated exactly by the transcription instead.
         """
+        # the plant's ODE Function inlined (as fast to evaluate as ode_expr, ~100x faster to build: a slider
+        # crank's ode_expr re-derives the crank's acceleration, ~1 ms a call, 16 calls a step)
+        ode = self.ode
+        extra = [] if self.scale_symbols is None else [self.scale_symbols]
+
+        def f(x: ca.SX, u: ca.SX) -> ca.SX:
+            return ode(x, u, *extra)
+
         def rk4(x: ca.SX, u0: ca.SX, u1: ca.SX, h: ca.SX) -> ca.SX:
             dt = h / substeps
 
@@ -265,10 +273,10 @@ class Plant(ABC):
                 s0 = i / substeps
                 sm = (i + 0.5) / substeps
                 s1 = (i + 1) / substeps
-                k1 = self.ode_expr(x, u_at(s0))
-                k2 = self.ode_expr(x + dt / 2 * k1, u_at(sm))
-                k3 = self.ode_expr(x + dt / 2 * k2, u_at(sm))
-                k4 = self.ode_expr(x + dt * k3, u_at(s1))
+                k1 = f(x, u_at(s0))
+                k2 = f(x + dt / 2 * k1, u_at(sm))
+                k3 = f(x + dt / 2 * k2, u_at(sm))
+                k4 = f(x + dt * k3, u_at(s1))
                 x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             return x
 
