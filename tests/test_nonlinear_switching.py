@@ -5,6 +5,7 @@ refinement of the arcs (wb_ocp.front_ends.bang_bang.arc_newton) reaches the IPOP
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -175,3 +176,42 @@ def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None
     res, _, h = run(ctx, nres.p, h0)
     np.testing.assert_allclose(res.p, ref.p, rtol=1e-9, atol=1e-15)
     assert np.all(np.isfinite(h))
+
+
+def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> None:
+    # the lagged rise to reset at robust order 2 (problems/nonlinear/rise_reset.toml): of the linear model's 11
+    # arcs two shrink to zero on the slider crank. Newton drops them once they are below VANISHING_ARC of the move
+    # and shrinking (a zero_arc error, logged with its time), and the 9 arcs refine to the point that following
+    # them to zero (VANISHING_ARC = 0: ~4e-9 of the move, then dropped by ZERO_ARC) reaches: the same 9 durations
+    # to 1e-9 of the move (measured 3e-14), in fewer chains (20 instead of 32). Source: that slower path, the
+    # code before the early drop.
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "rise_reset.toml")
+    chains = []
+    end = an.ArcChain.end
+
+    def counted(self, d, x0):
+        chains.append(len(d))
+        return end(self, d, x0)
+
+    monkeypatch.setattr(an.ArcChain, "end", counted)
+
+    def design():
+        chains.clear()
+        ctx = make_context(NonlinearWireBonder(amplifier_lag=True), prob.move, robust=2,
+                           transcription=prob.transcription)
+        out = BangBang()._design_continuous(ctx, as_seed=True)
+        return out, ctx.solve_log, list(chains)
+
+    early, log, n_early = design()
+    monkeypatch.setattr(an, "VANISHING_ARC", 0.0)
+    late, _, n_late = design()
+    dropped = [e for e in log if e["stage"] == "bang-bang arcs (11), Newton"]
+    assert len(dropped) == 1 and dropped[0]["return_status"] == "zero_arc" and not dropped[0]["success"]
+    assert dropped[0]["solve_time_s"] > 0
+    d_early, d_late = (np.asarray(s.decision.durations_s) for s in (early, late))
+    assert d_early.size == d_late.size == 9
+    np.testing.assert_allclose(d_early, d_late, rtol=0, atol=1e-9 * d_late.sum())
+    assert len(n_early) < len(n_late)

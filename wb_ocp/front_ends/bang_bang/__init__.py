@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -470,9 +471,16 @@ class BangBang(FrontEnd):
         tr = ctx.transcription
         K = len(signs)
         d0 = np.maximum(np.asarray(durations, float), 1e-3 * durations.sum() / K)
-        res, sigma, hess = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
-                                             tr.nodes_per_segment, tr.substeps,
-                                             position_range=ctx.plant.position_range(), hessian0=h0)
+        wall = time.perf_counter()
+        try:
+            res, sigma, hess = solve_arcs_newton(ctx.plant, signs, d0, ctx.x_start[0], ctx.x_end[0], ctx.limit,
+                                                 tr.nodes_per_segment, tr.substeps,
+                                                 position_range=ctx.plant.position_range(), hessian0=h0)
+        except SolveError as exc:  # (an arc shrinking to zero, no convergence): its time is spent all the same
+            ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "solver": "newton", "iterations": 0,
+                                  "solve_time_s": time.perf_counter() - wall, "return_status": exc.status,
+                                  "success": False, "seed_hessian": h0 is not None})
+            raise
         ctx.solve_log.append({"stage": f"bang-bang arcs ({K}), Newton", "solver": "newton",
                               "iterations": res.iterations, "solve_time_s": res.solve_time_s,
                               "return_status": res.return_status, "success": True,

@@ -48,6 +48,12 @@ KKT_TOL = 1e-10
 MAX_ITER = 30
 #: Relative step of the Hessian's differences of exact Jacobians.
 FD_STEP = 1e-7
+#: An arc shorter than this fraction of the move after a Newton step, and shrinking, is dropped there (a
+#: ``zero_arc`` error: the caller merges its neighbours and refines again) instead of being followed to
+#: zero. On the bond cycle's rise to reset (robust order 2, lag) two of 11 arcs went 1e-3 -> 4e-6 -> 1e-4 ->
+#: 4e-9 of the move in 29 chains (0.6 s) before the merge; the 9 arcs then took 3 chains. The shortest
+#: arc of an optimum on the thesis moves is ~1e-3 of the move; 1e-5 of a 8 ms move is 80 ns.
+VANISHING_ARC = 1e-5
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
@@ -258,6 +264,11 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                 H, exact_h = hessian(z, nu, J), True
                 continue
             break
+        vanishing = (zn < VANISHING_ARC * zn.sum()) & (zn < z)
+        if K > nx and vanishing.any():  # an arc on its way to zero: dropped now, not after Newton converges
+            err = SolveError("arc Newton: an arc shrinks to zero", "zero_arc")
+            err.durations = np.where(vanishing, 0.0, zn) * t_ref  # type: ignore[attr-defined]
+            raise err
         if K > nx:  # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too
             sz, yz = zn - z, (Jn - J).T @ nun
             v = yz - H @ sz
