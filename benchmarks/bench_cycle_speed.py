@@ -14,12 +14,14 @@ evaluation) is included. Modes, interleaved round by round:
   over the N-1 probe; no grid stage, no arc refinement;
 * ``warm_compiled``: the same with the compiled derivatives;
 * ``pool_startup``: a 2-process pool (:mod:`wb_ocp.parallel`, spawn) importing wb_ocp, doing nothing.
+* ``baseline_cold`` / ``baseline_warm`` (with ``--baseline ROOT``): ``cold`` and ``warm`` with another wb_ocp
+  (the code before a change), in the same rounds, so the two are compared on the same host minutes.
 
 Wall time and process CPU time (``time.process_time``: less sensitive to the other users of a
 shared machine) are reported; medians over the rounds. Per-stage sums come from each move's
 ``stats["stages"]`` (the design's own log).
 
-    python benchmarks/bench_cycle_speed.py [--rounds 3] [--warm-rounds 5]
+    python benchmarks/bench_cycle_speed.py [--rounds 3] [--warm-rounds 5] [--baseline ROOT]
 """
 
 from __future__ import annotations
@@ -112,8 +114,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3, help="rounds of the cold modes")
     ap.add_argument("--warm-rounds", type=int, default=5, help="rounds of the warm modes")
     ap.add_argument("--workers", type=int, default=1, help="workers of the cycle (also runs cold with 2 once)")
-    ap.add_argument("--add-baseline", metavar="ROOT", help="only run the cold and warm modes once with the wb_ocp "
-                    "of ROOT (e.g. `git archive <commit> | tar -x -C ROOT`) and add them to the existing results")
+    ap.add_argument("--baseline", metavar="ROOT", help="also run the cold and warm modes with the wb_ocp of ROOT "
+                    "(e.g. `git archive <commit> | tar -x -C ROOT`), interleaved with the rounds")
     ap.add_argument("--child", nargs="+", help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -127,17 +129,14 @@ def main() -> None:
     base = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"}
     base.pop("WB_OCP_COMPILE", None)
     tmp = Path(tempfile.mkdtemp(prefix="bench_cycle_speed_"))
-    if a.add_baseline:
-        add_baseline(Path(a.add_baseline), {**base, "PYTHONPATH": str(Path(a.add_baseline).resolve()),
-                                            "WB_OCP_CACHE_DIR": "off"}, tmp)
-        return
     disk = tmp / "disk_cache"
     env_off = {**base, "WB_OCP_CACHE_DIR": "off"}
     env_disk = {**base, "WB_OCP_CACHE_DIR": str(disk)}
     # the compile, once (a cold run with compiling on fills the cache)
     compile_run = run_child([str(tmp / "compile_out"), "-", "1"], {**env_disk, "WB_OCP_COMPILE": "1"})
     runs: dict[str, list[dict[str, Any]]] = {"cold": [], "cold_compiled": [], "warm": [], "warm_compiled": [],
-                                             "pool_startup": []}
+                                             "baseline_cold": [], "baseline_warm": [], "pool_startup": []}
+    env_base = {**env_off, "PYTHONPATH": str(Path(a.baseline).resolve())} if a.baseline else None
     seed = tmp / "compile_out"
     for r in range(max(a.rounds, a.warm_rounds)):
         if r < a.rounds:
@@ -146,6 +145,11 @@ def main() -> None:
         src = tmp / "cold0" if (tmp / "cold0").exists() else seed
         runs["warm"].append(run_child([str(tmp / f"warm{r}"), str(src), "1"], env_off))
         runs["warm_compiled"].append(run_child([str(tmp / f"warmc{r}"), str(src), "1"], env_disk))
+        if env_base is not None:  # the code before this work: cold, and warm from its own first cold run's files
+            if r < a.rounds:
+                runs["baseline_cold"].append(run_child([str(tmp / f"base_cold{r}"), "-", "1"], env_base))
+            runs["baseline_warm"].append(run_child([str(tmp / f"base_warm{r}"), str(tmp / "base_cold0"), "1"],
+                                                   env_base))
         runs["pool_startup"].append(run_child(["pool"], env_off))
     parallel = run_child([str(tmp / "par"), "-", "2"], env_off)
 
@@ -181,34 +185,12 @@ def main() -> None:
     import casadi
 
     env["casadi"] = casadi.__version__
-    out = {"problem": str(PROBLEM.relative_to(ROOT)), "environment": env, "summary": summary,
+    out = {"problem": str(PROBLEM.relative_to(ROOT)), "environment": env, "summary": summary, "baseline": a.baseline,
            "moves_cold_first_round": [{k: v for k, v in m.items() if k != "samples_values"} for m in ref["moves"]],
            "runs": {k: [{kk: vv for kk, vv in x.items() if kk != "moves"} for x in v] for k, v in runs.items()}}
     from wb_ocp.io import write_atomic
 
     RESULTS.mkdir(exist_ok=True)
-    write_atomic(RESULTS / "cycle_speed.json", json.dumps(out, indent=1, default=float))
-    write_atomic(RESULTS / "cycle_speed.md", markdown(out))
-    print(markdown(out))
-
-
-def add_baseline(root: Path, env: dict[str, str], tmp: Path) -> None:
-    """Cold and warm-from-own-files runs of another wb_ocp (the code before this work), added to the results."""
-    out = json.loads((RESULTS / "cycle_speed.json").read_text())
-    cold = run_child([str(tmp / "base_cold"), "-", "1"], env)
-    warm = run_child([str(tmp / "base_warm"), str(tmp / "base_cold"), "1"], env)
-    for mode, r in (("baseline_cold", cold), ("baseline_warm", warm)):
-        out["summary"][mode] = {"rounds": 1, "wall_s_median": r["wall_s"], "cpu_s_median": r["cpu_s"],
-                                "cycle_time_s": r["cycle_time_s"], "stages_first_round": r["stages"],
-                                "outside_nlp_s_first_round": r["outside_nlp_s"], "root": str(root),
-                                "max_rel_move_time_diff": max(
-                                    abs(m["move_time_s"] - n["move_time_s"]) / n["move_time_s"]
-                                    for m, n in zip(r["moves"], out["moves_cold_first_round"])),
-                                "max_abs_sample_diff_Nm": float("nan"),  # not kept in the results file
-                                "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                                "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
-    from wb_ocp.io import write_atomic
-
     write_atomic(RESULTS / "cycle_speed.json", json.dumps(out, indent=1, default=float))
     write_atomic(RESULTS / "cycle_speed.md", markdown(out))
     print(markdown(out))
@@ -258,8 +240,8 @@ def markdown(out: dict[str, Any]) -> str:
               f"{s['cold']['outside_nlp_s_first_round']:.2f} |", ""]
     if "baseline_cold" in s:
         b = s["baseline_cold"]
-        lines += ["The same for `baseline_cold` (the code before this work, run once, not interleaved: "
-                  f"{b['date_utc']}, load average {b['load_average_1_5_15']}):", "",
+        lines += [f"The same for `baseline_cold` (the code before this work, `{out.get('baseline')}`, in the same "
+                  "interleaved rounds):", "",
                   "| stage | solves | IPOPT iterations | wall (s) |", "|---|---|---|---|"]
         for k, v in b["stages_first_round"].items():
             lines.append(f"| {k} | {v['count']} | {v['iterations']} | {v['solve_s']:.2f} |")
