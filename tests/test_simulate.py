@@ -99,12 +99,12 @@ class _StepLog:
         build = sim_mod._grid_step
 
         def logged(ode):
-            acc = build(ode)
-
-            def call(x, U, h, atol, rtol):
-                self.h.extend(float(v) for v in np.ravel(h) if v > 0)
-                return acc(x, U, h, atol, rtol)
-            return call
+            def wrap(acc):
+                def call(x, U, h, atol, rtol):
+                    self.h.extend(float(v) for v in np.ravel(h) if v > 0)
+                    return acc(x, U, h, atol, rtol)
+                return call
+            return {ch: wrap(acc) for ch, acc in build(ode).items()}
         monkeypatch.setattr(sim_mod, "_grid_step", logged)
 
 

@@ -219,21 +219,24 @@ def _adaptive_pieces(plant: Plant, cmd: Command, grid: _OutputGrid, x0: np.ndarr
     return X
 
 
-#: Steps per call of the grid integrator's ``mapaccum`` (the last call is padded with steps of length 0).
+#: Steps per call of the grid integrator's ``mapaccum``: :data:`GRID_CHUNK` while as many remain, then
+#: :data:`GRID_CHUNK_SMALL` (the last call padded with steps of length 0: at most 15 wasted steps a segment).
 GRID_CHUNK = 64
+GRID_CHUNK_SMALL = 16
 #: Output intervals per grid step tried first (at most; a piece of fewer intervals is one step): the samples
 #: in between come from DOP853's dense output. After a step fails the acceptance test, the rest of its
 #: segment (the move, or the window after it) takes one step per output interval.
 GRID_STRIDE = 16
 
 
-def _grid_step(ode: Any) -> Any:
-    """``mapaccum`` over :data:`GRID_CHUNK` DOP853 steps of ``ode(x, u)``: ``(x0, U[16 x CH], h[1 x CH], atol,
-    rtol) -> (X[nx x CH], error_norm[1 x CH], F[7 nx x CH])``; ``U`` holds the input at the step's 12 stages,
-    at its end (the error estimate's extra evaluation) and at the dense output's 3 extra stages,
-    ``error_norm`` is scipy's ``_estimate_error_norm`` of the step (accepted there when below 1) and ``F`` the
-    coefficients of its dense output (scipy's ``Dop853DenseOutput``: :func:`_dense`). Cached by the serialised
-    ODE (another plant object of the same spec shares it)."""
+def _grid_step(ode: Any) -> dict[int, Any]:
+    """``{CH: mapaccum}`` over ``CH`` (:data:`GRID_CHUNK`, :data:`GRID_CHUNK_SMALL`) DOP853 steps of
+    ``ode(x, u)``: ``(x0, U[16 x CH], h[1 x CH], atol, rtol) -> (X[nx x CH], error_norm[1 x CH], F[7 nx x CH])``;
+    ``U`` holds the input at the step's 12 stages, at its end (the error estimate's extra evaluation) and at
+    the dense output's 3 extra stages, ``error_norm`` is scipy's ``_estimate_error_norm`` of the step
+    (accepted there when below 1) and ``F`` the coefficients of its dense output (scipy's
+    ``Dop853DenseOutput``: :func:`_dense`). Cached by the serialised ODE (another plant object of the same
+    spec shares it)."""
     from ..ocp.cache import CACHE, structure_key
 
     return CACHE.get(("dop853-grid", structure_key(ode.serialize())), lambda: _build_grid_step(ode))
@@ -271,7 +274,8 @@ def _build_grid_step(ode: Any) -> Any:
     # (no cse: 5 % fewer operations, the same speed, 3x the build time)
     step = ca.Function("dop853_step", [x, U, h, atol, rtol], [x_new, err, ca.vertcat(*F)])
     # compiled to C where enabled (WB_OCP_COMPILE, kept on disk), else CasADi's SX virtual machine
-    return compiled_function(step, optimise="-O2").mapaccum("dop853_grid", GRID_CHUNK, [0], [0])
+    step = compiled_function(step, optimise="-O2")
+    return {ch: step.mapaccum("dop853_grid", ch, [0], [0]) for ch in (GRID_CHUNK, GRID_CHUNK_SMALL)}
 
 
 def _dense(F: np.ndarray, x_start: np.ndarray, theta: np.ndarray) -> np.ndarray:
@@ -314,14 +318,15 @@ def _grid_segment(acc: Any, cmd: Command, grid: _OutputGrid, X: np.ndarray, lo: 
     from scipy.integrate._ivp import dop853_coefficients as d
 
     c = d.C[:d.N_STAGES_EXTENDED]
-    t, stride, CH, nx = grid.t, GRID_STRIDE, GRID_CHUNK, X.shape[1]
+    t, stride, nx = grid.t, GRID_STRIDE, X.shape[1]
     piece_end = grid.b[grid.piece]  # per output interval
     while lo < hi:
         # steps from sample lo: each ends at a sample, at most `stride` intervals after its start, in its piece
         ends = _step_ends(lo, hi, stride, grid.first)
         starts = np.concatenate([[lo], ends[:-1]])
-        done = 0
-        for k in range(0, ends.size, CH):
+        done = k = 0
+        while k < ends.size:
+            CH = GRID_CHUNK if ends.size - k >= GRID_CHUNK else GRID_CHUNK_SMALL
             s0, s1 = starts[k:k + CH], ends[k:k + CH]
             m = s1.size
             h = t[s1] - t[s0]
@@ -329,7 +334,7 @@ def _grid_segment(acc: Any, cmd: Command, grid: _OutputGrid, X: np.ndarray, lo: 
             stage_t = np.minimum(t[s0, None] + c[None, :] * h[:, None], np.nextafter(piece_end[s0], -np.inf)[:, None])
             Uc, hc = np.zeros((CH, c.size)), np.zeros(CH)
             Uc[:m], hc[:m] = cmd.torque(stage_t), h
-            xs, err, F = acc(X[s0[0]], Uc.T, hc[None, :], atol, rtol)
+            xs, err, F = acc[CH](X[s0[0]], Uc.T, hc[None, :], atol, rtol)
             xs, err = np.asarray(xs)[:, :m].T, np.asarray(err).ravel()[:m]
             bad = ~((err < 1.0) & np.all(np.isfinite(xs), axis=1))
             ok = int(np.argmax(bad)) if bad.any() else m
@@ -344,6 +349,7 @@ def _grid_segment(acc: Any, cmd: Command, grid: _OutputGrid, X: np.ndarray, lo: 
             done = k + ok
             if ok < m:
                 break
+            k += m
         if done == ends.size:
             return True
         if stride == 1:

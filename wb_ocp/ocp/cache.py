@@ -184,6 +184,8 @@ def compiled_function(f: Any, key: str | None = None, optimise: str = "-O1") -> 
     ``casadi.external``; ``f`` itself when there is no compiled copy and compiling is not enabled
     (:data:`COMPILE_ENV`) or fails. ``key`` defaults to a digest of ``f``'s own serialisation (another
     plant, robust order or CasADi version is another file). Kept per process in :data:`CACHE`."""
+    if disk_cache_dir() is None:  # nothing on disk to load or keep: f itself (its serialisation, the key, is ~5 ms)
+        return f
     if key is None:
         key = structure_key(f.serialize(), optimise)
     return CACHE.get(("compiled", key), lambda: _compiled(f, key, optimise))
