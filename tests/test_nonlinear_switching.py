@@ -215,3 +215,25 @@ def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> 
     assert d_early.size == d_late.size == 9
     np.testing.assert_allclose(d_early, d_late, rtol=0, atol=1e-9 * d_late.sum())
     assert len(n_early) < len(n_late)
+
+
+def test_rk4_substep_derivatives_equal_casadi_ad_of_the_step() -> None:
+    # rk4_substep's A = dx1/dx and b = dx1/dh by the chain rule through the stages (the arc Newton's and the
+    # costates' Jacobians); source: CasADi's own AD (ca.jacobian) of Plant.discretize's step, the transcription's
+    # RK4, at a state off rest on the robust lagged slider crank. x1 is that step itself (the same operations:
+    # bitwise); A, b to rounding.
+    import casadi as ca
+
+    from wb_ocp.front_ends.bang_bang.switching import rk4_substep
+    from wb_ocp.plants import from_spec
+
+    plant = from_spec({**NonlinearWireBonder(amplifier_lag=True).spec(), "robust_order": 2})
+    x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
+    x1 = plant.discretize("zoh", 1)(x, u, u, h)
+    ref = ca.Function("ref", [x, u, h], [x1, ca.jacobian(x1, x), ca.jacobian(x1, h)])
+    args = [plant.rest_state(math.radians(20.0)) + 1e-3 * np.arange(1, plant.nx + 1), 0.9, 1.25e-5]
+    got = [np.asarray(v) for v in rk4_substep(plant)(*args)[:3]]
+    want = [np.asarray(v) for v in ref(*args)]
+    np.testing.assert_array_equal(got[0], want[0])
+    for g, w in zip(got[1:], want[1:]):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-13 * np.abs(w).max())

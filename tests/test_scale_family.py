@@ -99,3 +99,29 @@ def test_free_response_rows_are_the_linearised_free_response():
     sol = solve_ivp(lambda _, x: A[:n, :n] @ x, (0, T), d, t_eval=t, method="DOP853", rtol=1e-11, atol=1e-14)
     ref = c[:n] @ sol.y
     np.testing.assert_allclose(rows @ d, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("kind", ["nonlinear, lag, r=2", "nonlinear, r=0", "linear, lag, r=1"])
+def test_jacobian_block_equals_casadi_ad_of_the_continuity_residual(kind):
+    # the block Jb = d c / d z is built from the step's tangents (Plant.step_tangent: on the slider crank the chain
+    # rule through the RK4 stages with the ODE's own Jacobian, on the linear plant the exact step's); source:
+    # CasADi's AD (ca.jacobian) of the residual C itself, of the family and of a scaled plant's own blocks, at a
+    # point off rest; to rounding (1e-12 relative)
+    if kind.startswith("linear"):
+        plant = LinearWireBonder(amplifier_lag=True).robustified(1)
+    else:
+        plant = NonlinearWireBonder(amplifier_lag="lag" in kind).robustified(int(kind[-1])).scaled(**SCALES[1])
+    sub, h = S._substeps(RATE), 1.0 / RATE
+    rng = np.random.default_rng(11)
+    blocks = [(lambda b: (b[0], b[1], b[3]))(SN.step_blocks(plant, sub, h))]
+    if plant.scale_family() is not None:
+        blocks.append((lambda b: (b[0], b[1], None))(SN._step_blocks(plant, sub, h, f"own-ad-{kind}")))
+    for C, Jb, theta in blocks:
+        z, s, _, x1 = _point(plant, rng)
+        zs, xs, ss, Ls = (ca.SX.sym(n, k) for n, k in (("z", plant.nx + 1), ("x1", plant.nx), ("s", plant.nx),
+                                                        ("L", 1)))
+        th = [] if theta is None else [ca.DM(theta)]
+        ad = ca.Function("ad", [zs, xs, ss, Ls], [ca.jacobian(C(zs, xs, ss, Ls, *th), zs)])
+        want = np.array(ad(z, x1, s, 1.69))
+        got = np.array(Jb(z, s, 1.69, *([] if theta is None else [theta])))
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()

@@ -282,6 +282,33 @@ class Plant(ABC):
 
         return self.step_function(hold, rk4)
 
+    def step_tangent(self, x: ca.SX, u: ca.SX, h: Any, dx: ca.SX, du: ca.SX, dh: ca.SX, substeps: int = 1,
+                     h_max: float = 1.0, scales: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+        """``(x1, dx1)``: :meth:`discretize`'s zero-order-hold step from ``x`` under ``u`` over ``h`` (the same
+        operations) and its directional derivative along the tangents ``dx`` (``nx x m``), ``du`` and ``dh``
+        (``1 x m``). Here (``substeps`` classic RK4 steps of ``h / substeps``) by the chain rule through the
+        stages with the ODE's own sparse Jacobian (:attr:`ode_jacobian`), ``dk = f_x dz + f_u du``: fewer
+        operations than differentiating the step's graph with ``ca.jacobian`` (on the robust slider crank with
+        the lag, nx = 9, the arc Newton's sensitivity step has 2425 instructions instead of 4044, a drive-rate
+        sample's Jacobian block 3567 instead of 6505). ``scales``: a scale family's symbols (its Functions'
+        last input); ``h_max``: as :meth:`discretize`'s (a plant with an exact step uses it)."""
+        extra = [] if scales is None else [scales]
+        dt, ddt = h / substeps, dh / substeps
+        for _ in range(substeps):
+            k, dk = [], []
+            z, dz = x, dx
+            for c in (0.5, 0.5, 1.0, None):  # the stages: k_i at z_i = x + c_(i-1) dt k_(i-1)
+                fx, fu = self.ode_jacobian(z, u, *extra)
+                k.append(self.ode(z, u, *extra))
+                dk.append(ca.mtimes(fx, dz) + ca.mtimes(fu, du))
+                if c is not None:
+                    z = x + c * dt * k[-1]
+                    dz = dx + c * (ca.mtimes(k[-1], ddt) + dt * dk[-1])
+            ks = k[0] + 2 * k[1] + 2 * k[2] + k[3]
+            x = x + dt / 6 * ks
+            dx = dx + ca.mtimes(ks, ddt) / 6 + dt / 6 * (dk[0] + 2 * dk[1] + 2 * dk[2] + dk[3])
+        return x, dx
+
     def step_function(self, hold: str, step: Any) -> ca.Function:
         """``F(x0, u0, u1, h) -> x1 = step(x0, u0, u1, h)`` (SX) for a ``hold`` of :data:`HOLDS`
         (``F(x0, u0, u1, h, scales)`` for a plant with :attr:`scale_symbols`)."""

@@ -405,6 +405,15 @@ class LTIPlant(Plant):
 
         return self.step_function(hold, exact)
 
+    def step_tangent(self, x: ca.SX, u: ca.SX, h: Any, dx: ca.SX, du: ca.SX, dh: ca.SX, substeps: int = 1,
+                     h_max: float = 1.0, scales: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+        """The exact zero-order-hold step ``x1 = Phi x + G0 u`` (:meth:`discretize`) and its tangent:
+        ``d x1 = Phi dx + G0 du + (A x1 + B u) dh`` (``d/dh exp(M h) = M exp(M h)``)."""
+        Phi, G0, _ = self.exact_step_function(h_max)(h)
+        x1 = ca.mtimes(Phi, x) + G0 * u
+        return x1, ca.mtimes(Phi, dx) + ca.mtimes(G0, du) + ca.mtimes(ca.mtimes(ca.DM(self.A), x1) + ca.DM(self.B) * u,
+                                                                       dh)
+
     def linearization(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
         return self.A, self.tip_row, self.base.nx
 

@@ -313,7 +313,10 @@ def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, An
     u = Ls * z[nx]
     cz = F(s * z[:nx], u, u, h, *theta) / s  # the nonlinear part; d c / d x1 = -I
     C = ca.Function("c", [z, xk1, s, Ls, *theta], [cz - xk1])
-    Jb = ca.Function("cj", [z, s, Ls, *theta], [ca.densify(ca.jacobian(cz, z))])
+    # d cz / d z by the step's tangents (Plant.step_tangent; on the slider crank 3567 instead of 6505 instructions)
+    x1, T = p.step_tangent(s * z[:nx], u, h, ca.horzcat(ca.diag(s), ca.SX(nx, 1)), ca.horzcat(ca.SX(1, nx), Ls),
+                           ca.SX(1, nx + 1), substeps, h, theta[0] if theta else None)
+    Jb = ca.Function("cj", [z, s, Ls, *theta], ca.cse([ca.densify(T / ca.repmat(s, 1, nx + 1))]))
     Hb = ca.Function("ch", [z, s, Ls, *theta, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, cz), z)[0]))])
     # C stays an SX Function: IPOPT's set-up differentiates it
     Jb, Hb = (compiled_function(fn, structure_key(pk, fn.name())) for fn in (Jb, Hb))

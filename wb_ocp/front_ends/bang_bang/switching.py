@@ -181,15 +181,18 @@ def rk4_substep(plant: Plant) -> ca.Function:
     """``(x, u, h) -> (x1, A, b, B)`` of one classic RK4 step of length ``h`` under a constant ``u``.
 
     ``A = dx1/dx``, ``b = dx1/dh`` and ``B = df/du`` at ``x`` (for ``sigma = B^T lambda``).
-    ``substeps`` of these are exactly one shooting interval of the transcription (``h = h_k / substeps``).
-    SX with common subexpressions eliminated; cached per plant spec.
+    ``substeps`` of these are exactly one shooting interval of the transcription (``h = h_k / substeps``):
+    ``x1`` is :meth:`~wb_ocp.plants.base.Plant.discretize`'s step, ``A`` and ``b`` its tangents
+    (:meth:`~wb_ocp.plants.base.Plant.step_tangent`). SX with common subexpressions eliminated; cached per
+    plant spec.
     """
     def build() -> ca.Function:
-        x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
-        x1 = plant.discretize("zoh", 1)(x, u, u, h)
-        B = ca.jacobian(plant.ode_expr(x, u), u)
-        outs = [x1, ca.jacobian(x1, x), ca.jacobian(x1, h), B]
-        return ca.Function("rk4_substep", [x, u, h], [ca.cse(o) for o in outs], ["x", "u", "h"],
+        n = plant.nx
+        x, u, h = ca.SX.sym("x", n), ca.SX.sym("u"), ca.SX.sym("h")
+        x1, T = plant.step_tangent(x, u, h, ca.horzcat(ca.SX.eye(n), ca.SX(n, 1)), ca.SX(1, n + 1),
+                                  ca.horzcat(ca.SX(1, n), ca.SX(1, 1) + 1))
+        B = plant.ode_jacobian(x, u)[1]
+        return ca.Function("rk4_substep", [x, u, h], ca.cse([x1, T[:, :n], T[:, n], B]), ["x", "u", "h"],
                            ["x1", "A", "b", "B"])
 
     return CACHE.get(("rk4_substep", structure_key(plant.spec())), build)
