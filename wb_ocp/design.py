@@ -18,6 +18,8 @@ are entry points of this layer too: they call :func:`solve_problem` for every mo
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import os
 import time
 from typing import Any
@@ -56,12 +58,19 @@ def _solution(fe: Any, res: FrontEndResult, move: Move, scenarios: list[Plant], 
     )
 
 
+@functools.lru_cache(maxsize=16)
+def _nominal_plant(spec_json: str) -> Plant:
+    """The nominal (robust order 0) plant of a design plant's spec, one object per spec and process: its ODE
+    and the verification's DOP853 step are built once, not once per move (~2 ms a move of the bond cycle)."""
+    return from_spec({**json.loads(spec_json), "robust_order": 0})
+
+
 def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
     """Re-simulate a design at the drive rate with scipy (not its LP or RK4) on the nominal design plant:
     ``optimal`` only if the front end certified its minimum and the plant lands within the limits."""
     from .analysis.memo import evaluate_memo  # lazy: scipy.integrate is not needed to design (issue 11 item 4)
 
-    plant = from_spec({**ctx.plant.spec(), "robust_order": 0})
+    plant = _nominal_plant(json.dumps(ctx.plant.spec(), sort_keys=True))
     rep, _ = evaluate_memo(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit,
                            start=ctx.move.start)
     ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit
