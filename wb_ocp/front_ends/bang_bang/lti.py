@@ -287,7 +287,9 @@ def refine_arcs(model: ArcModel, signs: list[int], d0: np.ndarray,
     if K < n:
         return None
     s = np.asarray(signs, float)
-    t_ref = float(np.sum(d0))
+    # the time unit: a power of two near the move time, so that z = d / t_ref and back are exact and Newton's
+    # first evaluation is the guess's own (the arcs of the state scale, reused: one chain less a solve)
+    t_ref = 2.0 ** round(math.log2(float(np.sum(d0))))
     inv = 1.0 / x_scale
 
     def fn(z):

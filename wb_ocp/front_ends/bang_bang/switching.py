@@ -9,6 +9,7 @@ slider-crank) through the transcription's own RK4 steps, ``sigma = (dF/du)^T lam
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -135,9 +136,15 @@ SAMPLES_PER_PERIOD = 8
 MAX_SAMPLES_PER_INTERVAL = 4000
 
 
+@functools.lru_cache(maxsize=64)
+def _fastest_rate(A: bytes, n: int) -> float:
+    """Largest ``|eigenvalue|`` of the ``n x n`` matrix with these bytes (rad/s), once per matrix."""
+    return float(np.abs(np.linalg.eigvals(np.frombuffer(A, float).reshape(n, n))).max(initial=0.0))
+
+
 def _samples_per_interval(plants: list[Plant], res: NLPResult, base: int) -> int:
     """``base``, or more where the longest interval spans many periods of the fastest mode (LTI plants)."""
-    w = max(float(np.abs(np.linalg.eigvals(p.A)).max(initial=0.0)) for p in plants)
+    w = max(_fastest_rate(np.ascontiguousarray(p.A, float).tobytes(), p.nx) for p in plants)
     h = float(np.diff(res.node_times).max(initial=0.0))
     need = math.ceil(SAMPLES_PER_PERIOD * h * w / (2 * math.pi))
     return int(min(max(base, need), MAX_SAMPLES_PER_INTERVAL))
