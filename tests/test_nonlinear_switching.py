@@ -217,17 +217,21 @@ def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> 
     assert len(n_early) < len(n_late)
 
 
-def test_rk4_substep_derivatives_equal_casadi_ad_of_the_step() -> None:
-    # rk4_substep's A = dx1/dx and b = dx1/dh by the chain rule through the stages (the arc Newton's and the
-    # costates' Jacobians); source: CasADi's own AD (ca.jacobian) of Plant.discretize's step, the transcription's
-    # RK4, at a state off rest on the robust lagged slider crank. x1 is that step itself (the same operations:
-    # bitwise); A, b to rounding.
+@pytest.mark.parametrize("kind", ["slider crank", "linear"])
+def test_rk4_substep_derivatives_equal_casadi_ad_of_the_step(kind) -> None:
+    # rk4_substep's A = dx1/dx and b = dx1/dh from Plant.step_tangent (the arc Newton's and the costates'
+    # Jacobians: on the slider crank the chain rule through the RK4 stages, on an LTI plant the exact step's
+    # d x1 / dh = A x1 + B u); source: CasADi's own AD (ca.jacobian) of Plant.discretize's step at a state off
+    # rest, on the robust lagged slider crank and the robust linear plant. x1 is that step itself (the same
+    # operations: bitwise); A, b to rounding on the slider crank; on the linear plant b is the exact
+    # exponential's derivative, AD that of its truncated series (measured 1.5e-10 relative apart): 1e-9.
     import casadi as ca
 
     from wb_ocp.front_ends.bang_bang.switching import rk4_substep
-    from wb_ocp.plants import from_spec
+    from wb_ocp.plants import LinearWireBonder, from_spec
 
-    plant = from_spec({**NonlinearWireBonder(amplifier_lag=True).spec(), "robust_order": 2})
+    base = NonlinearWireBonder(amplifier_lag=True) if kind == "slider crank" else LinearWireBonder(amplifier_lag=True)
+    plant = from_spec({**base.spec(), "robust_order": 2})
     x, u, h = ca.SX.sym("x", plant.nx), ca.SX.sym("u"), ca.SX.sym("h")
     x1 = plant.discretize("zoh", 1)(x, u, u, h)
     ref = ca.Function("ref", [x, u, h], [x1, ca.jacobian(x1, x), ca.jacobian(x1, h)])
@@ -235,5 +239,6 @@ def test_rk4_substep_derivatives_equal_casadi_ad_of_the_step() -> None:
     got = [np.asarray(v) for v in rk4_substep(plant)(*args)[:3]]
     want = [np.asarray(v) for v in ref(*args)]
     np.testing.assert_array_equal(got[0], want[0])
+    tol = 1e-13 if kind == "slider crank" else 1e-9
     for g, w in zip(got[1:], want[1:]):
-        np.testing.assert_allclose(g, w, rtol=0, atol=1e-13 * np.abs(w).max())
+        np.testing.assert_allclose(g, w, rtol=0, atol=tol * np.abs(w).max())

@@ -70,7 +70,11 @@ def _verify_on_grid(res: FrontEndResult, ctx: DesignContext) -> FrontEndResult:
     ``optimal`` only if the front end certified its minimum and the plant lands within the limits."""
     from .analysis.memo import evaluate_memo  # lazy: scipy.integrate is not needed to design (issue 11 item 4)
 
-    plant = _nominal_plant(json.dumps(ctx.plant.spec(), sort_keys=True))
+    spec = ctx.plant.spec()
+    try:
+        plant = _nominal_plant(json.dumps(spec, sort_keys=True))
+    except TypeError:  # a spec that is not plain JSON (a user's plant): built for this move only
+        plant = from_spec({**spec, "robust_order": 0})
     rep, _ = evaluate_memo(res.command, plant, target=ctx.move.end, limit=ctx.move.vibration_limit,
                            start=ctx.move.start)
     ok = rep.residual_vibration_m_s2 <= ctx.move.vibration_limit
