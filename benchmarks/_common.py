@@ -140,6 +140,8 @@ def preload_libraries() -> None:
     import pkgutil
 
     import casadi as ca
+    import highspy  # noqa: F401  (the sampled search's LPs; wb_ocp imports it on first use)
+    import scipy.integrate  # noqa: F401  (the re-simulation's solve_ivp, likewise)
     from scipy.optimize import linprog
 
     import wb_ocp

@@ -6,7 +6,10 @@ imports (wb_ocp, scipy.integrate) and the loading of the IPOPT plugin are exclud
 benchmarks; everything after them (building the solvers, every stage, the verification and the cycle's
 evaluation) is included. Modes, interleaved round by round:
 
-* ``cold``: no on-disk cache (``WB_OCP_CACHE_DIR=off``): what a first run on a machine costs;
+* ``cold``: no on-disk cache (``WB_OCP_CACHE_DIR=off``): what a first run on a machine costs, with the
+  default threads (``threads="auto"``: the moves in one thread per core, :mod:`wb_ocp.parallel`; each run
+  records how many);
+* ``cold_1_thread`` / ``warm_1_thread``: the same with ``threads=1`` (one move after the other);
 * ``cold_compiled``: the on-disk cache holds the compiled sample-step derivatives (made once by
   ``WB_OCP_COMPILE=1``; that compile is timed separately as ``compile_once``);
 * ``warm``: warm-started from the output files of a cold run (``wb-ocp cycle --warm-start DIR``):
@@ -46,7 +49,7 @@ PROBLEM = ROOT / "problems" / "bond_cycle.toml"
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
-def child(out_dir: str, warm_dir: str | None, workers: int) -> dict[str, Any]:
+def child(out_dir: str, warm_dir: str | None, workers: int, threads: int | None) -> dict[str, Any]:
     """One run in this (fresh) process: the cycle, timed after the imports."""
     t_imp = time.perf_counter()
     import scipy.integrate  # noqa: F401  (the design's lazy imports, as the other benchmarks' cold)
@@ -59,8 +62,14 @@ def child(out_dir: str, warm_dir: str | None, workers: int) -> dict[str, Any]:
     import_s = time.perf_counter() - t_imp
     w0, c0 = time.perf_counter(), time.process_time()
     prob = load_problem(PROBLEM)
-    res = solve_cycle(prob, warm_start=warm_dir, workers=workers)
+    res = solve_cycle(prob, warm_start=warm_dir, workers=workers, **({} if threads is None else {"threads": threads}))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    try:
+        from wb_ocp.parallel import auto_threads
+
+        used = (threads or auto_threads(len(res.moves))) if workers == 1 else 1
+    except ImportError:  # a baseline before threads: one move after the other
+        used = 1
     res.save(out_dir)
     stages: dict[str, dict[str, float]] = {}
     moves = []
@@ -81,7 +90,7 @@ def child(out_dir: str, warm_dir: str | None, workers: int) -> dict[str, Any]:
                       "residual_m_s2": m.report.residual_vibration_m_s2, "status": m.solution.status,
                       "samples_values": list(m.solution.decision.samples or [])})
     rest = sum(m["solve_time_s"] - m["nlp_time_s"] for m in moves)
-    return {"import_s": import_s, "wall_s": wall, "cpu_s": cpu, "cycle_time_s": res.cycle_time_s,
+    return {"import_s": import_s, "wall_s": wall, "cpu_s": cpu, "cycle_time_s": res.cycle_time_s, "threads": used,
             "moves": moves, "stages": stages, "outside_nlp_s": rest,
             "disk": dict(getattr(cache, "DISK_COUNTS", {}))}
 
@@ -123,7 +132,8 @@ def main() -> None:
             print(json.dumps(pool_startup()))
             return
         out, warm, workers = a.child[0], (a.child[1] if a.child[1] != "-" else None), int(a.child[2])
-        print(json.dumps(child(out, warm, workers)))
+        threads = int(a.child[3]) if len(a.child) > 3 and a.child[3] != "-" else None
+        print(json.dumps(child(out, warm, workers, threads)))
         return
 
     base = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"}
@@ -134,16 +144,19 @@ def main() -> None:
     env_disk = {**base, "WB_OCP_CACHE_DIR": str(disk)}
     # the compile, once (a cold run with compiling on fills the cache)
     compile_run = run_child([str(tmp / "compile_out"), "-", "1"], {**env_disk, "WB_OCP_COMPILE": "1"})
-    runs: dict[str, list[dict[str, Any]]] = {"cold": [], "cold_compiled": [], "warm": [], "warm_compiled": [],
-                                             "baseline_cold": [], "baseline_warm": [], "pool_startup": []}
+    runs: dict[str, list[dict[str, Any]]] = {"cold": [], "cold_1_thread": [], "cold_compiled": [], "warm": [],
+                                             "warm_1_thread": [], "warm_compiled": [], "baseline_cold": [],
+                                             "baseline_warm": [], "pool_startup": []}
     env_base = {**env_off, "PYTHONPATH": str(Path(a.baseline).resolve())} if a.baseline else None
     seed = tmp / "compile_out"
     for r in range(max(a.rounds, a.warm_rounds)):
         if r < a.rounds:
             runs["cold"].append(run_child([str(tmp / f"cold{r}"), "-", "1"], env_off))
+            runs["cold_1_thread"].append(run_child([str(tmp / f"cold1t{r}"), "-", "1", "1"], env_off))
             runs["cold_compiled"].append(run_child([str(tmp / f"coldc{r}"), "-", "1"], env_disk))
         src = tmp / "cold0" if (tmp / "cold0").exists() else seed
         runs["warm"].append(run_child([str(tmp / f"warm{r}"), str(src), "1"], env_off))
+        runs["warm_1_thread"].append(run_child([str(tmp / f"warm1t{r}"), str(src), "1", "1"], env_off))
         runs["warm_compiled"].append(run_child([str(tmp / f"warmc{r}"), str(src), "1"], env_disk))
         if env_base is not None:  # the code before this work: cold, and warm from its own first cold run's files
             if r < a.rounds:
@@ -171,6 +184,7 @@ def main() -> None:
             continue
         s = {"rounds": len(rs), "wall_s_median": med(rs, "wall_s"), "wall_s_all": [x["wall_s"] for x in rs]}
         if mode != "pool_startup":
+            s.update({"threads": sorted({x["threads"] for x in rs})})
             s.update({"cpu_s_median": med(rs, "cpu_s"), "cycle_time_s": rs[0]["cycle_time_s"],
                       "import_s_median": med(rs, "import_s"), **same_answer(rs[0]),
                       "stages_first_round": rs[0]["stages"], "outside_nlp_s_first_round": rs[0]["outside_nlp_s"],
@@ -207,22 +221,24 @@ def markdown(out: dict[str, Any]) -> str:
         "are excluded. Medians of interleaved rounds; "
         "CPU = process CPU time (the machine is shared, so wall time includes waiting for a core).",
         "",
-        "| mode | rounds | wall (s) | CPU (s) | cycle time (ms) | same answer as cold (move times, samples) |",
-        "|---|---|---|---|---|---|",
+        "| mode | rounds | threads | wall (s) | CPU (s) | cycle time (ms) | same answer as cold (move times, "
+        "samples) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for mode in ("cold", "cold_compiled", "warm", "warm_compiled", "baseline_cold", "baseline_warm"):
+    for mode in ("cold", "cold_1_thread", "cold_compiled", "warm", "warm_1_thread", "warm_compiled",
+                 "baseline_cold", "baseline_warm"):
         if mode in s:
             m = s[mode]
-            lines.append(f"| {mode} | {m['rounds']} | {m['wall_s_median']:.2f} | {m['cpu_s_median']:.2f} | "
-                         f"{m['cycle_time_s'] * 1e3:.2f} | {m['max_rel_move_time_diff']:.1e}, "
-                         f"{m['max_abs_sample_diff_Nm']:.1e} Nm |")
+            lines.append(f"| {mode} | {m['rounds']} | {', '.join(map(str, m['threads']))} | "
+                         f"{m['wall_s_median']:.2f} | {m['cpu_s_median']:.2f} | {m['cycle_time_s'] * 1e3:.2f} | "
+                         f"{m['max_rel_move_time_diff']:.1e}, {m['max_abs_sample_diff_Nm']:.1e} Nm |")
     c, p = s["compile_once"], s["cold_workers_2"]
     lines += [
-        f"| compile once (cold, `WB_OCP_COMPILE=1`) | 1 | {c['wall_s']:.2f} | {c['cpu_s']:.2f} | | "
+        f"| compile once (cold, `WB_OCP_COMPILE=1`) | 1 | | {c['wall_s']:.2f} | {c['cpu_s']:.2f} | | "
         f"{c['max_rel_move_time_diff']:.1e}, {c['max_abs_sample_diff_Nm']:.1e} Nm |",
-        f"| cold, `workers=2` | 1 | {p['wall_s']:.2f} | {p['cpu_s']:.2f} (parent only) | | "
+        f"| cold, `workers=2` (processes) | 1 | | {p['wall_s']:.2f} | {p['cpu_s']:.2f} (parent only) | | "
         f"{p['max_rel_move_time_diff']:.1e}, {p['max_abs_sample_diff_Nm']:.1e} Nm |",
-        f"| 2-process pool start-up (spawn + import) | {s['pool_startup']['rounds']} | "
+        f"| 2-process pool start-up (spawn + import) | {s['pool_startup']['rounds']} | | "
         f"{s['pool_startup']['wall_s_median']:.2f} | | | |",
         "",
         "## Where the cold time goes (first cold round, sums over the five moves, wall time per stage)",

@@ -186,7 +186,7 @@ def test_warm_cycle_from_its_own_files_reproduces_the_cold_cycle(clamp, tmp_path
     cold = solve_cycle(plant, cyc, robust=0, transcription=prob.transcription, warm_start=[sol])
     cold.save(tmp_path / "out")  # 1_clamp.json: what `wb-ocp cycle --out` writes
     memo.clear()
-    h0, m0 = memo.COUNTS["hits"], memo.COUNTS["misses"]
+    h0, m0 = memo.MEMO.hits, memo.MEMO.misses
     warm = solve_cycle(plant, cyc, robust=0, transcription=prob.transcription, warm_start=tmp_path / "out")
     a, b = cold.moves[0], warm.moves[0]
     assert b.move_time_s == pytest.approx(sol.move_time_s, rel=1e-9, abs=0)
@@ -195,12 +195,12 @@ def test_warm_cycle_from_its_own_files_reproduces_the_cold_cycle(clamp, tmp_path
     assert b.solution.status == "optimal" and b.report.residual_vibration_m_s2 <= 10.0
     assert warm.cycle_time_s == pytest.approx(cold.cycle_time_s, rel=1e-9)
     # one simulation for the design's drive-rate check and the cycle's report (same plant, same command)
-    assert memo.COUNTS["misses"] - m0 == 1 and memo.COUNTS["hits"] - h0 == 1
+    assert memo.MEMO.misses - m0 == 1 and memo.MEMO.hits - h0 == 1
     rep, _ = wb_ocp.analysis.evaluate(b.solution.command, plant, target=sol.move.end,
                                       limit=sol.move.vibration_limit, start=sol.move.start)
     assert b.report == rep  # the memo hands back what evaluate computes
     memo.evaluate_memo(b.solution.command, NonlinearWireBonder(), target=sol.move.end)  # another plant
-    assert memo.COUNTS["misses"] - m0 == 2
+    assert memo.MEMO.misses - m0 == 2
 
 
 def _square():

@@ -43,10 +43,11 @@ from .errors import ProblemError, SolveError
 from .ocp.context import default_transcription
 from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
 from .ocp.transcription import MultipleShooting
-from .parallel import auto_workers, process_pool, worth_a_pool
+from .parallel import auto_threads, auto_workers, process_pool, thread_pool, worth_a_pool
 from .plants.base import Plant
 from .robustness import box_summary
 from .solution import Solution
+from .threads import blas_threads
 from .validation import integer
 
 log = logging.getLogger(__name__)
@@ -319,6 +320,7 @@ def solve_cycle(
     warm_start: Any = None,
     plants: Sequence[Plant] | None = None,
     workers: int | str = 1,
+    threads: int | str = "auto",
     progress: Callable[[int, int, CycleMove], None] | None = None,
     **front_end_options: Any,
 ) -> CycleResult:
@@ -340,6 +342,10 @@ def solve_cycle(
     plants : one design plant per move, overriding the problem's plant (see :func:`cycle_plants`)
     workers : design the moves in this many processes (moves are independent; 1 = in this process);
         ``"auto"``: :func:`wb_ocp.parallel.auto_workers` (a pool only on idle cores, for non-LTI moves)
+    threads : with one process (``workers`` 1), design the moves in this many threads of it (CasADi releases
+        the GIL while it evaluates: two moves at once on two cores, no start-up; :mod:`wb_ocp.parallel`);
+        ``"auto"``: one per idle core (:func:`wb_ocp.parallel.auto_threads`); 1 = one move after the other.
+        The designs do not depend on it (the same numbers, bit for bit)
     progress : called as ``progress(k, n, cycle_move)`` after each move (``k`` moves done)
     **front_end_options : passed to the front end (default: the problem's, if the front end is its own)
 
@@ -395,11 +401,11 @@ def solve_cycle(
     if workers == "auto":  # a pool only on idle cores, and only for moves that take seconds (non-LTI)
         workers = auto_workers(n, MOVE_SECONDS_NONLINEAR if not all(p.is_lti for p in plants) else MOVE_SECONDS_LTI)
     workers = integer("workers", workers, 1, 64)
-    if not worth_a_pool(n, workers):
-        for job in jobs:
-            done(_design_move(job))
-    else:
+    threads = auto_threads(n) if threads == "auto" else integer("threads", threads, 1, 64)
+    if worth_a_pool(n, workers):
         _design_parallel(jobs, min(workers, n), done)
+    else:
+        _design_threaded(jobs, min(threads, n), done)
     moves.sort(key=lambda m: m.index)
     result = CycleResult(cycle, moves, evaluation_plant or plants[0], fe_name, robust,
                          validate_scenarios(scenarios), time.perf_counter() - wall)
@@ -421,6 +427,27 @@ def _design_move(job: dict[str, Any]) -> CycleMove:
         raise SolveError(f"move {job['index']} ({job['move'].name}): {exc}", exc.status) from None
     rep, _ = evaluate_move(sol, pl, job["evaluation_plant"])
     return CycleMove(job["index"], sol, rep, pl)
+
+
+def _design_threaded(jobs: list[dict[str, Any]], threads: int, done: Callable[[CycleMove], None]) -> None:
+    """Design the moves in ``threads`` threads of this process (one: in order), calling ``done`` in this thread
+    as each finishes. The longest moves go first (they take longest: the descent to first bond is ~40 % of the
+    robust bond cycle), so that the short ones fill the other thread."""
+    if threads <= 1:
+        for job in jobs:
+            done(_design_move(job))
+        return
+    from concurrent.futures import as_completed
+
+    order = sorted(jobs, key=lambda j: -abs(j["move"].end - j["move"].start))
+    with blas_threads(), thread_pool(threads) as pool:
+        futures = [pool.submit(_design_move, job) for job in order]
+        try:
+            for fut in as_completed(futures):
+                done(fut.result())
+        finally:  # a failed move (or an interrupt): start no further ones
+            for fut in futures:
+                fut.cancel()
 
 
 def _design_remote(job: dict[str, Any]) -> tuple[int, dict[str, Any], dict[str, Any]]:

@@ -61,6 +61,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import ProblemError, SolveError
+from .parallel import native_solver
 from .params import THESIS_MACHINE, MachineParams
 from .plants.base import Plant, RigidBody
 from .plants.linear import LinearWireBonder, wire_bonder_matrices
@@ -723,7 +724,8 @@ class _Fit:
                           "mu_strategy": "adaptive", "linear_solver": "mumps", "mu_init": MU_INIT,
                           # the dual infeasibility of the mean-square objective stalls near 1e-9 on round-off
                           "acceptable_tol": 1e-7, "acceptable_iter": 3}}
-        self.solver = ca.nlpsol("identify", "ipopt", nlp, opts)
+        with native_solver():
+            self.solver = ca.nlpsol("identify", "ipopt", nlp, opts)
         self.X_fun = ca.Function("X", [self.w], [X])
         self.n_off = n_off
         self.nlp_time_s = 0.0
@@ -737,9 +739,10 @@ class _Fit:
         ubx = np.full(w0.size, np.inf)
         lbx[: self.np_], ubx[: self.np_] = -LOG_SCALE_MAX, LOG_SCALE_MAX
         t0 = time.perf_counter()
-        sol = self.solver(x0=np.clip(w0, lbx, ubx), p=weights, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
+        with native_solver():  # one IPOPT at a time per process; stats() is the last call's
+            sol = self.solver(x0=np.clip(w0, lbx, ubx), p=weights, lbg=0, ubg=0, lbx=lbx, ubx=ubx)
+            st = self.solver.stats()
         self.nlp_time_s += time.perf_counter() - t0
-        st = self.solver.stats()
         return np.asarray(sol["x"]).ravel(), st["return_status"], int(st["iter_count"])
 
     def channel_residuals(self, w: np.ndarray) -> dict[str, np.ndarray]:

@@ -7,16 +7,34 @@ through CasADi's copy-free buffer interface (``Function.buffer``, CasADi >= 3.6)
 into fixed numpy arrays and the Function writes its results into others; 1.3 us per call measured on the
 same ODE, the same numbers bit for bit (same evaluation, only the transfer differs).
 
-A :class:`Buffered` holds one set of buffers: it is not re-entrant and not for sharing between threads
-(each worker process builds its own plants and so its own buffers).
+A :class:`Buffered` holds one set of buffers per thread that calls it (a cycle's moves designed in threads
+share the plants and so their buffered Functions, :mod:`wb_ocp.parallel`); a call is not re-entrant within
+its thread.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import casadi as ca
 import numpy as np
+
+
+class _Buffers:
+    """One thread's argument and result arrays of ``f``, wired to a ``Function.buffer`` (None: not possible)."""
+
+    def __init__(self, f: ca.Function, dense: bool) -> None:
+        self.args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self.res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        self.trigger = None
+        if dense and hasattr(f, "buffer"):
+            buf, self.trigger = f.buffer()
+            for i, a in enumerate(self.args):
+                buf.set_arg(i, memoryview(a))
+            for i, r in enumerate(self.res):
+                buf.set_res(i, memoryview(r))
+            self._buf = buf  # keeps the buffer (and its views of the arrays) alive
 
 
 class Buffered:
@@ -26,31 +44,27 @@ class Buffered:
 
     def __init__(self, f: ca.Function) -> None:
         self.f = f
-        self._args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
-        self._res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
-        dense = all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and \
+        self._n_in = f.n_in()
+        self._dense = all(f.sparsity_in(i).is_dense() for i in range(f.n_in())) and \
             all(f.sparsity_out(i).is_dense() for i in range(f.n_out()))
         self._vector = [min(f.size_in(i)) <= 1 for i in range(f.n_in())]  # a vector or a number: no reshaping
-        self._trigger = None
-        if dense and hasattr(f, "buffer"):
-            buf, self._trigger = f.buffer()
-            for i, a in enumerate(self._args):
-                buf.set_arg(i, memoryview(a))
-            for i, r in enumerate(self._res):
-                buf.set_res(i, memoryview(r))
-            self._buf = buf  # keeps the buffer (and its views of the arrays) alive
+        self._local = threading.local()
+        self._local.b = _Buffers(f, self._dense)  # the creating thread's, made now
 
     def __call__(self, *args: Any) -> Any:
-        if len(args) != len(self._args):
-            raise TypeError(f"{self.f.name()}: expected {len(self._args)} arguments, got {len(args)}")
-        if self._trigger is None:
+        if len(args) != self._n_in:
+            raise TypeError(f"{self.f.name()}: expected {self._n_in} arguments, got {len(args)}")
+        b = getattr(self._local, "b", None)
+        if b is None:  # the first call from this thread
+            b = self._local.b = _Buffers(self.f, self._dense)
+        if b.trigger is None:
             out = [np.array(v, float).ravel(order="F") for v in self.f(*args)] if self.f.n_out() > 1 else \
                 [np.array(self.f(*args), float).ravel(order="F")]
         else:
-            for a, v, vec in zip(self._args, args, self._vector):
+            for a, v, vec in zip(b.args, args, self._vector):
                 a[:] = v if vec else np.ravel(v, order="F")
-            self._trigger()
-            if len(self._res) == 1:
-                return self._res[0].copy()
-            out = [r.copy() for r in self._res]
+            b.trigger()
+            if len(b.res) == 1:
+                return b.res[0].copy()
+            out = [r.copy() for r in b.res]
         return out[0] if len(out) == 1 else out

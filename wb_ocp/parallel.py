@@ -1,6 +1,14 @@
-"""The one process-pool policy of wb_ocp (cycle moves, sweep chains), and the progress bar of long runs.
+"""The one parallelism policy of wb_ocp (cycle moves, sweep chains), and the progress bar of long runs.
 
-* Processes, not threads: CasADi's solvers and Python's GIL make threads no faster here.
+* Threads in the process first (a cycle's moves): CasADi (>= 3.7) releases the GIL while a Function
+  evaluates, and wb_ocp's designs spend most of their time there (the arc Newton's RK4 chains, the
+  sample Jacobians, the DOP853 re-simulation), so two threads design two moves at once with no start-up and
+  no copies; the built Functions are shared (:data:`wb_ocp.ocp.cache.CACHE` is locked, every
+  :class:`~wb_ocp.numeric.Buffered` keeps one set of buffers per thread). The native solvers are not
+  thread-safe: two IPOPT solves (MUMPS) at once crashed, two DAQP QPs of one CasADi ``conic`` returned wrong
+  numbers and its HiGHS plugin crashed (CasADi 3.8.2, tests/test_threads_safety.py); so every solver call
+  runs under :func:`native_solver` (one at a time per process; they are a small share of a design).
+* Processes where threads do not reach (the sweeps; a cycle's moves with ``workers > 1``).
 * The ``spawn`` start method, always: a forked child inherits the parent's OpenBLAS and CasADi
   threads and locks in whatever state they were (a hang seen with Dask workers), and ``spawn`` is
   what macOS and Windows use anyway. A spawned worker imports wb_ocp afresh (about 1 s with CasADi),
@@ -12,8 +20,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
+import threading
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Any
 
 START_METHOD = "spawn"
@@ -36,12 +47,8 @@ def idle_cores() -> int:
     others are using, a second worker only waits for a core."""
     import os
 
-    try:
-        n = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        n = os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-    return max(1, n - int(round(load)))
+    return max(1, usable_cores() - int(round(load)))
 
 
 def auto_workers(jobs: int, job_s: float, cores: int | None = None) -> int:
@@ -53,6 +60,39 @@ def auto_workers(jobs: int, job_s: float, cores: int | None = None) -> int:
         return 1
     saved = jobs * job_s - (-(-jobs // w)) * job_s  # the serial time minus the longest worker's share
     return w if saved >= POOL_PAYBACK * POOL_STARTUP_S else 1
+
+
+#: One native solver call at a time in this process (see the module's docstring).
+_SOLVER_LOCK = threading.RLock()
+
+
+@contextlib.contextmanager
+def native_solver() -> Iterator[None]:
+    """The block runs no native solver call (IPOPT, CasADi ``conic``, HiGHS) concurrently with another thread's."""
+    with _SOLVER_LOCK:
+        yield
+
+
+def usable_cores() -> int:
+    """Cores this process may run on."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def auto_threads(jobs: int, cores: int | None = None) -> int:
+    """Threads for ``jobs`` independent designs in this process: one per core it may use (:func:`usable_cores`,
+    or ``cores``), at most one per job. Not only the idle ones (as :func:`auto_workers`): a thread costs no
+    start-up, and on a core that another job holds it only shares it."""
+    return max(1, min(jobs, usable_cores() if cores is None else cores))
+
+
+def thread_pool(threads: int) -> ThreadPoolExecutor:
+    """A pool of ``threads`` threads under the policy above."""
+    return ThreadPoolExecutor(max_workers=threads, thread_name_prefix="wb_ocp")
 
 
 def process_pool(workers: int) -> ProcessPoolExecutor:

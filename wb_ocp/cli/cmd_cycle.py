@@ -31,6 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="write each move's solution file into DIR")
     p.add_argument("--plot", metavar="FILE", help="save a figure of each move's torque and tip acceleration, one "
                    "column per move (PNG/PDF/SVG)")
+    p.add_argument("--threads", type=int, metavar="N", help="moves designed at once, in threads of this process "
+                   "(default: one per core; 1: one after the other; the designs are the same)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -44,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
 
     # --out is a folder here: check --plot as the other commands do, and that --out is not a file
     check_output_paths(argparse.Namespace(plot=args.plot))
+    if args.threads is not None and args.threads < 1:
+        raise ProblemError(f"--threads: must be an integer >= 1, got {args.threads}")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ProblemError(f"--out: {args.out} is a file; give a folder for the move solution files")
     t0 = time.perf_counter()
@@ -69,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
 
         plants = cycle_plants(load_problem(args.problem, args.plant_file).plant, prob.cycle, args.plant)
     try:
-        result = solve_cycle(prob, plants=plants, warm_start=args.warm_start, progress=on_move)
+        result = solve_cycle(prob, plants=plants, warm_start=args.warm_start, progress=on_move,
+                             threads="auto" if args.threads is None else args.threads)
     finally:
         bar.close()
     result.solve_time_s = time.perf_counter() - t0

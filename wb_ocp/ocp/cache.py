@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Iterator
 from typing import Any
@@ -32,35 +33,47 @@ CACHE_SIZE = 64
 
 
 class Cache:
-    """LRU cache ``key -> built object``, with hit and miss counts."""
+    """LRU cache ``key -> built object``, with hit and miss counts; safe to share between threads (a cycle's
+    moves designed in threads, :mod:`wb_ocp.parallel`): one object per key, the first one stored."""
 
     def __init__(self, size: int = CACHE_SIZE) -> None:
         self.size = size
         self._d: OrderedDict[Hashable, Any] = OrderedDict()
+        self._lock = threading.Lock()
         self.hits = 0
         self.misses = 0
 
     def get(self, key: Hashable, build: Callable[[], Any]) -> Any:
-        """The object under ``key``, built by ``build()`` on first use."""
-        if key in self._d:
-            self._d.move_to_end(key)
-            self.hits += 1
-            return self._d[key]
-        self.misses += 1
+        """The object under ``key``, built by ``build()`` on first use. The build runs outside the lock (builds
+        nest: a solver's build gets its Functions from the cache); two threads that miss the same key both build,
+        and both get the object stored first."""
+        with self._lock:
+            if key in self._d:
+                self._d.move_to_end(key)
+                self.hits += 1
+                return self._d[key]
+            self.misses += 1
         obj = build()
-        self._d[key] = obj
-        if len(self._d) > self.size:
-            self._d.popitem(last=False)
+        with self._lock:
+            if key in self._d:
+                self._d.move_to_end(key)
+                return self._d[key]
+            self._d[key] = obj
+            if len(self._d) > self.size:
+                self._d.popitem(last=False)
         return obj
 
     def __contains__(self, key: Hashable) -> bool:
-        return key in self._d
+        with self._lock:
+            return key in self._d
 
     def __len__(self) -> int:
-        return len(self._d)
+        with self._lock:
+            return len(self._d)
 
     def clear(self) -> None:
-        self._d.clear()
+        with self._lock:
+            self._d.clear()
 
 
 #: The process-wide cache.

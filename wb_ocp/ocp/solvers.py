@@ -15,6 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..errors import ProblemError
+from ..parallel import native_solver
 
 #: IPOPT options that read or write a path (or load a library from one): never from a problem file.
 #: Any option whose name contains ``file`` or ends in ``lib`` is refused too (a future IPOPT's).
@@ -50,8 +51,9 @@ def check_ipopt_options(options: Any) -> None:
         if isinstance(v, (dict, list, tuple)) or v is None or (isinstance(v, str) and "\0" in v):
             raise ProblemError(f"solver.options.{k}: expected a number, string or boolean, got {v!r}")
         try:
-            ca.nlpsol("check", "ipopt", {"x": x, "f": x**2}, {f"ipopt.{name}": v, "print_time": 0,
-                                                              "ipopt.print_level": 0})
+            with native_solver():
+                ca.nlpsol("check", "ipopt", {"x": x, "f": x**2}, {f"ipopt.{name}": v, "print_time": 0,
+                                                                  "ipopt.print_level": 0})
         except RuntimeError as exc:
             detail = str(exc).strip().splitlines()[-1].split(": ", 1)[-1].strip()
             raise ProblemError(f"solver.options.{k}: ipopt rejects {v!r}: {detail}") from None

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import ProblemError
+from ..parallel import native_solver
 from ..plants.base import Plant
 from ..validation import choice, integer
 from .constraints import Constraint
@@ -225,7 +226,8 @@ class ShootingTranscription:
         plugin, opts = SOLVERS[solver.name](solver.tol, solver.max_iter, solver.print_level, solver.options)
         if self.graph == "map-expand":
             opts["expand"] = True
-        self.solver = ca.nlpsol("minimum_time", plugin, nlp, opts)
+        with native_solver():
+            self.solver = ca.nlpsol("minimum_time", plugin, nlp, opts)
         self.node_time_fn = ca.Function("node_times", [p_tilde, p_scale, limit],
                                         [ca.vertcat(0, ca.cumsum(ca.vertcat(*inputs[0])))])
         self.schedule_fn = ca.Function(
@@ -343,9 +345,10 @@ class ShootingTranscription:
         xg /= xs
         x0 = np.clip(x0, lbx, ubx)
         t0 = time.perf_counter()
-        sol = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=par)
+        with native_solver():  # one IPOPT at a time per process; stats() is the last call's
+            sol = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg, p=par)
+            st = self.solver.stats()
         dt = time.perf_counter() - t0
-        st = self.solver.stats()
         w = np.array(sol["x"]).ravel()
         lam_g = np.array(sol["lam_g"]).ravel()
         p_tilde = w[:n_p]

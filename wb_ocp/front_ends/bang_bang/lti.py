@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from ...command import Command
+from ...parallel import native_solver
 from ...plants.lti import lam_max
 from ..base import FrontEndResult
 from .switching import arcs_from_grid, insert_missing_arcs, merge_arcs, switching_function_check
@@ -377,12 +378,13 @@ def _highs(c: np.ndarray, A_eq: np.ndarray, bounds: np.ndarray) -> tuple[np.ndar
     a.index_ = np.tile(np.arange(n), m)
     a.value_ = A_eq.T.ravel()
     a.num_col_, a.num_row_ = m, n
-    h.passModel(lp)
-    h.run()
-    it = int(h.getInfo().simplex_iteration_count)
-    if h.modelStatusToString(h.getModelStatus()) != "Optimal":
-        return None, it
-    return np.array(h.getSolution().col_value), it
+    with native_solver():
+        h.passModel(lp)
+        h.run()
+        it = int(h.getInfo().simplex_iteration_count)
+        if h.modelStatusToString(h.getModelStatus()) != "Optimal":
+            return None, it
+        return np.array(h.getSolution().col_value), it
 
 
 def _structure(lp: dict[str, Any], nx: int) -> tuple[list[int], np.ndarray]:

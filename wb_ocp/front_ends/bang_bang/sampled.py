@@ -71,6 +71,7 @@ from ...command import Command
 from ...errors import InfeasibleMoveError, ProblemError, SolveError
 from ...numeric import Buffered
 from ...ocp.constraints import EndWithinBudget, modal_rows, real_tip_rows
+from ...parallel import native_solver
 from ..base import FrontEndResult
 
 log = logging.getLogger(__name__)
@@ -362,8 +363,9 @@ class _LTIGrid:
         b = np.concatenate([beq, -beq, bub])
         c = np.zeros(nv + 1)
         c[-1] = 1.0
-        res = linprog(c, A_ub=A, b_ub=b, bounds=self.bounds(N) + [(0.0, None)], method="highs",
-                      options={"primal_feasibility_tolerance": HIGHS_TOL, "dual_feasibility_tolerance": HIGHS_TOL})
+        with native_solver():
+            res = linprog(c, A_ub=A, b_ub=b, bounds=self.bounds(N) + [(0.0, None)], method="highs",
+                          options={"primal_feasibility_tolerance": HIGHS_TOL, "dual_feasibility_tolerance": HIGHS_TOL})
         if res.status != 0:
             raise SolveError(f"sampled design: HiGHS failed at N = {N}: {res.message}", str(res.status))
         return float(res.x[-1]), res.x[:-1]
@@ -444,13 +446,15 @@ def solve_qp(H: np.ndarray, g: np.ndarray, A: np.ndarray, lba: np.ndarray, uba: 
 
     pattern = (H.shape, A.shape, np.packbits(H != 0).tobytes(), np.packbits(A != 0).tobytes())
     for plugin, opts in QP_SOLVERS:
-        qp = CACHE.get(("sampled-qp", plugin, pattern), lambda plugin=plugin, opts=opts: ca.conic(
-            "sampled_qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
-            {**opts, "error_on_fail": False}))
-        out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
-        if qp.stats().get("success", False):
+        with native_solver():  # the conic plugins are not thread-safe (wb_ocp.parallel); stats() is the last call's
+            qp = CACHE.get(("sampled-qp", plugin, pattern), lambda plugin=plugin, opts=opts: ca.conic(
+                "sampled_qp", plugin, {"h": ca.DM(H).sparsity(), "a": ca.DM(A).sparsity()},
+                {**opts, "error_on_fail": False}))
+            out = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx, x0=x0)
+            st = qp.stats()
+        if st.get("success", False):
             return np.array(out["x"]).ravel(), plugin
-        log.info("smoothing QP (%s) failed: %s", plugin, qp.stats().get("return_status"))
+        log.info("smoothing QP (%s) failed: %s", plugin, st.get("return_status"))
     return None, ""
 
 
@@ -662,11 +666,12 @@ def _nlp_solve_opti(ctx: Any, N: int, rate: float, u_guess: np.ndarray,
         states.append((Xs, s))
     opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
                 {"print_level": 0, "tol": max(ctx.solver.tol, 1e-10), "max_iter": max_iter, "sb": "yes"})
-    try:
-        sol = opti.solve()
-    except RuntimeError:  # IPOPT found no feasible point (or gave up): this N is not feasible
-        sol = opti.debug
-    st = opti.stats()
+    with native_solver():  # one IPOPT at a time per process; stats() is the last call's
+        try:
+            sol = opti.solve()
+        except RuntimeError:  # IPOPT found no feasible point (or gave up): this N is not feasible
+            sol = opti.debug
+        st = opti.stats()
     ok = st.get("return_status") in NLP_SUCCESS
     # IPOPT relaxes bounds by its bound_relax_factor (1e-8): clip to the limit (the re-simulation checks the result)
     v = np.clip(np.atleast_1d(np.array(sol.value(V))).ravel(), -1.0, 1.0)

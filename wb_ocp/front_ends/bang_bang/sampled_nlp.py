@@ -35,6 +35,7 @@ import scipy.sparse as sp
 
 from ...ocp.cache import CACHE, compiled_function, structure_key
 from ...ocp.constraints import EndWithinBudget
+from ...parallel import native_solver
 
 #: IPOPT options of a re-solve from the same problem's optimum (start there, not pushed into the interior;
 #: the values of :data:`wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`).
@@ -151,10 +152,11 @@ class SampledNLP:
 
         def make_solver() -> ca.Function:
             jac_g, hess = self._derivatives(W, P, G, per_scenario)
-            return ca.nlpsol("sampled_nlp", "ipopt", nlp, {
-                "print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess,
-                "ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter, "sb": "yes",
-                          **(WARM_IPOPT if warm else {})}})
+            with native_solver():
+                return ca.nlpsol("sampled_nlp", "ipopt", nlp, {
+                    "print_time": False, "error_on_fail": False, "jac_g": jac_g, "hess_lag": hess,
+                    "ipopt": {"print_level": 0, "tol": tol, "max_iter": max_iter, "sb": "yes",
+                              **(WARM_IPOPT if warm else {})}})
 
         # the derivatives and IPOPT are built on the first solve (a same-problem warm start that already
         # holds needs neither: :meth:`violation` evaluates the constraints only)
@@ -226,8 +228,10 @@ class SampledNLP:
               targets: list[np.ndarray], vb: float, va: float, limit: float) -> dict[str, Any]:
         """Solve from ``v0`` (scaled samples) and scaled node guesses ``x0s`` (``(N + 1, nx)`` each)."""
         w0, p, lbx, ubx, lbg, ubg = self._arrays(v0, x0s, scales, starts, targets, vb, va, limit)
-        out = self.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-        st = self.solver.stats()
+        solver = self.solver
+        with native_solver():  # one IPOPT at a time per process; stats() is the last call's
+            out = solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            st = solver.stats()
         return {**self._split(np.array(out["x"]).ravel()), "return_status": st.get("return_status"),
                 "iterations": st.get("iter_count", 0)}
 

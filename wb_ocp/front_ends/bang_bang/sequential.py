@@ -40,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ...numeric import Buffered
+from ...parallel import native_solver
 from .sampled_nlp import step_blocks
 
 #: Weight of the scaled end errors in the l1 penalty (rows are O(1) after scaling; the multipliers of the
@@ -177,16 +178,17 @@ class _WarmLP:
         lp.row_lower_, lp.row_upper_ = row_lo, row_hi
         lp.a_matrix_.format_ = hs.MatrixFormat.kColwise
         lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = A.indptr, A.indices, A.data
-        self.h.passModel(lp)
-        if self.basis is not None:
-            self.h.setBasis(self.basis)
-        self.h.run()
-        status = self.h.getModelStatus()
-        if status != hs.HighsModelStatus.kOptimal:
-            self.basis = None
-            return self.h.modelStatusToString(status)
-        self.basis = self.h.getBasis()
-        return np.array(self.h.getSolution().col_value), float(self.h.getInfo().objective_function_value)
+        with native_solver():
+            self.h.passModel(lp)
+            if self.basis is not None:
+                self.h.setBasis(self.basis)
+            self.h.run()
+            status = self.h.getModelStatus()
+            if status != hs.HighsModelStatus.kOptimal:
+                self.basis = None
+                return self.h.modelStatusToString(status)
+            self.basis = self.h.getBasis()
+            return np.array(self.h.getSolution().col_value), float(self.h.getInfo().objective_function_value)
 
 
 def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_ITER) -> SequentialResult:
