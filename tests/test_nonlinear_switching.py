@@ -242,3 +242,27 @@ def test_rk4_substep_derivatives_equal_casadi_ad_of_the_step(kind) -> None:
     tol = 1e-13 if kind == "slider crank" else 1e-9
     for g, w in zip(got[1:], want[1:]):
         np.testing.assert_allclose(g, w, rtol=0, atol=tol * np.abs(w).max())
+
+
+def test_check_numbers_on_a_known_switching_function() -> None:
+    """sigma(t) = cos(pi t / T) on [0, T], one switch at T/2 of a command +1 then -1, sampled with the knots:
+    sigma at the switch is cos(pi / 2 +- eps) ~ 0 relative to max |sigma| = 1; the sign agrees everywhere except
+    within 2 % of the switch (excluded); a command switched at 0.3 T instead disagrees on (0.3 T, 0.5 T) less the
+    excluded margins. Source: the closed form of cos."""
+    T = 1e-2
+    t = np.concatenate([np.linspace(0.0, T / 2, 101), np.linspace(T / 2, T, 101)])
+    sig = np.cos(np.pi * t / T)
+    good = Command(np.array([0.0, T / 2, T]), np.array([1.0, -1.0]), "zoh", 0.0, 0.0)
+    chk = switching_function_check([], None, good, 1, sigma=(t, sig))
+    assert chk["switches"] == 1 and chk["sigma_at_switches"] == pytest.approx(0.0, abs=1e-15)
+    assert chk["sign_agreement"] == 1.0
+    early = Command(np.array([0.0, 0.3 * T, T]), np.array([1.0, -1.0]), "zoh", 0.0, 0.0)
+    t2 = np.sort(np.concatenate([t, [0.3 * T, 0.3 * T]]))  # the knot sampled from both sides
+    s2 = np.cos(np.pi * t2 / T)
+    chk2 = switching_function_check([], None, early, 1, sigma=(t2, s2))
+    assert chk2["sigma_at_switches"] == pytest.approx(np.cos(0.3 * np.pi), rel=1e-12)
+    # the samples counted: outside 2 % of the move (and of their arc) around the knots 0, 0.3 T, T
+    keep = (np.abs(t2[:, None] - np.array([0.0, 0.3 * T, T])[None]).min(axis=1)
+            >= np.minimum(0.02 * T, 0.02 * np.where(t2 < 0.3 * T, 0.3 * T, 0.7 * T)))
+    wrong = keep & (t2 > 0.3 * T) & (t2 <= 0.5 * T)  # at T/2 too: cos(pi / 2) rounds to +6e-17
+    assert chk2["sign_agreement"] == pytest.approx(1.0 - wrong.sum() / keep.sum(), rel=1e-12)

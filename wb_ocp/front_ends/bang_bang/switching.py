@@ -163,17 +163,22 @@ def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, 
     knots = cmd.knots_s
     t, sig = sigma if sigma is not None else switching_function_on_intervals(
         plants, res, _samples_per_interval(plants, res, max(samples_per_arc // m, 4)))
-    scale = max(np.abs(sig).max(), 1e-300)
+    abs_sig = np.abs(sig)
+    scale = max(abs_sig.max(), 1e-300)
     sw = knots[1:-1]
-    # sigma at a switch: both one-sided limits (the samples that coincide with the knot)
-    at_sw = np.array([np.abs(sig[np.abs(t - ts) <= 1e-12 * max(cmd.duration_s, 1e-300)]).max() for ts in sw]) / scale \
-        if sw.size else np.zeros(0)
+    # sigma at a switch: both one-sided limits (the samples that coincide with the knot; a sample at every knot)
+    at_knot = np.abs(t[:, None] - sw[None, :]) <= 1e-12 * max(cmd.duration_s, 1e-300)
+    at_sw = np.where(at_knot, abs_sig[:, None], 0.0).max(axis=0) / scale if sw.size else np.zeros(0)
     # exclude samples next to the switches, where sigma is ~0 by construction: within 2 % of the move, or of
     # the sample's own arc if that is shorter (a short arc, e.g. the end correction of a stiff mode, is
     # checked too; with the move's 2 % alone it was never looked at)
-    arc = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, knots.size - 2)
+    after = np.searchsorted(knots, t, side="right")
+    arc = np.clip(after - 1, 0, knots.size - 2)
     margin = np.minimum(0.02 * cmd.duration_s, 0.02 * np.diff(knots)[arc])
-    near = np.min(np.abs(t[:, None] - knots[None, :]), axis=1) < margin
+    # the nearest knot is the one before or the one after the sample (knots are sorted)
+    gap = np.minimum(np.abs(t - knots[np.clip(after - 1, 0, knots.size - 1)]),
+                     np.abs(knots[np.clip(after, 0, knots.size - 1)] - t))
+    near = gap < margin
     u = cmd.torque(t)
     agree = np.sign(sig[~near]) == np.sign(u[~near])
     return {
