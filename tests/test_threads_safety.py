@@ -74,6 +74,10 @@ def test_ipopt_designs_in_threads_are_the_designs_in_order(monkeypatch):
     threaded = solve_cycle(plant, cyc, front_end="s-curve", threads=2)
     _same_moves(in_order, threaded)
     assert len(set(names[len(cyc.moves):])) == 2
+    # by default IPOPT's front ends stay in one thread (IPOPT runs one at a time: threads would not pay)
+    del names[:]
+    _same_moves(in_order, solve_cycle(plant, cyc, front_end="s-curve"))
+    assert set(names) == {"MainThread"}
 
 
 def test_smoothing_qps_in_threads_give_the_numbers_of_one_thread():

@@ -344,7 +344,9 @@ def solve_cycle(
         ``"auto"``: :func:`wb_ocp.parallel.auto_workers` (a pool only on idle cores, for non-LTI moves)
     threads : with one process (``workers`` 1), design the moves in this many threads of it (CasADi releases
         the GIL while it evaluates: two moves at once on two cores, no start-up; :mod:`wb_ocp.parallel`);
-        ``"auto"``: one per idle core (:func:`wb_ocp.parallel.auto_threads`); 1 = one move after the other.
+        ``"auto"``: one per core this process may use (:func:`wb_ocp.parallel.auto_threads`) for bang-bang moves on
+        one plant without a box, else 1 (IPOPT, which the others mostly run, runs one at a time: use ``workers``);
+        1 = one move after the other.
         The designs do not depend on it (the same numbers, bit for bit)
     progress : called as ``progress(k, n, cycle_move)`` after each move (``k`` moves done)
     **front_end_options : passed to the front end (default: the problem's, if the front end is its own)
@@ -401,7 +403,12 @@ def solve_cycle(
     if workers == "auto":  # a pool only on idle cores, and only for moves that take seconds (non-LTI)
         workers = auto_workers(n, MOVE_SECONDS_NONLINEAR if not all(p.is_lti for p in plants) else MOVE_SECONDS_LTI)
     workers = integer("workers", workers, 1, 64)
-    threads = auto_threads(n) if threads == "auto" else integer("threads", threads, 1, 64)
+    if threads == "auto":  # threads pay where CasADi's evaluations dominate (bang-bang on one plant: the arc
+        # Newton, the drive-rate LPs, the LTI path); IPOPT runs one at a time (wb_ocp.parallel.native_solver), and
+        # a box's scenario exchanges, several scenarios or another front end run mostly IPOPT (the demo's box
+        # cycle: 448 s in two threads, 281 s in two processes)
+        threads = auto_threads(n) if fe_name == "bang-bang" and robustness is None and not scenarios else 1
+    threads = integer("threads", threads, 1, 64)
     if worth_a_pool(n, workers):
         _design_parallel(jobs, min(workers, n), done)
     else:

@@ -104,6 +104,9 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
 
     ``drive_rate_hz``: the drive's sample rate the moves are designed for (default: the problem
     file's ``[move] drive_rate_hz``, else :data:`DEFAULT_DRIVE_RATE_HZ`).
+
+    ``workers``: processes designing the box cycle's moves (mostly IPOPT, which runs one at a time in a
+    process); the other two cycles design their moves in threads (:mod:`wb_ocp.parallel`: no pool to start).
     """
     from .plotting import plot_cycle_timeline, plot_move_grid
 
@@ -124,9 +127,8 @@ def run_demo(out_dir: str | Path = "wb_ocp_demo", progress: bool = True, fast: b
         with compiling_by_default():
             designs["thesis way: linear model, Table 7.3, robust 1"] = solve_cycle(
                 prob, plants=table_7_3_plants(), robust=1, scenarios=[], transcription=MultipleShooting(),
-                workers=workers, progress=tick)
-            designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, workers=workers,
-                                                                                        progress=tick)
+                progress=tick)
+            designs[f"in the loop: nonlinear + lag, robust {prob.robust}"] = solve_cycle(prob, progress=tick)
             if with_box:
                 boxed = _box_design(rate, workers, tick)
                 order2 = designs[f"in the loop: nonlinear + lag, robust {prob.robust}"]

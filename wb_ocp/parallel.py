@@ -1,13 +1,15 @@
 """The one parallelism policy of wb_ocp (cycle moves, sweep chains), and the progress bar of long runs.
 
-* Threads in the process first (a cycle's moves): CasADi (>= 3.7) releases the GIL while a Function
-  evaluates, and wb_ocp's designs spend most of their time there (the arc Newton's RK4 chains, the
+* Threads in the process first (a cycle's bang-bang moves): CasADi (>= 3.7) releases the GIL while a
+  Function evaluates, and those designs spend most of their time there (the arc Newton's RK4 chains, the
   sample Jacobians, the DOP853 re-simulation), so two threads design two moves at once with no start-up and
-  no copies; the built Functions are shared (:data:`wb_ocp.ocp.cache.CACHE` is locked, every
+  no copies (the robust bond cycle: 0.90 s instead of 1.22 s, benchmarks/results/cycle_speed.md); the built
+  Functions are shared (:data:`wb_ocp.ocp.cache.CACHE` is locked, every
   :class:`~wb_ocp.numeric.Buffered` keeps one set of buffers per thread). The native solvers are not
   thread-safe: two IPOPT solves (MUMPS) at once crashed, two DAQP QPs of one CasADi ``conic`` returned wrong
-  numbers and its HiGHS plugin crashed (CasADi 3.8.2, tests/test_threads_safety.py); so every solver call
-  runs under :func:`native_solver` (one at a time per process; they are a small share of a design).
+  numbers and its HiGHS plugin crashed (CasADi 3.8.2; tests/test_threads_safety.py fails without the lock);
+  so every solver call runs under :func:`native_solver` (one at a time per process; a small share of a bang-bang design,
+  most of a box-robust one: the demo's box cycle took 448 s in two threads, 281 s in two processes).
 * Processes where threads do not reach (the sweeps; a cycle's moves with ``workers > 1``).
 * The ``spawn`` start method, always: a forked child inherits the parent's OpenBLAS and CasADi
   threads and locks in whatever state they were (a hang seen with Dask workers), and ``spawn`` is

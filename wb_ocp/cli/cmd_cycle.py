@@ -32,7 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="FILE", help="save a figure of each move's torque and tip acceleration, one "
                    "column per move (PNG/PDF/SVG)")
     p.add_argument("--threads", type=int, metavar="N", help="moves designed at once, in threads of this process "
-                   "(default: one per core; 1: one after the other; the designs are the same)")
+                   "(default: one per core for bang-bang moves without a box or scenarios, else 1; the designs are "
+                   "the same)")
     add_output(p)
     p.set_defaults(func=run)
 

@@ -13,7 +13,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                      "wb-ocp demo --drive-rate 10000 --workers 1"))
     p.add_argument("--out-dir", default="wb_ocp_demo", metavar="DIR", help="folder for figures and solutions")
     p.add_argument("--fast", action="store_true", help="coarser transcription (quick check; same code path)")
-    p.add_argument("--workers", type=int, default=2, metavar="N", help="processes designing moves")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="processes designing the box cycle's moves (the other cycles: threads)")
     p.add_argument("--box", action=argparse.BooleanOptionalAction, default=True,
                    help="also design the cycle robust over a parameter box (problems/bond_cycle_box.toml; "
                    "about as long again) and show it when faster than robust order 2 (default: on)")
