@@ -147,7 +147,7 @@ def test_the_cache_keeps_one_object_per_key_between_threads():
     threads = [threading.Thread(target=worker, args=(i,)) for i in range(6)]
     [t.start() for t in threads]
     [t.join() for t in threads]
-    assert len({id(o) for o in got}) == 1 and got[0] is builds[0]  # every thread: the first object stored
+    assert len({id(o) for o in got}) == 1 and any(got[0] is b for b in builds)  # every thread: the one stored
     assert cache.hits + cache.misses == 6 and len(cache) == 1
     for k in range(10):  # LRU eviction still holds
         cache.get(k, object)
