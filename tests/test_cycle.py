@@ -158,6 +158,19 @@ def test_cli_cycle_json(quick_problem_file, tmp_path, capsys):
         assert b["move_time_s"] == pytest.approx(a["move_time_s"], rel=1e-6)
 
 
+def test_cli_cycle_threads(quick_problem_file, tmp_path, capsys):
+    # --threads 1 and 2 design the same moves (the thread count changes no number); 0 is refused, naming the flag
+    outs = []
+    for n in ("1", "2"):
+        assert main(["cycle", str(quick_problem_file), "--plant", "linear", "--json", "--threads", n]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    assert [m["move_time_s"] for m in outs[0]["moves"]] == [m["move_time_s"] for m in outs[1]["moves"]]
+    assert [m["switch_times_s"] for m in outs[0]["moves"]] == [m["switch_times_s"] for m in outs[1]["moves"]]
+    assert main(["cycle", str(quick_problem_file), "--threads", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "--threads: must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # refused before any design: nothing written
+
+
 def test_cli_cycle_needs_a_cycle(capsys):
     rc = main(["cycle", str(PROBLEMS / "thesis" / "ascent_loop.toml"), "--json"])
     assert rc == 2
