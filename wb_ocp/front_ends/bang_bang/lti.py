@@ -162,7 +162,10 @@ class ArcModel:
         """``exp(M d_j)`` of every step at once, (K, nx+1, nx+1): Taylor series of order
         ``TAYLOR_ORDER`` on the balanced matrix scaled to norm <= ``SCALED_NORM``, then squarings
         (the same rule as :mod:`wb_ocp.plants.expm`; 1e-14 relative), batched over the arcs: one
-        stacked matrix product per term, not one scipy ``expm`` call per arc."""
+        stacked matrix product at a time, not one scipy ``expm`` call per arc. The polynomial by
+        Paterson-Stockmeyer (powers up to ``X^4``, then Horner in ``X^4``: 6 products instead of 11; on
+        the ten 11 x 11 arcs of a robust order 3 move 121 instead of 184 us; the same matrices as the term by
+        term sum to 1e-14 of their largest entry over random arcs at r = 0-3, rounding the squarings amplify)."""
         from ...plants.expm import SCALED_NORM, TAYLOR_ORDER
 
         d = np.asarray(d, float)
@@ -170,14 +173,17 @@ class ArcModel:
         with np.errstate(divide="ignore"):
             sq = np.maximum(0, np.ceil(np.log2(norm / SCALED_NORM))).astype(int)  # per arc
         X = self._Mb[None] * (d / 2.0**sq)[:, None, None]
-        E = np.eye(self.n + 1)[None] + X
-        term = X
-        for k in range(2, TAYLOR_ORDER + 1):
-            term = term @ X / k
-            E = E + term
+        powers = [np.eye(self.n + 1)[None], X, X @ X]
+        powers.append(powers[2] @ X)
+        X4 = powers[2] @ powers[2]
+        c = [1.0 / math.factorial(k) for k in range(TAYLOR_ORDER + 1)]
+        blocks = [sum(c[4 * i + j] * powers[j] for j in range(4) if 4 * i + j <= TAYLOR_ORDER)
+                  for i in range(TAYLOR_ORDER // 4 + 1)]
+        E = blocks[-1]
+        for b in reversed(blocks[:-1]):  # sum_i blocks[i] X4^i by Horner
+            E = b + X4 @ E
         for i in range(int(sq.max(initial=0))):
-            more = sq > i
-            E[more] = E[more] @ E[more]
+            E = np.where((sq > i)[:, None, None], E @ E, E)
         return E * self._ratio
 
     def arcs(self, signs: np.ndarray, d: np.ndarray) -> dict[str, Any]:
