@@ -149,3 +149,16 @@ def test_a_ringing_window_goes_on_one_output_interval_a_step(monkeypatch):
     assert fine >= window - 16  # the first coarse step of the window fails
     assert np.abs(fast.tip[fast.t > cmd.duration_s]).max() > 100.0
     _agree(fast, _adaptive(monkeypatch, cmd, plant, start=start))
+
+
+def test_tip_acceleration_in_chunks_equals_one_map_bit_for_bit():
+    """The re-simulation's tip acceleration on a non-LTI plant goes TIP_CHUNK samples a call through one cached
+    mapped Function (the last chunk padded); source: the plant's tip Function mapped over all samples at once."""
+    sim = sim_mod
+    plant = NonlinearWireBonder(amplifier_lag=True).design_plant(2)
+    rng = np.random.default_rng(5)
+    for n in (1, sim.TIP_CHUNK - 1, sim.TIP_CHUNK, sim.TIP_CHUNK + 1, 3 * sim.TIP_CHUNK + 7):
+        X = plant.rest_state(0.3)[None] + 1e-3 * rng.standard_normal((n, plant.nx))
+        u = rng.standard_normal(n)
+        want = np.asarray(plant.tip_acceleration.map(n)(X.T, u[None, :])).ravel()
+        np.testing.assert_array_equal(sim._tip(plant, X, u), want)

@@ -439,8 +439,25 @@ def _given_start_state(plant: Plant, move: Any, start: float) -> np.ndarray | No
     return np.concatenate([g, plant.rest_state(start)[g.size:]]) if g.size < plant.nx else g
 
 
+#: Output samples per call of the tip acceleration on non-LTI plants (one mapped Function per plant, cached).
+TIP_CHUNK = 512
+
+
 def _tip(plant: Plant, X: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The tip acceleration at the samples ``X (N, nx)``, ``u (N,)``. Non-LTI plants: :data:`TIP_CHUNK` samples a
+    call of one mapped Function through its buffer (the last chunk padded with its last sample), not a new
+    ``map(N)`` and a DM conversion per simulation (~3 ms a bond-cycle move before)."""
     if plant.is_lti:
         return X @ plant.tip_row + plant.tip_feedthrough * u
-    f = plant.tip_acceleration.map(X.shape[0])
-    return np.asarray(f(X.T, u[None, :])).ravel()
+    from ..numeric import Buffered
+    from ..ocp.cache import CACHE, structure_key
+
+    f = CACHE.get(("tip-map", structure_key(plant.spec()), TIP_CHUNK),
+                  lambda: Buffered(plant.tip_acceleration.map(TIP_CHUNK)))
+    N = X.shape[0]
+    out = np.empty(N)
+    for a in range(0, N, TIP_CHUNK):
+        b = min(a + TIP_CHUNK, N)
+        idx = np.minimum(np.arange(a, a + TIP_CHUNK), b - 1)  # pad with the chunk's last sample
+        out[a:b] = f(X[idx].T, u[idx][None, :])[: b - a]
+    return out
