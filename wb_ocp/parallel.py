@@ -3,7 +3,7 @@
 * Threads in the process first (a cycle's bang-bang moves): CasADi (>= 3.7) releases the GIL while a
   Function evaluates, and those designs spend most of their time there (the arc Newton's RK4 chains, the
   sample Jacobians, the DOP853 re-simulation), so two threads design two moves at once with no start-up and
-  no copies (the robust bond cycle: 0.90 s instead of 1.22 s, benchmarks/results/cycle_speed.md); the built
+  no copies (the robust bond cycle: 0.90-1.20 s instead of 1.22-1.62 s, README "Speed"); the built
   Functions are shared (:data:`wb_ocp.ocp.cache.CACHE` is locked, every
   :class:`~wb_ocp.numeric.Buffered` keeps one set of buffers per thread). The native solvers are not
   thread-safe: two IPOPT solves (MUMPS) at once crashed, two DAQP QPs of one CasADi ``conic`` returned wrong
