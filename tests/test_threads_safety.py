@@ -18,13 +18,14 @@ import pytest
 
 import wb_ocp.cycle as cycle_module
 from tests.conftest import PROBLEMS
+from wb_ocp import parallel
 from wb_ocp.cycle import solve_cycle
 from wb_ocp.errors import ProblemError
 from wb_ocp.io import load_problem
 from wb_ocp.numeric import Buffered
 from wb_ocp.ocp.cache import Cache
 from wb_ocp.ocp.problem import Cycle, Move
-from wb_ocp.parallel import auto_threads
+from wb_ocp.parallel import auto_threads, threads_supported
 from wb_ocp.plants import LinearWireBonder
 
 
@@ -154,8 +155,12 @@ def test_the_cache_keeps_one_object_per_key_between_threads():
     assert len(cache) == 4 and "k" not in cache
 
 
-def test_thread_count_input():
+def test_thread_count_input(monkeypatch):
+    assert threads_supported()  # the PyPI wheel's flags (CasadiMeta.compiler_flags())
     assert auto_threads(5, cores=2) == 2 and auto_threads(1, cores=8) == 1 and auto_threads(3, cores=1) == 1
+    monkeypatch.setattr(parallel, "threads_supported", lambda: False)  # another CasADi build: one thread
+    assert auto_threads(5, cores=2) == 1
+    monkeypatch.undo()
     cyc = Cycle.build(np.radians([30.3, 0.0]), ["a"], 0.1, Move(0.0, 1.0, torque_limit=1.6949))
     for bad in (0, "many", 2.5):
         with pytest.raises(ProblemError, match=r"threads: .*integer in \[1, 64\]"):

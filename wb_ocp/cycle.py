@@ -43,7 +43,7 @@ from .errors import ProblemError, SolveError
 from .ocp.context import default_transcription
 from .ocp.problem import Cycle, Move, Problem, SolverOptions, validate_scenarios
 from .ocp.transcription import MultipleShooting
-from .parallel import auto_threads, auto_workers, process_pool, thread_pool, worth_a_pool
+from .parallel import auto_threads, auto_workers, process_pool, thread_pool, threads_supported, worth_a_pool
 from .plants.base import Plant
 from .robustness import box_summary
 from .solution import Solution
@@ -409,6 +409,9 @@ def solve_cycle(
         # cycle: 448 s in two threads, 281 s in two processes)
         threads = auto_threads(n) if fe_name == "bang-bang" and robustness is None and not scenarios else 1
     threads = integer("threads", threads, 1, 64)
+    if threads > 1 and not threads_supported():
+        log.warning("threads=%d: this CasADi build has no thread-safe symbolics; the moves run in one thread", threads)
+        threads = 1
     if worth_a_pool(n, workers):
         _design_parallel(jobs, min(workers, n), done)
     else:

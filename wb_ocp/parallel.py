@@ -5,7 +5,10 @@
   sample Jacobians, the DOP853 re-simulation), so two threads design two moves at once with no start-up and
   no copies (the robust bond cycle: 0.90-1.20 s instead of 1.22-1.62 s, README "Speed"); the built
   Functions are shared (:data:`wb_ocp.ocp.cache.CACHE` is locked, every
-  :class:`~wb_ocp.numeric.Buffered` keeps one set of buffers per thread). The native solvers are not
+  :class:`~wb_ocp.numeric.Buffered` keeps one set of buffers per thread). Building them in two threads at
+  once is safe only in a CasADi built with thread-safe symbolics (``ca.jacobian`` and ``ca.cse`` release the
+  GIL too; the PyPI wheels are built with ``CASADI_WITH_THREADSAFE_SYMBOLICS``): :func:`threads_supported`
+  checks the build, and without it every design runs in one thread. The native solvers are not
   thread-safe: two IPOPT solves (MUMPS) at once crashed, two DAQP QPs of one CasADi ``conic`` returned wrong
   numbers and its HiGHS plugin crashed (CasADi 3.8.2; tests/test_threads_safety.py fails without the lock);
   so every solver call runs under :func:`native_solver` (one at a time per process; a small share of a bang-bang design,
@@ -85,10 +88,22 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def threads_supported() -> bool:
+    """Whether this CasADi build is safe for designs in threads (thread-safe symbolics and memory checkout:
+    ``CASADI_WITH_THREADSAFE_SYMBOLICS`` and ``CASADI_WITH_THREAD`` among ``casadi.CasadiMeta.compiler_flags()``)."""
+    import casadi as ca
+
+    flags = set(ca.CasadiMeta.compiler_flags().split())
+    return {"-DCASADI_WITH_THREADSAFE_SYMBOLICS", "-DCASADI_WITH_THREAD"} <= flags
+
+
 def auto_threads(jobs: int, cores: int | None = None) -> int:
     """Threads for ``jobs`` independent designs in this process: one per core it may use (:func:`usable_cores`,
-    or ``cores``), at most one per job. Not only the idle ones (as :func:`auto_workers`): a thread costs no
-    start-up, and on a core that another job holds it only shares it."""
+    or ``cores``), at most one per job; 1 if this CasADi is not safe for it (:func:`threads_supported`). Not only
+    the idle cores (as :func:`auto_workers`): a thread costs no start-up, and on a core that another job holds it
+    only shares it."""
+    if not threads_supported():
+        return 1
     return max(1, min(jobs, usable_cores() if cores is None else cores))
 
 
