@@ -257,28 +257,13 @@ class Plant(ABC):
         """
         # the plant's ODE Function inlined (as fast to evaluate as ode_expr, ~100x faster to build: a slider
         # crank's ode_expr re-derives the crank's acceleration, ~1 ms a call, 16 calls a step)
-        ode = self.ode
         extra = [] if self.scale_symbols is None else [self.scale_symbols]
 
-        def f(x: ca.SX, u: ca.SX) -> ca.SX:
-            return ode(x, u, *extra)
-
         def rk4(x: ca.SX, u0: ca.SX, u1: ca.SX, h: ca.SX) -> ca.SX:
-            dt = h / substeps
-
             def u_at(s: Any) -> Any:  # s in [0, 1] across the interval
                 return u0 if hold == "zoh" else u0 + (u1 - u0) * s
 
-            for i in range(substeps):
-                s0 = i / substeps
-                sm = (i + 0.5) / substeps
-                s1 = (i + 1) / substeps
-                k1 = f(x, u_at(s0))
-                k2 = f(x + dt / 2 * k1, u_at(sm))
-                k3 = f(x + dt / 2 * k2, u_at(sm))
-                k4 = f(x + dt * k3, u_at(s1))
-                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            return x
+            return self._rk4(x, u_at, h, substeps, extra)[0]
 
         return self.step_function(hold, rk4)
 
@@ -289,24 +274,37 @@ class Plant(ABC):
         (``1 x m``). Here (``substeps`` classic RK4 steps of ``h / substeps``) by the chain rule through the
         stages with the ODE's own sparse Jacobian (:attr:`ode_jacobian`), ``dk = f_x dz + f_u du``: fewer
         operations than differentiating the step's graph with ``ca.jacobian`` (on the robust slider crank with
-        the lag, nx = 9, the arc Newton's sensitivity step has 2425 instructions instead of 4044, a drive-rate
+        the lag, nx = 9, the arc Newton's sensitivity step has ~2430 instructions instead of 4044, a drive-rate
         sample's Jacobian block 3567 instead of 6505). ``scales``: a scale family's symbols (its Functions'
         last input); ``h_max``: as :meth:`discretize`'s (a plant with an exact step uses it)."""
-        extra = [] if scales is None else [scales]
-        dt, ddt = h / substeps, dh / substeps
-        for _ in range(substeps):
+        return self._rk4(x, lambda s: u, h, substeps, [] if scales is None else [scales], (dx, du, dh))
+
+    def _rk4(self, x: ca.SX, u_at: Any, h: Any, substeps: int, extra: list, tangent: tuple | None = None) -> tuple:
+        """``substeps`` classic RK4 steps over ``h`` with the input ``u_at(s)`` at the fraction ``s`` of the
+        interval, and with ``tangent = (dx, du, dh)`` (zero-order hold: ``du`` the constant input's tangent) their
+        directional derivative by the chain rule through the stages, ``dk = f_x dz + f_u du``:
+        ``(x1, dx1 or None)``. The one RK4 of :meth:`discretize` and :meth:`step_tangent`."""
+        dt = h / substeps
+        dx, du, dh = tangent if tangent is not None else (None, None, None)
+        ddt = None if tangent is None else dh / substeps
+        for i in range(substeps):
+            fractions = (i / substeps, (i + 0.5) / substeps, (i + 0.5) / substeps, (i + 1) / substeps)
             k, dk = [], []
             z, dz = x, dx
-            for c in (0.5, 0.5, 1.0, None):  # the stages: k_i at z_i = x + c_(i-1) dt k_(i-1)
-                fx, fu = self.ode_jacobian(z, u, *extra)
-                k.append(self.ode(z, u, *extra))
-                dk.append(ca.mtimes(fx, dz) + ca.mtimes(fu, du))
+            for j, c in enumerate((0.5, 0.5, 1.0, None)):  # the stages: k_j at z_j = x + c_(j-1) dt k_(j-1)
+                uj = u_at(fractions[j])
+                k.append(self.ode(z, uj, *extra))
+                if tangent is not None:
+                    fx, fu = self.ode_jacobian(z, uj, *extra)
+                    dk.append(ca.mtimes(fx, dz) + ca.mtimes(fu, du))
                 if c is not None:
-                    z = x + c * dt * k[-1]
-                    dz = dx + c * (ca.mtimes(k[-1], ddt) + dt * dk[-1])
+                    z = x + (dt / 2 if c == 0.5 else dt) * k[-1]
+                    if tangent is not None:
+                        dz = dx + c * (ca.mtimes(k[-1], ddt) + dt * dk[-1])
             ks = k[0] + 2 * k[1] + 2 * k[2] + k[3]
             x = x + dt / 6 * ks
-            dx = dx + ca.mtimes(ks, ddt) / 6 + dt / 6 * (dk[0] + 2 * dk[1] + 2 * dk[2] + dk[3])
+            if tangent is not None:
+                dx = dx + ca.mtimes(ks, ddt) / 6 + dt / 6 * (dk[0] + 2 * dk[1] + 2 * dk[2] + dk[3])
         return x, dx
 
     def step_function(self, hold: str, step: Any) -> ca.Function:
