@@ -10,7 +10,8 @@ Newton re-solve of switch times, the thesis's discrete least squares, the sample
   and squaring of a Taylor series; :func:`expm_sx` the same on a symbolic matrix (``A`` and ``B``
   as parameters). The matrix is balanced first (``scipy.linalg.matrix_balance``), so the
   flexible mode's omega^2 entries do not blow up the norm that sets the number of squarings.
-* :func:`zoh_discretize` is the numeric zero-order-hold ``(Phi, Gamma)`` at a fixed step.
+* :func:`zoh_discretize` is the numeric zero-order-hold ``(Phi, Gamma)`` at a fixed step;
+  :func:`expm_stack` the numeric ``exp(M d_j)`` of many steps at once (the LTI arcs, the switching function).
 """
 
 from __future__ import annotations
@@ -73,6 +74,38 @@ def taylor_squaring(X: ca.SX, squarings: int) -> ca.SX:
         E = E + term
     for _ in range(squarings):
         E = ca.mtimes(E, E)
+    return E
+
+
+#: Coefficients of the Taylor polynomial of order ``TAYLOR_ORDER`` in Paterson-Stockmeyer form:
+#: ``sum_i X4^i sum_j PS_COEFFS[i, j] X^j`` (``j < 4``).
+PS_COEFFS = np.array([[1.0 / math.factorial(4 * i + j) if 4 * i + j <= TAYLOR_ORDER else 0.0 for j in range(4)]
+                      for i in range(TAYLOR_ORDER // 4 + 1)])
+
+
+def expm_stack(M: np.ndarray, d: np.ndarray, norm1: float | None = None) -> np.ndarray:
+    """``exp(M d_j)`` of one square matrix and every scalar ``d_j`` at once, ``(K, m, m)`` (numpy).
+
+    Taylor series of order :data:`TAYLOR_ORDER` on ``M d_j / 2^s_j`` scaled to 1-norm <= :data:`SCALED_NORM`
+    (``s_j`` per step), then ``s_j`` squarings; batched over the steps (stacked matrix products, not one
+    ``scipy.linalg.expm`` call per step). The polynomial by Paterson-Stockmeyer (powers up to ``X^4``, then
+    Horner in ``X^4``: 6 products instead of 11). Truncation 0.5^13 / 13! ~ 2e-14 of the norm; balance a badly
+    scaled ``M`` first (:func:`balancing`). ``norm1``: ``M``'s 1-norm if already known."""
+    M = np.asarray(M, float)
+    d = np.asarray(d, float).ravel()
+    norm = (float(np.abs(M).sum(axis=0).max(initial=0.0)) if norm1 is None else norm1) * np.abs(d)
+    with np.errstate(divide="ignore"):
+        sq = np.maximum(0, np.ceil(np.log2(norm / SCALED_NORM))).astype(int)  # per step
+    X = M[None] * (d / 2.0**sq)[:, None, None]
+    X2 = X @ X
+    powers = np.stack([np.broadcast_to(np.eye(M.shape[0]), X.shape), X, X2, X2 @ X])  # (4, K, m, m)
+    X4 = X2 @ X2
+    blocks = np.tensordot(PS_COEFFS, powers, axes=(1, 0))  # (TAYLOR_ORDER // 4 + 1, K, m, m)
+    E = blocks[-1]
+    for b in blocks[-2::-1]:  # sum_i blocks[i] X4^i by Horner
+        E = b + X4 @ E
+    for i in range(int(sq.max(initial=0))):
+        E = np.where((sq > i)[:, None, None], E @ E, E)
     return E
 
 

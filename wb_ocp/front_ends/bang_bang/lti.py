@@ -159,58 +159,34 @@ class ArcModel:
         return E[: self.n, : self.n], E[: self.n, self.n]
 
     def steps(self, d: np.ndarray) -> np.ndarray:
-        """``exp(M d_j)`` of every step at once, (K, nx+1, nx+1): Taylor series of order
-        ``TAYLOR_ORDER`` on the balanced matrix scaled to norm <= ``SCALED_NORM``, then squarings
-        (the same rule as :mod:`wb_ocp.plants.expm`; 1e-14 relative), batched over the arcs: one
-        stacked matrix product at a time, not one scipy ``expm`` call per arc. The polynomial by
-        Paterson-Stockmeyer (powers up to ``X^4``, then Horner in ``X^4``: 6 products instead of 11; on
-        the ten 11 x 11 arcs of a robust order 3 move 121 instead of 184 us; the same matrices as the term by
-        term sum to 1e-14 of their largest entry over random arcs at r = 0-3, rounding the squarings amplify)."""
-        from ...plants.expm import SCALED_NORM, TAYLOR_ORDER
+        """``exp(M d_j)`` of every step at once, (K, nx+1, nx+1): :func:`~wb_ocp.plants.expm.expm_stack` of the
+        balanced hold matrix (1e-14 relative; on the ten 11 x 11 arcs of a robust order 3 move 121 us instead of
+        184 us for the term-by-term Taylor sum), unbalanced."""
+        from ...plants.expm import expm_stack
 
-        d = np.asarray(d, float)
-        norm = self._norm1 * np.abs(d)
-        with np.errstate(divide="ignore"):
-            sq = np.maximum(0, np.ceil(np.log2(norm / SCALED_NORM))).astype(int)  # per arc
-        X = self._Mb[None] * (d / 2.0**sq)[:, None, None]
-        powers = [np.eye(self.n + 1)[None], X, X @ X]
-        powers.append(powers[2] @ X)
-        X4 = powers[2] @ powers[2]
-        c = [1.0 / math.factorial(k) for k in range(TAYLOR_ORDER + 1)]
-        blocks = [sum(c[4 * i + j] * powers[j] for j in range(4) if 4 * i + j <= TAYLOR_ORDER)
-                  for i in range(TAYLOR_ORDER // 4 + 1)]
-        E = blocks[-1]
-        for b in reversed(blocks[:-1]):  # sum_i blocks[i] X4^i by Horner
-            E = b + X4 @ E
-        for i in range(int(sq.max(initial=0))):
-            E = np.where((sq > i)[:, None, None], E @ E, E)
-        return E * self._ratio
+        return expm_stack(self._Mb, d, self._norm1) * self._ratio
 
     def arcs(self, signs: np.ndarray, d: np.ndarray) -> dict[str, Any]:
-        """Node states ``X`` (K+1, nx), ``J = d x_K / d d`` (nx, K), ``P[j] = Phi_{K-1} ... Phi_{j+1}``
-        and ``xdot`` at the end of each arc (the same dict again for the same arguments as the last call:
-        do not modify it)."""
+        """Node states ``X`` (K+1, nx), ``J = d x_K / d d`` (nx, K) and ``after[j] = Phi_{K-1} ... Phi_{j+1}``
+        (K, nx, nx) (the same dict again for the same arguments as the last call: do not modify it)."""
         key = (np.asarray(signs, float).tobytes(), np.asarray(d, float).tobytes())
         if self._last is not None and self._last[0] == key:
             return self._last[1]
         K, n = len(signs), self.n
+        u = np.asarray(signs, float) * self.limit
+        E = self.steps(d)
+        Phi, Gu = E[:, :n, :n], E[:, :n, n] * u[:, None]
         X = np.empty((K + 1, n))
         X[0] = self.x0
-        phis, xdots = [], []
-        E = self.steps(d)
         for j in range(K):
-            Phi, Gam = E[j, :n, :n], E[j, :n, n]
-            u = signs[j] * self.limit
-            X[j + 1] = Phi @ X[j] + Gam * u
-            phis.append(Phi)
-            xdots.append(self.A @ X[j + 1] + self.B * u)
-        J = np.empty((self.n, K))
-        P = np.eye(self.n)
-        after = [None] * K
+            X[j + 1] = Phi[j] @ X[j] + Gu[j]
+        xdots = X[1:] @ self.A.T + u[:, None] * self.B  # at the end of each arc
+        after = np.empty((K, n, n))
+        P = np.eye(n)
         for j in range(K - 1, -1, -1):
             after[j] = P
-            J[:, j] = P @ xdots[j]
-            P = P @ phis[j]
+            P = P @ Phi[j]
+        J = np.einsum("kij,kj->ik", after, xdots)
         out = {"X": X, "J": J, "after": after}
         self._last = (key, out)
         return out
@@ -591,7 +567,7 @@ def extremal(ctx: Any, model: ArcModel, signs: list[int], d: np.ndarray) -> dict
     a = model.arcs(np.asarray(signs, float), np.asarray(d, float))
     mu, stat = model.end_costate(a["J"])
     costates = SimpleNamespace(node_times=np.concatenate([[0.0], np.cumsum(d)]),
-                               lam_dyn=[model.plant_costates(np.array([P.T @ mu for P in a["after"]]))])
+                               lam_dyn=[model.plant_costates(np.einsum("kji,j->ki", a["after"], mu))])
     cmd = Command(costates.node_times, np.asarray(signs, float) * ctx.limit, "zoh", ctx.hold_after,
                   ctx.hold_before, label=f"bang-bang r={ctx.robust}")
     return {"arcs": a, "X": model.plant_states(a["X"]), "costates": costates, "command": cmd, "stationarity": stat,

@@ -15,12 +15,12 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import expm
 
 from ...command import Command
 from ...ocp.cache import CACHE, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
+from ...plants.expm import expm_stack
 
 #: Grid values within this fraction of the limit count as saturated.
 SATURATED = 1e-3
@@ -107,17 +107,17 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
     the k-th continuity constraint (IPOPT convention ``L = f + mu^T g``, ``g = x_{k+1} - F(x_k)``),
     for which the minimum-time input is ``u = Tm sign(sigma)``; summing over scenarios gives
     the switching function of the shared command. Each interval is sampled at ``samples + 2``
-    evenly spaced times, both ends included, by powers of one matrix exponential (one ``expm``
-    per interval, not per sample), its powers by doubling (``B^T E^j`` for ``j < 2m`` from ``j < m`` times
-    ``E^m``: ~log2(n) stacked products). Returns ``(t, sigma)``, sorted by time; an interior knot
-    appears twice (the limits from either side).
+    evenly spaced times, both ends included, by powers of one matrix exponential per interval (all
+    intervals' in one :func:`~wb_ocp.plants.expm.expm_stack`, not one per sample), its powers by doubling
+    (``B^T E^j`` for ``j < 2m`` from ``j < m`` times ``E^m``: ~log2(n) stacked products). Returns
+    ``(t, sigma)``, sorted by time; an interior knot appears twice (the limits from either side).
     """
     tk = np.asarray(res.node_times, float)
     K, n = len(tk) - 1, samples + 2
     dt = np.diff(tk) / (n - 1)  # per interval
     sig = np.zeros((K, n))
-    for s, pl in enumerate(plants):  # batched over the intervals: one stacked expm
-        step = expm(pl.A.T[None] * dt[:, None, None])  # lambda one sample earlier = step @ lambda
+    for s, pl in enumerate(plants):  # batched over the intervals: one stacked exponential
+        step = _costate_steps(pl.A, dt)  # lambda one sample earlier = step @ lambda
         lam = np.array([res.lam_dyn[s][k] for k in range(K)], float)
         R = np.broadcast_to(np.asarray(pl.B, float).ravel(), (K, 1, pl.nx))  # rows B^T step^j, j = 0, 1, ...
         P = step  # step^m, m = the rows so far
@@ -127,6 +127,24 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
         sig += np.einsum("kjn,kn->kj", R[:, :n], lam)[:, ::-1]  # j steps back from t_{k+1}
     t = tk[:-1, None] + dt[:, None] * np.arange(n)[None]
     return t.ravel(), sig.ravel()
+
+
+@functools.lru_cache(maxsize=64)
+def _balanced_transpose(A: bytes, n: int) -> tuple[np.ndarray, float, np.ndarray]:
+    """``A^T`` of the ``n x n`` matrix with these bytes balanced (``scipy.linalg.matrix_balance``: the omega^2
+    entries of a flexible mode set no squarings), its 1-norm and the unbalancing ratios, once per matrix."""
+    from scipy.linalg import matrix_balance
+
+    Ab, T = matrix_balance(np.frombuffer(A, float).reshape(n, n).T, permute=False, separate=False)
+    t = np.diag(T)
+    return Ab, float(np.abs(Ab).sum(axis=0).max(initial=0.0)), t[:, None] / t[None, :]
+
+
+def _costate_steps(A: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """``exp(A^T dt_k)`` of every interval's sample step, ``(K, n, n)`` (:func:`~wb_ocp.plants.expm.expm_stack`
+    of the balanced transpose)."""
+    Ab, norm1, ratio = _balanced_transpose(np.ascontiguousarray(A, float).tobytes(), A.shape[0])
+    return expm_stack(Ab, dt, norm1) * ratio
 
 
 #: Samples of sigma per period of the plants' fastest mode: a sign change of sigma inside an arc lasting
