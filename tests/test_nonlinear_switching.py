@@ -266,3 +266,34 @@ def test_check_numbers_on_a_known_switching_function() -> None:
             >= np.minimum(0.02 * T, 0.02 * np.where(t2 < 0.3 * T, 0.3 * T, 0.7 * T)))
     wrong = keep & (t2 > 0.3 * T) & (t2 <= 0.5 * T)  # at T/2 too: cos(pi / 2) rounds to +6e-17
     assert chk2["sign_agreement"] == pytest.approx(1.0 - wrong.sum() / keep.sum(), rel=1e-12)
+
+
+def test_the_arc_memo_reuses_the_arcs_before_a_perturbed_duration_bit_for_bit() -> None:
+    # ArcChain._arc remembers arcs by their inputs; the Hessian's differences perturb one duration d_j at a
+    # time, so a chain at d + h e_j evaluates only arcs j..K-1 again: K (K + 1) / 2 arc evaluations for the K
+    # differences (counting, 36 for K = 8) instead of K^2 (64). Source of the numbers: a fresh chain (no memo)
+    # at the same durations, which must agree bit for bit (the same Function on the same inputs).
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+
+    ctx = make_context(NonlinearWireBonder(), MOVE, robust=1)
+    tr = ctx.transcription
+    signs = [-1, 1, -1, 1, -1, 1, -1, 1]
+    d = np.array([3.24, 0.14, 0.55, 0.22, 0.34, 3.04, 0.10, 0.16]) * 1e-3
+
+    def chain():
+        return an.ArcChain(ctx.plant, signs, ctx.limit, tr.nodes_per_segment, tr.substeps)
+
+    memo = chain()
+    calls = []
+    arc = memo.arc
+    memo.arc = lambda *a: calls.append(1) or arc(*a)
+    memo.end(d, ctx.x_start[0])
+    assert len(calls) == 8
+    calls.clear()
+    for j in range(8):
+        dj = d + 1e-7 * np.eye(8)[j] * d.sum()
+        got = memo.end(dj, ctx.x_start[0])
+        want = chain().end(dj, ctx.x_start[0])
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+    assert len(calls) == 8 * 9 // 2

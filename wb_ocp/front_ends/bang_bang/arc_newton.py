@@ -30,6 +30,7 @@ position range is a :class:`~wb_ocp.errors.SolveError` (the caller merges arcs, 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from typing import Any
 
 import casadi as ca
@@ -54,6 +55,9 @@ FD_STEP = 1e-7
 #: 4e-9 of the move in 29 chains (0.6 s) before the merge; the 9 arcs then took 3 chains. The shortest
 #: arc of an optimum on the thesis moves is ~1e-3 of the move; 1e-5 of a 8 ms move is 80 ns.
 VANISHING_ARC = 1e-5
+#: Arc evaluations an :class:`ArcChain` remembers (:meth:`ArcChain._arc`; the base point's arcs must outlive
+#: a difference Hessian's ``K (K + 1) / 2`` new ones: 1024 covers ``K <= 40``).
+ARC_MEMO = 1024
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
@@ -110,17 +114,36 @@ class ArcChain:
         self.F = _arc_function(plant, self.n)
         self.arc = Buffered(_arc_end(plant, self.n))
         self._B_end = rk4_substep(plant)
+        self._memo: OrderedDict[tuple[int, bytes, float], tuple] = OrderedDict()
+
+    def _arc(self, j: int, x: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Arc ``j`` of duration ``d`` from ``x``: ``(x_end, Phi (nx, nx), w, peak)``, remembered (least recently
+        used out, :data:`ARC_MEMO` of them) under its inputs: the Hessian's differences perturb one duration
+        ``d_j`` at a time, so the arcs before ``j`` are the base point's (``K (K - 1) / 2`` of its ``K^2`` arc
+        evaluations; 78 of 169 on the 13 arcs of the robust bond cycle's descent). Read-only results."""
+        key = (j, x.tobytes(), d)
+        rec = self._memo.get(key)
+        if rec is not None:
+            self._memo.move_to_end(key)
+            return rec
+        x1, Phi, w, pk = self.arc(x, self.u[j], d / self.n)
+        rec = (x1, Phi.reshape(self.nx, self.nx, order="F"), w, pk)
+        self._memo[key] = rec
+        if len(self._memo) > ARC_MEMO:
+            self._memo.popitem(last=False)
+        return rec
 
     def end(self, d: np.ndarray, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The end state, ``dx_N/dd (nx, K)`` and the largest ``|x|`` per state over every step (one call per
-        arc, then the chain rule ``dx_N/dd_j = Phi_K ... Phi_{j+1} w_j`` backwards)."""
+        arc, then the chain rule ``dx_N/dd_j = Phi_K ... Phi_{j+1} w_j`` backwards). An arc whose start state and
+        duration are those of an arc evaluated before, bit for bit, is not evaluated again (:meth:`_arc`)."""
         nx, K = self.nx, len(d)
         x = np.asarray(x0, float)
         peak = np.abs(x)
         phis, ws = [], []
         for j in range(K):
-            x, Phi, w, pk = self.arc(x, self.u[j], d[j] / self.n)
-            phis.append(Phi.reshape(nx, nx, order="F"))
+            x, Phi, w, pk = self._arc(j, x, float(d[j]))
+            phis.append(Phi)
             ws.append(w)
             peak = np.maximum(peak, pk)
         J = np.empty((nx, K))
