@@ -297,3 +297,37 @@ def test_the_arc_memo_reuses_the_arcs_before_a_perturbed_duration_bit_for_bit() 
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g, w)
     assert len(calls) == 8 * 9 // 2
+
+
+def test_the_merit_line_search_takes_fewer_chains_to_the_same_kkt_point(monkeypatch) -> None:
+    # the lagged descent to first bond at robust order 2 (problems/nonlinear/descent_first_bond.toml): 13 arcs,
+    # 9 end conditions. Accepting a damped step where the l1 merit decreases (arc_newton.MERIT_FACTOR), not only
+    # where the KKT residual does: the move ending 0.5 deg lower cold (from the linear seed), then this move warm
+    # from it (its converged Hessian seeds Newton) took 29 + 12 chains instead of 44 + 58 when measured; the
+    # points must be the same. Source: the KKT-residual-only line search (MERIT_FACTOR = 0, the code before),
+    # whose optimum matches IPOPT's (test_newton_reaches_the_ipopt_optimum): 1e-12 of the move
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+    from wb_ocp.design import solve
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_first_bond.toml")
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    chains = []
+    end = an.ArcChain.end
+    monkeypatch.setattr(an.ArcChain, "end", lambda self, d, x0: chains.append(1) or end(self, d, x0))
+
+    def near_then_warm():
+        chains.clear()
+        near = solve(plant, prob.move.replace(end=math.radians(-0.5)), robust=2, transcription=prob.transcription)
+        sol = solve(plant, prob.move, robust=2, transcription=prob.transcription, warm_start=near)
+        assert sol.status == "optimal" and [s["stage"] for s in sol.stats["stages"]] == [
+            f"bang-bang arcs ({len(sol.decision.signs)}), Newton"]
+        return np.asarray(near.decision.durations_s), np.asarray(sol.decision.durations_s), len(chains)
+
+    near_m, d_m, n_m = near_then_warm()
+    monkeypatch.setattr(an, "MERIT_FACTOR", 0.0)
+    near_k, d_k, n_k = near_then_warm()
+    assert d_m.size == d_k.size == 13
+    np.testing.assert_allclose(near_m, near_k, rtol=0, atol=1e-12 * near_k.sum())
+    np.testing.assert_allclose(d_m, d_k, rtol=0, atol=1e-12 * d_k.sum())
+    assert n_m < n_k

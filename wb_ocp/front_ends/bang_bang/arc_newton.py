@@ -13,7 +13,8 @@ KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact
 rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
 differences of exact Jacobians (``K`` extra chains, then symmetric rank-one updates after every step,
 a fresh one where a step fails: it only steers Newton, the converged point is checked on the exact KKT
-residual). With ``K == nx`` the system ``r(d) = 0`` is square.
+residual); steps are halved until the KKT residual or an l1 merit decreases (:data:`MERIT_FACTOR`). With
+``K == nx`` the system ``r(d) = 0`` is square.
 
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
@@ -55,6 +56,14 @@ FD_STEP = 1e-7
 #: 4e-9 of the move in 29 chains (0.6 s) before the merge; the 9 arcs then took 3 chains. The shortest
 #: arc of an optimum on the thesis moves is ~1e-3 of the move; 1e-5 of a 8 ms move is 80 ns.
 VANISHING_ARC = 1e-5
+#: With more arcs than end conditions a damped step is also accepted where it decreases the l1 merit
+#: ``sum(z) + mu |r|_1`` enough (Armijo, :data:`ARMIJO`; ``mu = MERIT_FACTOR max |nu|``, an exact penalty, and
+#: only along a descent direction of it), not only where the KKT residual decreases: the KKT residual rejects
+#: good steps far from the optimum. Measured on the five nonlinear thesis moves at r = 1, 2, without and with the
+#: lag (20 designs), arc evaluations cold from the linear seed 3940 -> 3154, warm from the move 0.5 deg longer
+#: 2629 -> 1727 (the lagged robust descent 676 -> 156), the same optima to 5e-14; 0 turns it off.
+MERIT_FACTOR = 2.0
+ARMIJO = 1e-4
 #: Arc evaluations an :class:`ArcChain` remembers (:meth:`ArcChain._arc`; the base point's arcs must outlive
 #: a difference Hessian's ``K (K + 1) / 2`` new ones: 1024 covers ``K <= 40``).
 ARC_MEMO = 1024
@@ -234,7 +243,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
 
     it = 0
     # The Hessian by differences first, then symmetric rank-one updates from the exact Jacobians after every
-    # step (damped ones too); where a step does not decrease the KKT residual and no arc shrinks to zero, a
+    # step (damped ones too); where no step decreases the KKT residual or the merit and no arc shrinks to zero, a
     # fresh difference Hessian and the step again, once per such failure. Measured on the five nonlinear
     # thesis moves at r = 1, 2 (cold from the linear seed, and warm from the move 0.5 deg longer), chain calls
     # in all: 417 cold / 286 nearby with a fresh difference Hessian after every damped step (before), 193 / 138
@@ -267,15 +276,20 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                 break
             y, n_z = np.concatenate([z, nu]), K
         norm = np.abs(G).max()
+        # the l1 merit sum(z) + mu |r|_1 (an exact penalty for mu > |nu|_inf) and its slope along the step
+        mu = MERIT_FACTOR * float(np.abs(nu).max(initial=0.0)) if K > nx else 0.0
+        phi = z.sum() + mu * np.abs(r).sum()
+        slope = -float(step[:n_z].sum()) - mu * np.abs(r).sum()
         t = 1.0
-        for _ in range(12):  # halve the step until the KKT residual decreases
+        for _ in range(12):  # halve the step until the KKT residual or the merit decreases
             yn = y - t * step
             zn = yn[:n_z]
             if np.all(zn > 0):
                 rn, Jn, outn = resid(zn)
                 nun = yn[n_z:] if K > nx else np.linalg.lstsq(Jn.T, -np.ones(K), rcond=None)[0]
                 Gn = kkt(zn, nun, Jn, rn)
-                if np.all(np.isfinite(Gn)) and np.abs(Gn).max() < norm:
+                if np.all(np.isfinite(Gn)) and (np.abs(Gn).max() < norm or (
+                        mu > 0 and slope < 0 and zn.sum() + mu * np.abs(rn).sum() <= phi + ARMIJO * t * slope)):
                     break
             t *= 0.5
         else:
