@@ -1,0 +1,161 @@
+"""Work of the nonlinear arc Newton (issue 11): arc evaluations and chains on the 20 nonlinear thesis designs.
+
+The arc Newton (``wb_ocp/front_ends/bang_bang/arc_newton.py``) spends its time in CasADi evaluations of the
+arcs' RK4 steps with their Jacobians: one evaluation per arc (:class:`ArcChain`'s ``arc``), ``K`` of them per
+chain (``ArcChain.end``). Their counts do not depend on the machine's speed, so they compare two versions of
+the code exactly where timings on a shared host cannot. For the five moves of ``problems/nonlinear/*.toml``
+at robust orders 1 and 2, without and with the amplifier lag (20 designs), this counts
+
+* **cold**: ``solve(plant, move, robust=r, transcription=<the file's>)`` (the linear-model seed, the arc Newton,
+  its structure repairs, and where those fail the grid stage);
+* **warm**: the same move warm-started from the move ending 0.5 deg further (stretched arcs and that solution's
+  Lagrangian Hessian),
+
+with the wall time of each (for orientation only) and the move times; ``--baseline ROOT`` runs the same in
+another checkout (``git archive <commit> | tar -x -C ROOT``) and compares the move times. Each tree runs in a
+fresh process. Run::
+
+    python benchmarks/bench_arc_newton.py [--baseline ROOT] [--name arc_newton]
+
+Writes ``benchmarks/results/<name>.json`` and ``<name>.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_clamp", "rise_reset")
+NEARBY_DEG = 0.5
+
+
+def worker() -> dict[str, Any]:
+    """The 20 designs in this process (the wb_ocp on ``sys.path``), counting arc evaluations and chains."""
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+    from wb_ocp.design import solve
+    from wb_ocp.io import load_problem
+    from wb_ocp.plants import from_spec
+
+    counts = {"arcs": 0, "chains": 0}
+    init, end = an.ArcChain.__init__, an.ArcChain.end
+
+    def counted_init(self, *a, **k):
+        init(self, *a, **k)
+        arc = self.arc
+
+        def call(*args):
+            counts["arcs"] += 1
+            return arc(*args)
+
+        self.arc = call
+
+    def counted_end(self, *a, **k):
+        counts["chains"] += 1
+        return end(self, *a, **k)
+
+    an.ArcChain.__init__, an.ArcChain.end = counted_init, counted_end
+
+    def run(*args, **kwargs):
+        counts.update(arcs=0, chains=0)
+        t = time.perf_counter()
+        sol = solve(*args, **kwargs)
+        return sol, {"arc_evaluations": counts["arcs"], "chains": counts["chains"], "wall_s": time.perf_counter() - t,
+                     "move_time_s": sol.move_time_s, "status": sol.status}
+
+    rows = {}
+    for name in MOVES:
+        prob = load_problem(ROOT / "problems" / "nonlinear" / f"{name}.toml")
+        move, tr = prob.move, prob.transcription
+        near = move.replace(end=move.end + math.copysign(math.radians(NEARBY_DEG), move.end - move.start))
+        for r in (1, 2):
+            for lag in (False, True):
+                plant = from_spec({**prob.plant.spec(), "amplifier_lag": lag})
+                _, cold = run(plant, move, robust=r, transcription=tr)
+                seed = solve(plant, near, robust=r, transcription=tr)
+                _, warm = run(plant, move, robust=r, transcription=tr, warm_start=seed)
+                rows[f"{name} r={r} lag={'yes' if lag else 'no'}"] = {"cold": cold, "warm": warm}
+                print(f"{name} r={r} lag={lag}: cold {cold['arc_evaluations']} arcs, warm {warm['arc_evaluations']}",
+                      file=sys.stderr, flush=True)
+    return rows
+
+
+def spawn(tree: Path) -> dict[str, Any]:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "WB_OCP_CACHE_DIR": "off"}
+    env.pop("WB_OCP_COMPILE", None)
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker"], env=env, capture_output=True,
+                       text=True, check=True, cwd=str(tree))
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def markdown(data: dict[str, Any]) -> str:
+    env, cur, base = data["environment"], data["current"], data.get("baseline")
+    lines = ["# Arc Newton work on the nonlinear thesis designs (issue 11)", "",
+             f"Run: `{data['command']}` on {env['date_utc']} ({env['cpu_count']} cores, CasADi {env['casadi']}), "
+             "CasADi's virtual machine, no disk cache. Counts are exact (they do not depend on the host); wall "
+             "times are for orientation. Cold = `solve` from nothing (the linear-model seed, the arc Newton, its "
+             f"repairs, where those fail the grid stage); warm = from the move ending {NEARBY_DEG} deg further. An "
+             "arc evaluation = one move arc's RK4 steps with their Jacobians; a chain = all arcs once.", ""]
+    head = "| design | cold arcs | cold chains | cold s | warm arcs | warm chains | warm s | status |"
+    sep = "|---|---|---|---|---|---|---|---|"
+    if base:
+        head = head[:-len(" status |")] + " baseline cold arcs | baseline warm arcs | move time vs baseline | status |"
+        sep += "---|---|---|"
+    lines += [head, sep]
+    tot = {"cold": 0, "warm": 0, "bcold": 0, "bwarm": 0}
+    for key, row in cur.items():
+        c, w = row["cold"], row["warm"]
+        tot["cold"] += c["arc_evaluations"]
+        tot["warm"] += w["arc_evaluations"]
+        cells = [key, c["arc_evaluations"], c["chains"], f"{c['wall_s']:.3f}", w["arc_evaluations"], w["chains"],
+                 f"{w['wall_s']:.3f}"]
+        if base:
+            b = base[key]
+            tot["bcold"] += b["cold"]["arc_evaluations"]
+            tot["bwarm"] += b["warm"]["arc_evaluations"]
+            dt = max(abs(c["move_time_s"] / b["cold"]["move_time_s"] - 1),
+                     abs(w["move_time_s"] / b["warm"]["move_time_s"] - 1))
+            cells += [b["cold"]["arc_evaluations"], b["warm"]["arc_evaluations"], f"{dt:.1e}"]
+        cells.append(f"{c['status']} / {w['status']}")
+        lines.append("| " + " | ".join(str(x) for x in cells) + " |")
+    total = f"Total arc evaluations: cold {tot['cold']}, warm {tot['warm']}"
+    if base:
+        total += f"; baseline (`{data['baseline_root']}`) cold {tot['bcold']}, warm {tot['bwarm']}"
+    lines += ["", total + "."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--baseline", metavar="ROOT", help="also count with the wb_ocp of ROOT")
+    ap.add_argument("--name", default="arc_newton")
+    a = ap.parse_args()
+    if a.worker:
+        print(json.dumps(worker()))
+        return 0
+    sys.path.insert(0, str(HERE))
+    from _common import environment, write_results
+
+    data: dict[str, Any] = {"environment": environment(), "current": spawn(ROOT),
+                            "command": "python benchmarks/bench_arc_newton.py"
+                                       + (" --baseline ROOT" if a.baseline else "")
+                                       + (f" --name {a.name}" if a.name != "arc_newton" else "")}
+    if a.baseline:
+        data["baseline_root"] = a.baseline
+        data["baseline"] = spawn(Path(a.baseline).resolve())
+    j, md = write_results(a.name, data, markdown(data))
+    print(f"wrote {j} and {md}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
