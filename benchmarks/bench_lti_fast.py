@@ -17,9 +17,9 @@ casadi for everyone), then re-solves in the same process:
 Rounds are interleaved (every method of every case once per round); the tables give medians.
 Ratios are peer time / wb_ocp time (> 1: wb_ocp faster). Run::
 
-    PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_lti_fast.py [--rounds 3] [--quick]
+    PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_lti_fast.py [--rounds 3] [--quick] [--name NAME]
 
-Writes ``benchmarks/results/lti_fast.json`` and ``lti_fast.md``.
+Writes ``benchmarks/results/lti_fast.json`` and ``lti_fast.md`` (``NAME.json`` and ``NAME.md`` with ``--name``).
 """
 
 from __future__ import annotations
@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="descent_first_bond only, r = 0..3")
+    ap.add_argument("--name", default="lti_fast", help="results file name (default lti_fast)")
     ap.add_argument("--render-only", action="store_true")
     args = ap.parse_args(argv)
     if args.worker:
@@ -175,8 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     from _common import RESULTS, environment, write_results
 
     if args.render_only:
-        data = json.loads((RESULTS / "lti_fast.json").read_text())
-        write_results("lti_fast", data, markdown(data))
+        data = json.loads((RESULTS / f"{args.name}.json").read_text())
+        write_results(args.name, data, markdown(data))
         return 0
     moves = ("descent_first_bond",) if args.quick else MOVES
     cases = [(m, r) for m in moves for r in ROBUST]
@@ -221,8 +222,9 @@ def main(argv: list[str] | None = None) -> int:
         rows[key] = row
     data = {"environment": environment(), "rounds": args.rounds, "cases": rows, "import": import_time(),
             "command": "PYTHONPATH=$PWD OPENBLAS_NUM_THREADS=1 python benchmarks/bench_lti_fast.py"
-                       + (" --quick" if args.quick else "") + f" --rounds {args.rounds}"}
-    j, md = write_results("lti_fast", data, markdown(data))
+                       + (" --quick" if args.quick else "") + f" --rounds {args.rounds}"
+                       + (f" --name {args.name}" if args.name != "lti_fast" else "")}
+    j, md = write_results(args.name, data, markdown(data))
     print(f"wrote {j} and {md}")
     return 0
 
