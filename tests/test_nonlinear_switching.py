@@ -152,6 +152,31 @@ def test_linear_model_seed_reaches_the_grid_stage_extremal(robust, lag) -> None:
     assert list(seeded.decision.signs) == list(grid.decision.signs)
 
 
+def test_a_seeded_extremal_whose_repair_finds_no_shorter_arcs_is_kept_as_the_grid_stage_would() -> None:
+    # The descent to second bond at r = 1 (problems/nonlinear/descent_second_bond.toml): the seeded arcs refine to
+    # 8 arcs whose switching function agrees with u on 99.78 % of the samples; the arc it asks for shrinks away
+    # again. That is above EXTREMAL_AGREEMENT, the IPOPT stages' rule for "optimal", so the seeded extremal is kept
+    # without the grid stage. Source: the grid stage (linear_seed=False), which ends on the same arcs with the
+    # same agreement (benchmarks/results/linear_seed.md: 5.713918 ms, 0.9978, "optimal"): move time to 1e-9
+    from wb_ocp import solve
+    from wb_ocp.front_ends.bang_bang import EXTREMAL_AGREEMENT
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_second_bond.toml")
+    plant = NonlinearWireBonder()
+    seeded = solve(plant, prob.move, robust=1, transcription=prob.transcription)
+    grid = solve(plant, prob.move, robust=1, transcription=prob.transcription, linear_seed=False)
+    assert not any("grid" in st["stage"] for st in seeded.stats["stages"])
+    assert "structure_repair" in seeded.checks
+    assert any("grid" in st["stage"] for st in grid.stats["stages"])
+    agreement = seeded.checks["switching_function"]["sign_agreement"]
+    assert EXTREMAL_AGREEMENT <= agreement < 1.0
+    assert agreement == pytest.approx(grid.checks["switching_function"]["sign_agreement"], abs=1e-3)
+    assert seeded.status == grid.status == "optimal"
+    assert seeded.move_time_s == pytest.approx(grid.move_time_s, rel=1e-9)
+    assert seeded.move_time_s == pytest.approx(5.713918e-3, rel=1e-6)
+
+
 @pytest.mark.parametrize("hessian", ["nearby", "wrong"])
 def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None:
     # robust order 1: 8 arcs, 6 end conditions, so Newton runs on the KKT conditions and needs the Hessian of

@@ -304,10 +304,12 @@ class BangBang(FrontEnd):
 
     # -- stage 2: switching-time refinement -----------------------------------------
     def _stage2(self, ctx, signs: list[int], durations: np.ndarray, ipopt: bool = True, repair: bool = True,
-                hessian0: Any = None):
+                hessian0: Any = None, outcome: dict | None = None):
         """Refine arcs; repair the structure from zero-length arcs and the switching function.
 
-        Keeps the shortest extremal found; stops when a repair no longer shortens the move. ``ipopt``:
+        Keeps the shortest extremal found; stops when a repair no longer shortens the move (then
+        ``outcome["repair_exhausted"]`` is True, if ``outcome`` is given: the arcs the switching function asked
+        for were refined and did not shorten the move, or shrank away). ``ipopt``:
         on non-LTI plants the first refinement may fall back to IPOPT when Newton fails (false: a
         seed that Newton cannot refine is given up, as the linear-model seed is). ``repair`` false: the
         first refined arcs are the answer (zero-length arcs are still merged), the switching function
@@ -339,6 +341,8 @@ class BangBang(FrontEnd):
                 log.info("dropped %d zero-length arcs, refining again", int((~keep).sum()))
                 continue
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
+                if outcome is not None:
+                    outcome["repair_exhausted"] = True
                 break
             best = (res, list(signs), d, tr)
             if not repair:
@@ -441,10 +445,11 @@ class BangBang(FrontEnd):
         dec = lin.decision
         if not (isinstance(dec, BangBangDecision) and dec.has_arcs):
             return None
+        outcome: dict[str, Any] = {}
         try:
             # Newton only: IPOPT from a seed Newton cannot refine took seconds and then failed the check
             res, signs, durations, tr = self._stage2(ctx, list(dec.signs), np.asarray(dec.durations_s, float),
-                                                     ipopt=False, repair=not accept_unverified)
+                                                     ipopt=False, repair=not accept_unverified, outcome=outcome)
         except SolveError:
             if accept_unverified:  # a seed of the drive-rate search: the linear model's own arcs will do
                 log.info("refinement from the linear-model seed failed: the linear model's arcs seed the search")
@@ -453,9 +458,17 @@ class BangBang(FrontEnd):
             log.info("refinement from the linear-model seed failed: grid stage")
             return None
         out = self._arc_result(ctx, res, signs, durations, tr, None)
-        if out.checks["switching_function"]["sign_agreement"] < 1.0 and not accept_unverified:
-            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage",
-                     out.checks["switching_function"]["sign_agreement"])
+        agreement = out.checks["switching_function"]["sign_agreement"]
+        if agreement < 1.0 and not accept_unverified:
+            if agreement >= EXTREMAL_AGREEMENT and outcome.get("repair_exhausted"):
+                # the IPOPT stages' rule ("optimal" from EXTREMAL_AGREEMENT), once Pontryagin's repair has been
+                # tried: the descent to second bond at r = 1 (0.998) took 0.6 s more in the grid stage to end on
+                # the same arcs (benchmarks/results/linear_seed.md: move time +0.0, agreement 0.9978 either way)
+                out.checks["structure_repair"] = ("the arcs the switching function asked for did not shorten the "
+                                                  "move (or shrank away): the seeded extremal kept")
+                log.info("linear-model seed: sign agreement %.4f, the repair found no shorter arcs: kept", agreement)
+                return out
+            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage", agreement)
             return None
         return out
 
