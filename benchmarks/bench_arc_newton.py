@@ -11,11 +11,12 @@ at robust orders 1 and 2, without and with the amplifier lag (20 designs), this 
 * **warm**: the same move warm-started from the move ending 0.5 deg further (stretched arcs and that solution's
   Lagrangian Hessian),
 
-with the wall time of each (for orientation only) and the move times; ``--baseline ROOT`` runs the same in
-another checkout (``git archive <commit> | tar -x -C ROOT``) and compares the move times. Each tree runs in a
-fresh process. Run::
+with the wall time of each (for orientation only) and the move times; ``--random N`` adds ``N`` cold designs of
+seeded random moves (0.5-30 deg, at least 3 deg long, r = 1 or 2, lag or not: valid inputs only, the same draws in
+every run). ``--baseline ROOT`` runs the same in another checkout (``git archive <commit> | tar -x -C ROOT``) and
+compares the move times. Each tree runs in a fresh process. Run::
 
-    python benchmarks/bench_arc_newton.py [--baseline ROOT] [--name arc_newton]
+    python benchmarks/bench_arc_newton.py [--baseline ROOT] [--random N] [--name arc_newton]
 
 Writes ``benchmarks/results/<name>.json`` and ``<name>.md``.
 """
@@ -38,11 +39,27 @@ MOVES = ("descent_first_bond", "ascent_loop", "descent_second_bond", "ascent_cla
 NEARBY_DEG = 0.5
 
 
-def worker() -> dict[str, Any]:
-    """The 20 designs in this process (the wb_ocp on ``sys.path``), counting arc evaluations and chains."""
+def random_moves(n: int) -> list[tuple[float, float, int, bool]]:
+    """``n`` seeded random designs ``(start_deg, end_deg, robust, lag)``."""
+    import numpy as np
+
+    rng = np.random.default_rng(11)
+    out = []
+    for _ in range(n):
+        a, b = (float(v) for v in rng.uniform(0.5, 30.0, 2))
+        if abs(a - b) < 3.0:
+            b = a + 5.0 if a < 20.0 else a - 5.0
+        out.append((a, b, int(rng.integers(1, 3)), bool(rng.integers(0, 2))))
+    return out
+
+
+def worker(n_random: int = 0) -> dict[str, Any]:
+    """The 20 designs (and ``n_random`` random ones) in this process (the wb_ocp on ``sys.path``), counting arc
+    evaluations and chains."""
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.design import solve
     from wb_ocp.io import load_problem
+    from wb_ocp.ocp.problem import Move
     from wb_ocp.plants import from_spec
 
     counts = {"arcs": 0, "chains": 0}
@@ -85,14 +102,21 @@ def worker() -> dict[str, Any]:
                 rows[f"{name} r={r} lag={'yes' if lag else 'no'}"] = {"cold": cold, "warm": warm}
                 print(f"{name} r={r} lag={lag}: cold {cold['arc_evaluations']} arcs, warm {warm['arc_evaluations']}",
                       file=sys.stderr, flush=True)
+    base = load_problem(ROOT / "problems" / "nonlinear" / "descent_first_bond.toml")
+    for a, b, r, lag in random_moves(n_random):
+        plant = from_spec({**base.plant.spec(), "amplifier_lag": lag})
+        move = Move(math.radians(a), math.radians(b), torque_limit=base.move.torque_limit,
+                    vibration_limit=base.move.vibration_limit)
+        _, cold = run(plant, move, robust=r, transcription=base.transcription)
+        rows[f"random {a:.2f} -> {b:.2f} deg r={r} lag={'yes' if lag else 'no'}"] = {"cold": cold}
     return rows
 
 
-def spawn(tree: Path) -> dict[str, Any]:
+def spawn(tree: Path, n_random: int) -> dict[str, Any]:
     env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "WB_OCP_CACHE_DIR": "off"}
     env.pop("WB_OCP_COMPILE", None)
-    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker"], env=env, capture_output=True,
-                       text=True, check=True, cwd=str(tree))
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", "--random", str(n_random)],
+                       env=env, capture_output=True, text=True, check=True, cwd=str(tree))
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
@@ -110,25 +134,29 @@ def markdown(data: dict[str, Any]) -> str:
         head = head[:-len(" status |")] + " baseline cold arcs | baseline warm arcs | move time vs baseline | status |"
         sep += "---|---|---|"
     lines += [head, sep]
-    tot = {"cold": 0, "warm": 0, "bcold": 0, "bwarm": 0}
+    tot = {k: 0 for k in ("cold", "warm", "bcold", "bwarm", "rcold", "brcold")}
     for key, row in cur.items():
-        c, w = row["cold"], row["warm"]
-        tot["cold"] += c["arc_evaluations"]
-        tot["warm"] += w["arc_evaluations"]
-        cells = [key, c["arc_evaluations"], c["chains"], f"{c['wall_s']:.3f}", w["arc_evaluations"], w["chains"],
-                 f"{w['wall_s']:.3f}"]
+        c, w = row["cold"], row.get("warm")
+        rand = w is None
+        tot["rcold" if rand else "cold"] += c["arc_evaluations"]
+        tot["warm"] += 0 if rand else w["arc_evaluations"]
+        cells = [key, c["arc_evaluations"], c["chains"], f"{c['wall_s']:.3f}"]
+        cells += ["-", "-", "-"] if rand else [w["arc_evaluations"], w["chains"], f"{w['wall_s']:.3f}"]
         if base:
             b = base[key]
-            tot["bcold"] += b["cold"]["arc_evaluations"]
-            tot["bwarm"] += b["warm"]["arc_evaluations"]
-            dt = max(abs(c["move_time_s"] / b["cold"]["move_time_s"] - 1),
-                     abs(w["move_time_s"] / b["warm"]["move_time_s"] - 1))
-            cells += [b["cold"]["arc_evaluations"], b["warm"]["arc_evaluations"], f"{dt:.1e}"]
-        cells.append(f"{c['status']} / {w['status']}")
+            tot["brcold" if rand else "bcold"] += b["cold"]["arc_evaluations"]
+            dt = abs(c["move_time_s"] / b["cold"]["move_time_s"] - 1)
+            if not rand:
+                tot["bwarm"] += b["warm"]["arc_evaluations"]
+                dt = max(dt, abs(w["move_time_s"] / b["warm"]["move_time_s"] - 1))
+            cells += [b["cold"]["arc_evaluations"], "-" if rand else b["warm"]["arc_evaluations"], f"{dt:.1e}"]
+        cells.append(c["status"] if rand else f"{c['status']} / {w['status']}")
         lines.append("| " + " | ".join(str(x) for x in cells) + " |")
-    total = f"Total arc evaluations: cold {tot['cold']}, warm {tot['warm']}"
+    total = f"Total arc evaluations of the 20 thesis designs: cold {tot['cold']}, warm {tot['warm']}"
     if base:
         total += f"; baseline (`{data['baseline_root']}`) cold {tot['bcold']}, warm {tot['bwarm']}"
+    if any("warm" not in row for row in cur.values()):
+        total += f". Random moves, cold: {tot['rcold']}" + (f", baseline {tot['brcold']}" if base else "")
     lines += ["", total + "."]
     return "\n".join(lines) + "\n"
 
@@ -137,21 +165,23 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--baseline", metavar="ROOT", help="also count with the wb_ocp of ROOT")
+    ap.add_argument("--random", type=int, default=0, metavar="N", help="also N seeded random moves, cold")
     ap.add_argument("--name", default="arc_newton")
     a = ap.parse_args()
     if a.worker:
-        print(json.dumps(worker()))
+        print(json.dumps(worker(a.random)))
         return 0
     sys.path.insert(0, str(HERE))
     from _common import environment, write_results
 
-    data: dict[str, Any] = {"environment": environment(), "current": spawn(ROOT),
+    data: dict[str, Any] = {"environment": environment(), "current": spawn(ROOT, a.random),
                             "command": "python benchmarks/bench_arc_newton.py"
                                        + (" --baseline ROOT" if a.baseline else "")
+                                       + (f" --random {a.random}" if a.random else "")
                                        + (f" --name {a.name}" if a.name != "arc_newton" else "")}
     if a.baseline:
         data["baseline_root"] = a.baseline
-        data["baseline"] = spawn(Path(a.baseline).resolve())
+        data["baseline"] = spawn(Path(a.baseline).resolve(), a.random)
     j, md = write_results(a.name, data, markdown(data))
     print(f"wrote {j} and {md}")
     return 0
