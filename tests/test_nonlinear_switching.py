@@ -177,6 +177,31 @@ def test_a_seeded_extremal_whose_repair_finds_no_shorter_arcs_is_kept_as_the_gri
     assert seeded.move_time_s == pytest.approx(5.713918e-3, rel=1e-6)
 
 
+def test_the_grid_stage_after_a_failed_seed_starts_from_its_arcs_and_ends_where_the_grid_alone_does() -> None:
+    # A descent 26.93 -> 13.18 deg at r = 1 on the slider crank (one of bench_arc_newton's seeded random moves): the
+    # seeded arcs end on a non-extremal (sign agreement 0.91), so the grid stage runs, from their command averaged
+    # on the grid (SEED_GUESS_STRETCH): 16 IPOPT iterations where the rigid-body guess took 47 (measured). Source:
+    # the grid stage alone (linear_seed=False, from the rigid-body guess): the same status and move time to 1e-9
+    from wb_ocp import solve
+    from wb_ocp.io import load_problem
+
+    tr = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_first_bond.toml"
+                      ).transcription
+    move = Move(math.radians(26.93), math.radians(13.18), torque_limit=1.6949, vibration_limit=10.0)
+    seeded = solve(NonlinearWireBonder(), move, robust=1, transcription=tr)
+    alone = solve(NonlinearWireBonder(), move, robust=1, transcription=tr, linear_seed=False)
+
+    def grid_iterations(sol):
+        its = [st["iterations"] for st in sol.stats["stages"] if st["stage"] == "bang-bang grid"]
+        assert len(its) == 1
+        return its[0]
+
+    assert seeded.stats["stages"][0]["stage"] == "linear-model seed"
+    assert seeded.status == alone.status
+    assert seeded.move_time_s == pytest.approx(alone.move_time_s, rel=1e-9)
+    assert grid_iterations(seeded) < grid_iterations(alone)
+
+
 @pytest.mark.parametrize("hessian", ["nearby", "wrong"])
 def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None:
     # robust order 1: 8 arcs, 6 end conditions, so Newton runs on the KKT conditions and needs the Hessian of

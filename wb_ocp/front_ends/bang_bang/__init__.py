@@ -68,6 +68,11 @@ GRID_SUBSTEPS = 1
 EXTREMAL_AGREEMENT = 0.99
 #: Guess for stage 1: the rigid-body bound stretched by this factor.
 GUESS_STRETCH = 1.1
+#: Guess for stage 1 after a linear-model seed whose arcs failed the check: their command averaged on the grid,
+#: its time stretched by this factor (measured: the lagged rise to reset at r = 2, 484 IPOPT iterations from the
+#: rigid-body guess, 13 from this one, 14.6 -> 1.8 s; a random descent 26.9 -> 13.2 deg at r = 1, 47 -> 16; the
+#: same answers to 1e-14).
+SEED_GUESS_STRETCH = 1.02
 
 
 @dataclass(frozen=True)
@@ -234,25 +239,27 @@ class BangBang(FrontEnd):
                 log.info("warm start failed, solving cold")
             finally:
                 ctx.solver = cold_solver
+        rejected: dict[str, Any] = {}
         if self.linear_seed and not all(p.is_lti for p in ctx.scenarios):  # non-LTI: the linear model's arcs first
-            seeded = self._linear_seeded(ctx, accept_unverified=as_seed)
+            seeded = self._linear_seeded(ctx, accept_unverified=as_seed, rejected=rejected)
             if seeded is not None:
                 return seeded
+        guess = rejected.get("command")  # the seeded arcs that failed the check start the grid stage
         N = self.intervals or ctx.transcription.intervals
         # non-LTI plants: the grid stage only finds the structure (stage 2 is exact for the full
         # transcription and checked by the switching function), so one RK4 step per interval does
         coarse = self.refine and not all(p.is_lti for p in ctx.scenarios) and ctx.transcription.substeps > GRID_SUBSTEPS
-        grid = self._stage1(ctx, N, GRID_SUBSTEPS if coarse else None)
+        grid = self._stage1(ctx, N, GRID_SUBSTEPS if coarse else None, guess)
         if not self.refine:
             return self._grid_result(ctx, grid)
-        for signs, durations in self._candidates(ctx, grid, N, GRID_SUBSTEPS if coarse else None):
+        for signs, durations in self._candidates(ctx, grid, N, GRID_SUBSTEPS if coarse else None, guess):
             try:
                 res, signs, durations, tr = self._stage2(ctx, signs, durations)
                 return self._arc_result(ctx, res, signs, durations, tr, grid)
             except SolveError:
                 log.info("switching-time refinement failed from %d arcs", len(signs))
         if coarse:  # the grid is the answer after all: on the full transcription
-            grid = self._stage1(ctx, N)
+            grid = self._stage1(ctx, N, None, guess)
         return self._grid_result(ctx, grid)
 
     def resolve(self, solution, plant, move) -> FrontEndResult:
@@ -266,24 +273,27 @@ class BangBang(FrontEnd):
                 return fast
         return newton_resolve(solution, plant, move)
 
-    def _candidates(self, ctx, grid, N, substeps=None):
+    def _candidates(self, ctx, grid, N, substeps=None, guess=None):
         """Arc structures to refine, most faithful first: the grid's arcs, the same without
-        slivers (arcs under 1 % of the move, often grid artefacts), and a finer grid's arcs."""
+        slivers (arcs under 1 % of the move, often grid artefacts), and a finer grid's arcs (from ``guess``,
+        as :meth:`_stage1`)."""
         signs, durations = arcs_from_grid(grid["u"], grid["h"], ctx.limit)
         yield signs, durations
         keep = durations > SLIVER * durations.sum()
         if not keep.all():
             yield merge_arcs([s for s, k in zip(signs, keep) if k], durations[keep])
-        finer = self._stage1(ctx, int(round(FINER_GRID * N)), substeps)
+        finer = self._stage1(ctx, int(round(FINER_GRID * N)), substeps, guess)
         yield arcs_from_grid(finer["u"], finer["h"], ctx.limit)
 
     # -- stage 1: uniform grid ---------------------------------------------------------
-    def _stage1(self, ctx, N: int, substeps: int | None = None) -> dict[str, Any]:
+    def _stage1(self, ctx, N: int, substeps: int | None = None, guess: Command | None = None) -> dict[str, Any]:
+        """The grid stage on ``N`` intervals: from the rigid-body bang-bang guess, or from ``guess`` (a command:
+        averaged on the grid, its time stretched by :data:`SEED_GUESS_STRETCH`)."""
         if substeps is not None and substeps != ctx.transcription.substeps:  # another RK4 grid, same log
             sub = dataclasses.replace(ctx, transcription=dataclasses.replace(ctx.transcription, substeps=substeps),
                                       build_time_s=0.0)
             try:
-                return self._stage1(sub, N)
+                return self._stage1(sub, N, None, guess)
             finally:
                 ctx.build_time_s += sub.build_time_s
         fe = FrontEndNLP(n_p=N + 1, build=lambda p, limit: Schedule(
@@ -291,9 +301,15 @@ class BangBang(FrontEnd):
             structure_key=f"bang-bang-grid-{N}")
         tr = ctx.transcription_for(fe, N, nodes_per_segment=1)
         t_min, t_max = ctx.t_bounds
-        tf0 = GUESS_STRETCH * ctx.t_guess
-        tc = (np.arange(N) + 0.5) / N * tf0
-        u0 = np.where(tc < ctx.rigid.switch_fraction * tf0, 1.0, -1.0) * ctx.move.direction * ctx.limit
+        if guess is None:
+            tf0 = GUESS_STRETCH * ctx.t_guess
+            tc = (np.arange(N) + 0.5) / N * tf0
+            u0 = np.where(tc < ctx.rigid.switch_fraction * tf0, 1.0, -1.0) * ctx.move.direction * ctx.limit
+        else:
+            from .sampled import averaged_samples
+
+            tf0 = float(np.clip(SEED_GUESS_STRETCH * guess.duration_s, t_min, t_max))
+            u0 = np.clip(averaged_samples(guess, N / tf0, N), -ctx.limit, ctx.limit)
         data = ctx.nlp_data(tr, (np.full(N, tf0 / N), u0, u0), p0=np.concatenate([[tf0], u0]),
                             p_lb=np.concatenate([[t_min], np.full(N, -ctx.limit)]),
                             p_ub=np.concatenate([[t_max], np.full(N, ctx.limit)]),
@@ -405,11 +421,14 @@ class BangBang(FrontEnd):
         return FrontEndResult("optimal" if ok else "unverified", cmd, decision, res.node_times, res.x[0], checks)
 
     # -- non-LTI plants: linear seed, Newton refinement, nonlinear switching function -------------
-    def _linear_seeded(self, ctx, accept_unverified: bool = False) -> FrontEndResult | None:
+    def _linear_seeded(self, ctx, accept_unverified: bool = False,
+                       rejected: dict | None = None) -> FrontEndResult | None:
         """Arcs seeded from the linear model at the move's averaged inertia (:meth:`Plant.linear_model`),
         refined on this plant and repaired by the nonlinear switching function; ``None`` (then the grid
         stage runs) when there is no linear model, its design fails, or the refined arcs do not pass
-        the switching-function check (sign agreement 1: an extremal) unless ``accept_unverified``."""
+        the switching-function check (sign agreement 1: an extremal; or at least EXTREMAL_AGREEMENT once the
+        repair found no shorter arcs) unless ``accept_unverified``. Refined arcs that fail the check go into
+        ``rejected["command"]`` (the grid stage starts from them: :meth:`_stage1`)."""
         # Robust copies and the amplifier lag included (the linear model carries both): on the five thesis
         # moves at r = 0, 1, 2, with and without the lag, the seeded path ends on the grid path's extremal
         # (move times equal to 1e-12 relative) in 0.2-2.3 s instead of 0.7-91 s (and the lagged ascent to
@@ -468,7 +487,10 @@ class BangBang(FrontEnd):
                                                   "move (or shrank away): the seeded extremal kept")
                 log.info("linear-model seed: sign agreement %.4f, the repair found no shorter arcs: kept", agreement)
                 return out
-            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage", agreement)
+            log.info("linear-model seed ended on a non-extremal (sign agreement %.3f): grid stage from its arcs",
+                     agreement)
+            if rejected is not None:
+                rejected["command"] = out.command
             return None
         return out
 
