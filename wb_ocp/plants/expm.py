@@ -83,6 +83,14 @@ PS_COEFFS = np.array([[1.0 / math.factorial(4 * i + j) if 4 * i + j <= TAYLOR_OR
                       for i in range(TAYLOR_ORDER // 4 + 1)])
 
 
+def balanced_for_stack(M: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """``(Mb, |Mb|_1, ratio)`` with ``exp(M d) = expm_stack(Mb, d, |Mb|_1) * ratio``: ``M`` balanced once
+    (``scipy.linalg.matrix_balance``: a flexible mode's omega^2 entries then set no squarings), for many calls."""
+    Mb, T = matrix_balance(np.asarray(M, float), permute=False, separate=False)
+    t = np.diag(T)
+    return Mb, float(np.abs(Mb).sum(axis=0).max(initial=0.0)), t[:, None] / t[None, :]
+
+
 def expm_stack(M: np.ndarray, d: np.ndarray, norm1: float | None = None) -> np.ndarray:
     """``exp(M d_j)`` of one square matrix and every scalar ``d_j`` at once, ``(K, m, m)`` (numpy).
 
@@ -90,7 +98,7 @@ def expm_stack(M: np.ndarray, d: np.ndarray, norm1: float | None = None) -> np.n
     (``s_j`` per step), then ``s_j`` squarings; batched over the steps (stacked matrix products, not one
     ``scipy.linalg.expm`` call per step). The polynomial by Paterson-Stockmeyer (powers up to ``X^4``, then
     Horner in ``X^4``: 6 products instead of 11). Truncation 0.5^13 / 13! ~ 2e-14 of the norm; balance a badly
-    scaled ``M`` first (:func:`balancing`). ``norm1``: ``M``'s 1-norm if already known."""
+    scaled ``M`` first (:func:`balanced_for_stack`). ``norm1``: ``M``'s 1-norm if already known."""
     M = np.asarray(M, float)
     d = np.asarray(d, float).ravel()
     norm = (float(np.abs(M).sum(axis=0).max(initial=0.0)) if norm1 is None else norm1) * np.abs(d)

@@ -107,17 +107,13 @@ def _modal_basis(A: np.ndarray, B: np.ndarray) -> tuple:
     """``(V, V^-1, A_modal, B_modal, w_max, Mb, |Mb|_1, ratio)`` of :class:`ArcModel`: the block-modal basis,
     the fastest mode (rad/s) and the hold matrix balanced once (omega^2 entries would otherwise cost expm
     digits, as in :func:`wb_ocp.plants.expm.zoh_discretize`) with its 1-norm and the balancing ratios."""
-    from scipy.linalg import matrix_balance
-
-    from ...plants.expm import hold_matrix
+    from ...plants.expm import balanced_for_stack, hold_matrix
     from ...plants.lti import block_modal_transform
 
     V = block_modal_transform(A)
     V_inv = np.linalg.inv(V)
     Am, Bm = V_inv @ A @ V, V_inv @ B
-    Mb, T = matrix_balance(hold_matrix(Am, Bm), permute=False, separate=False)
-    t = np.diag(T)
-    return V, V_inv, Am, Bm, lam_max(A), Mb, float(np.abs(Mb).sum(axis=0).max()), t[:, None] / t[None, :]
+    return (V, V_inv, Am, Bm, lam_max(A), *balanced_for_stack(hold_matrix(Am, Bm)))
 
 
 class ArcModel:

@@ -20,7 +20,7 @@ from ...command import Command
 from ...ocp.cache import CACHE, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
-from ...plants.expm import expm_stack
+from ...plants.expm import balanced_for_stack, expm_stack
 
 #: Grid values within this fraction of the limit count as saturated.
 SATURATED = 1e-3
@@ -131,13 +131,9 @@ def switching_function_on_intervals(plants: list[Plant], res: NLPResult,
 
 @functools.lru_cache(maxsize=64)
 def _balanced_transpose(A: bytes, n: int) -> tuple[np.ndarray, float, np.ndarray]:
-    """``A^T`` of the ``n x n`` matrix with these bytes balanced (``scipy.linalg.matrix_balance``: the omega^2
-    entries of a flexible mode set no squarings), its 1-norm and the unbalancing ratios, once per matrix."""
-    from scipy.linalg import matrix_balance
-
-    Ab, T = matrix_balance(np.frombuffer(A, float).reshape(n, n).T, permute=False, separate=False)
-    t = np.diag(T)
-    return Ab, float(np.abs(Ab).sum(axis=0).max(initial=0.0)), t[:, None] / t[None, :]
+    """:func:`~wb_ocp.plants.expm.balanced_for_stack` of ``A^T`` (the ``n x n`` matrix with these bytes), once
+    per matrix."""
+    return balanced_for_stack(np.frombuffer(A, float).reshape(n, n).T)
 
 
 def _costate_steps(A: np.ndarray, dt: np.ndarray) -> np.ndarray:
