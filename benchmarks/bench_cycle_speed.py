@@ -64,12 +64,14 @@ def child(out_dir: str, warm_dir: str | None, workers: int, threads: int | None)
     prob = load_problem(PROBLEM)
     res = solve_cycle(prob, warm_start=warm_dir, workers=workers, **({} if threads is None else {"threads": threads}))
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    try:
-        from wb_ocp.parallel import auto_threads
+    used = res.meta.get("threads")
+    if used is None:  # a baseline that does not record it
+        try:
+            from wb_ocp.parallel import auto_threads
 
-        used = (threads or auto_threads(len(res.moves))) if workers == 1 else 1
-    except ImportError:  # a baseline before threads: one move after the other
-        used = 1
+            used = (threads or auto_threads(len(res.moves))) if workers == 1 else 1
+        except ImportError:  # a baseline before threads: one move after the other
+            used = 1
     res.save(out_dir)
     stages: dict[str, dict[str, float]] = {}
     moves = []

@@ -165,3 +165,22 @@ def test_thread_count_input(monkeypatch):
     for bad in (0, "many", 2.5):
         with pytest.raises(ProblemError, match=r"threads: .*integer in \[1, 64\]"):
             solve_cycle(LinearWireBonder(), cyc, threads=bad)
+
+
+def test_auto_threads_run_a_rerun_of_the_same_moves_in_one_thread(monkeypatch):
+    """``threads="auto"``: two bang-bang moves cold in one thread per core (2 on a 2-core machine, monkeypatched
+    so on any), re-run warm from their own designs in one (each is then a warm re-solve and the GIL-bound check:
+    0.10 s in two threads against 0.08 s in one, bench_cycle_speed), and threaded again when one warm start is
+    of another move. The designs are the same either way (the warm ones from the cold ones: the same moves)."""
+    monkeypatch.setattr(parallel, "usable_cores", lambda: 2)
+    cyc = Cycle.build(np.radians([30.3, 0.0, 20.0]), ["down", "up"], 0.1, Move(0.0, 1.0, torque_limit=1.6949))
+    cold = solve_cycle(LinearWireBonder(), cyc)
+    assert cold.meta["threads"] == 2 and cold.meta["workers"] == 1
+    sols = [m.solution for m in cold.moves]
+    warm = solve_cycle(LinearWireBonder(), cyc, warm_start=sols)
+    assert warm.meta["threads"] == 1
+    for a, b in zip(cold.moves, warm.moves):
+        assert b.move_time_s == pytest.approx(a.move_time_s, rel=1e-9)
+    other = solve_cycle(LinearWireBonder(), cyc, warm_start=[sols[0], sols[0]])  # move 1's design for move 2 too
+    assert other.meta["threads"] == 2
+    assert solve_cycle(LinearWireBonder(), cyc, threads=1).meta["threads"] == 1

@@ -403,25 +403,36 @@ def solve_cycle(
     if workers == "auto":  # a pool only on idle cores, and only for moves that take seconds (non-LTI)
         workers = auto_workers(n, MOVE_SECONDS_NONLINEAR if not all(p.is_lti for p in plants) else MOVE_SECONDS_LTI)
     workers = integer("workers", workers, 1, 64)
-    if threads == "auto":  # threads pay where CasADi's evaluations dominate (bang-bang on one plant: the arc
-        # Newton, the drive-rate LPs, the LTI path); IPOPT runs one at a time (wb_ocp.parallel.native_solver), and
-        # a box's scenario exchanges, several scenarios or another front end run mostly IPOPT (the demo's box
-        # cycle: 448 s in two threads, 281 s in two processes)
-        threads = auto_threads(n) if fe_name == "bang-bang" and robustness is None and not scenarios else 1
+    if threads == "auto":
+        threads = _auto_threads(jobs, fe_name, robustness is not None or bool(scenarios))
     threads = integer("threads", threads, 1, 64)
     if threads > 1 and not threads_supported():
         log.warning("threads=%d: this CasADi build has no thread-safe symbolics; the moves run in one thread", threads)
         threads = 1
-    if worth_a_pool(n, workers):
+    pooled = worth_a_pool(n, workers)
+    if pooled:
         _design_parallel(jobs, min(workers, n), done)
     else:
         _design_threaded(jobs, min(threads, n), done)
     moves.sort(key=lambda m: m.index)
     result = CycleResult(cycle, moves, evaluation_plant or plants[0], fe_name, robust,
                          validate_scenarios(scenarios), time.perf_counter() - wall)
+    result.meta["workers"], result.meta["threads"] = (min(workers, n), 1) if pooled else (1, min(threads, n))
     if robustness is not None:
         result.meta["robustness"] = robustness.to_dict()
     return result
+
+
+def _auto_threads(jobs: list[dict[str, Any]], fe_name: str, box_or_scenarios: bool) -> int:
+    """``threads="auto"`` of :func:`solve_cycle`. Threads pay where CasADi's evaluations dominate (bang-bang on one
+    plant: the arc Newton, the drive-rate LPs, the LTI path): one per core (:func:`wb_ocp.parallel.auto_threads`).
+    IPOPT runs one at a time (:func:`wb_ocp.parallel.native_solver`), and a box's scenario exchanges, several
+    scenarios (``box_or_scenarios``) or another front end run mostly IPOPT (the demo's box cycle: 448 s in two threads,
+    281 s in two processes): one thread. So does a re-run, every move warm-started from a design of the same move:
+    each is then one warm IPOPT re-solve and the scipy check, which holds the GIL (the robust bond cycle from its
+    own files: 0.08 s in one thread, 0.10 s in two)."""
+    rerun = all(j["warm_start"] is not None and j["warm_start"].move == j["move"] for j in jobs)
+    return auto_threads(len(jobs)) if fe_name == "bang-bang" and not box_or_scenarios and not rerun else 1
 
 
 def _design_move(job: dict[str, Any]) -> CycleMove:
