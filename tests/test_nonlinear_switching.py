@@ -205,10 +205,11 @@ def test_the_grid_stage_after_a_failed_seed_starts_from_its_arcs_and_ends_where_
 @pytest.mark.parametrize("hessian", ["nearby", "wrong"])
 def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None:
     # robust order 1: 8 arcs, 6 end conditions, so Newton runs on the KKT conditions and needs the Hessian of
-    # nu^T x_N. A nearby move's converged Hessian (the move ending 0.5 deg lower) saves the K = 8 chains of its
-    # differences; a wrong one (a negative multiple of the identity) must still end at the same point (a failing
-    # step gets a fresh difference Hessian). Source: the same KKT point from the difference Hessian (cold), which
-    # matches IPOPT's (test_newton_reaches_the_ipopt_optimum at r = 0; the transcription notes give 7.80100 ms)
+    # nu^T x_N. A nearby move's converged Hessian (the move ending 0.5 deg lower) saves the chains of its
+    # differences; a wrong one (a negative multiple of the identity: not positive definite on the null space of
+    # J, so it is not used) must still end at the same point. Source: the same KKT point from the difference
+    # Hessian (cold), which matches IPOPT's (test_newton_reaches_the_ipopt_optimum at r = 0; the transcription
+    # notes give 7.80100 ms)
     ctx = make_context(NonlinearWireBonder(), MOVE, robust=1)
     near = make_context(NonlinearWireBonder(), MOVE.replace(end=math.radians(-0.5)), robust=1)
     tr = ctx.transcription
@@ -233,8 +234,9 @@ def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> 
     # arcs two shrink to zero on the slider crank. Newton drops them once they are below VANISHING_ARC of the move
     # and shrinking (a zero_arc error, logged with its time), and the 9 arcs refine to the point that following
     # them to zero (VANISHING_ARC = 0: ~4e-9 of the move, then dropped by ZERO_ARC) reaches: the same 9 durations
-    # to 1e-9 of the move (measured 3e-14), in fewer chains (20 instead of 32). Source: that slower path, the
-    # code before the early drop.
+    # to 1e-9 of the move (measured 3e-14), in fewer arc evaluations (measured 239 instead of 249 with the
+    # null-space difference Hessian; 20 chains instead of 32 with the one along every duration). Source: that
+    # slower path, the code before the early drop.
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.io import load_problem
 
@@ -264,7 +266,7 @@ def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> 
     d_early, d_late = (np.asarray(s.decision.durations_s) for s in (early, late))
     assert d_early.size == d_late.size == 9
     np.testing.assert_allclose(d_early, d_late, rtol=0, atol=1e-9 * d_late.sum())
-    assert len(n_early) < len(n_late)
+    assert sum(n_early) < sum(n_late)  # the chains' arcs summed
 
 
 @pytest.mark.parametrize("kind", ["slider crank", "linear"])
@@ -316,6 +318,55 @@ def test_check_numbers_on_a_known_switching_function() -> None:
             >= np.minimum(0.02 * T, 0.02 * np.where(t2 < 0.3 * T, 0.3 * T, 0.7 * T)))
     wrong = keep & (t2 > 0.3 * T) & (t2 <= 0.5 * T)  # at T/2 too: cos(pi / 2) rounds to +6e-17
     assert chk2["sign_agreement"] == pytest.approx(1.0 - wrong.sum() / keep.sum(), rel=1e-12)
+
+
+def test_the_null_space_difference_hessian_gives_the_kkt_step_of_the_full_one() -> None:
+    # robust order 1 on the descent: 8 arcs, 6 end conditions, so the KKT step's durations depend on the Hessian
+    # H only through H Z (Z the 2-dimensional null space of J: dz = Y a + Z b, J Y a = -r, Z^T H Z b =
+    # -Z^T (g + H Y a)). Source: the difference Hessian along all 8 durations at the same point, off the optimum
+    # (the rounded arcs of the 7.801 ms optimum): H Z and the step agree to the forward differences' truncation
+    # error (measured 6e-6 and 8e-6 relative; 1e-4 asserted; without the cross terms Y^T H Z, 0.6), the steps'
+    # multipliers differ (the row-space block is 0 in one), and the null-space one takes 2 chains of 8 arcs (16
+    # evaluations) instead of 8 * 9 / 2 = 36 with the memo.
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+
+    ctx = make_context(NonlinearWireBonder(), MOVE, robust=1)
+    tr = ctx.transcription
+    signs = [-1, 1, -1, 1, -1, 1, -1, 1]
+    d = np.array([3.24, 0.14, 0.55, 0.22, 0.34, 3.04, 0.10, 0.16]) * 1e-3
+    x0, xe = ctx.x_start[0], ctx.x_end[0]
+    chain = an.ArcChain(ctx.plant, signs, ctx.limit, tr.nodes_per_segment, tr.substeps)
+    calls = []
+    arc = chain.arc
+    chain.arc = lambda *a: calls.append(1) or arc(*a)
+    t_ref = d.sum()
+    x_end0, J_phys, peak = chain.end(d, x0)
+    xs = np.maximum(peak, np.maximum(np.abs(x0), np.abs(xe)))
+
+    def jac(z):
+        return chain.end(z * t_ref, x0)[1] * t_ref / xs[:, None]
+
+    z = d / t_ref
+    J = J_phys * t_ref / xs[:, None]
+    r = (x_end0 - xe) / xs
+    nu = np.linalg.lstsq(J.T, -np.ones(8), rcond=None)[0]
+    G = np.concatenate([1.0 + J.T @ nu, r])
+    calls.clear()
+    H_null = an.difference_hessian(jac, z, nu, J, null_space=True)
+    n_null = len(calls)
+    calls.clear()
+    H_full = an.difference_hessian(jac, z, nu, J, null_space=False)
+    assert (n_null, len(calls)) == (16, 36)
+    Z = an._null_space(J)[1]
+    assert Z.shape == (8, 2)
+    np.testing.assert_allclose(H_null @ Z, H_full @ Z, rtol=0, atol=1e-4 * np.abs(H_full @ Z).max())
+
+    def step(H):
+        return np.linalg.solve(np.block([[H, J.T], [J, np.zeros((6, 6))]]), G)[:8]
+
+    s_null, s_full = step(H_null), step(H_full)
+    np.testing.assert_allclose(s_null, s_full, rtol=0, atol=1e-4 * np.abs(s_full).max())
+    assert an._reduced_positive(H_full, J) and not an._reduced_positive(-H_full, J)
 
 
 def test_the_arc_memo_reuses_the_arcs_before_a_perturbed_duration_bit_for_bit() -> None:

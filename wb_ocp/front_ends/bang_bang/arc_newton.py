@@ -11,7 +11,9 @@ with ``x_N(d)`` the *same* ``K * nodes_per_segment * substeps`` RK4 steps (step 
 on arc j): single shooting through the transcription's own discretisation. Newton runs on its
 KKT conditions ``[1 + J^T nu, r] = 0`` (``J = dr/dz``, ``z = d / T_ref``): exact ``J`` by the chain
 rule over the steps' Jacobians (one mapped SX Function per arc), the Hessian of ``nu^T r`` by
-differences of exact Jacobians (``K`` extra chains, then symmetric rank-one updates after every step,
+differences of exact Jacobians (along the ``K - nx`` null-space directions of ``J``, the only part a step
+uses, or along the ``K`` durations where that is cheaper: :data:`NULL_SPACE_HESSIAN`; then symmetric rank-one
+updates after every step,
 a fresh one where a step fails: it only steers Newton, the converged point is checked on the exact KKT
 residual); steps are halved until the KKT residual or an l1 merit decreases (:data:`MERIT_FACTOR`). With
 ``K == nx`` the system ``r(d) = 0`` is square.
@@ -67,6 +69,17 @@ ARMIJO = 1e-4
 #: Arc evaluations an :class:`ArcChain` remembers (:meth:`ArcChain._arc`; the base point's arcs must outlive
 #: a difference Hessian's ``K (K + 1) / 2`` new ones: 1024 covers ``K <= 40``).
 ARC_MEMO = 1024
+#: The first (and a fresh) difference Hessian along the null space of ``J`` where that takes fewer arc
+#: evaluations than along every duration. The KKT step's durations depend on the Hessian ``H`` only through
+#: ``H Z`` (``Z`` an orthonormal null-space basis of ``J``, ``Y`` of its row space: with ``dz = Y a + Z b``,
+#: ``J Y a = -r`` and ``Z^T H Z b = -Z^T (g + H Y a)``), so ``m = K - rank J`` differences along ``Z``'s columns
+#: (``m K`` arc evaluations: every arc changes) give the same step as ``K`` along the durations (``K (K + 1) / 2``
+#: with the memo); ``Y^T H Y`` is set to 0 (the rank-one updates start from it: 0 took fewer evaluations than
+#: ``I`` or ``10 I``). Measured on the 20 nonlinear thesis designs (five moves, r = 1, 2, with and without the lag)
+#: against along every duration: arc evaluations cold 3072 -> 2278, warm from the move 0.5 deg further
+#: 1783 -> 1350, 14 seeded random moves cold 1494 -> 1339, the same optima to 5e-14 (``bench_arc_newton.py``).
+#: False: along every duration.
+NULL_SPACE_HESSIAN = True
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
@@ -105,6 +118,38 @@ def _arc_end(plant: Plant, steps: int) -> ca.Function:
         return ca.Function("arc_end", [x0, u, h], [X[:, -1], Phi[:, -nx:], w[:, -1], _row_max(X)])
 
     return CACHE.get(("arc_end", structure_key(plant.spec()), steps), build)
+
+
+def _null_space(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal bases ``(Y, Z)`` of the row space and the null space of ``J`` (``nx x K``), by its SVD."""
+    _, sv, Vt = np.linalg.svd(J)
+    rank = int(np.count_nonzero(sv > 1e-12 * sv[0]))
+    return Vt[:rank].T, Vt[rank:].T
+
+
+def _reduced_positive(H: np.ndarray, J: np.ndarray) -> bool:
+    """Whether ``H`` is positive definite on the null space of ``J`` (the reduced Hessian ``Z^T H Z``)."""
+    Z = _null_space(J)[1]
+    return Z.shape[1] == 0 or float(np.linalg.eigvalsh(Z.T @ H @ Z).min()) > 0.0
+
+
+def difference_hessian(jacobian: Any, z: np.ndarray, nu: np.ndarray, J: np.ndarray,
+                       null_space: bool | None = None) -> np.ndarray:
+    """The Hessian of ``nu^T r`` at ``z`` by differences of the exact Jacobians ``jacobian(z') = dr/dz``
+    (``J = jacobian(z)``), symmetrised: along the null space of ``J`` where that takes fewer arc evaluations
+    (``null_space``, default :data:`NULL_SPACE_HESSIAN`: the same KKT steps, ``Y^T H Y = 0``), else along every
+    duration."""
+    K = z.size
+    g0 = J.T @ nu
+    Y, Z = _null_space(J)
+    rank, m = Y.shape[1], Z.shape[1]
+    if (NULL_SPACE_HESSIAN if null_space is None else null_space) and m * K < K * (K + 1) // 2:
+        HZ = np.column_stack([(jacobian(z + FD_STEP * Z[:, i]).T @ nu - g0) / FD_STEP for i in range(m)])
+        ZZ, YZ = Z.T @ HZ, Y.T @ HZ
+        Q = np.hstack([Y, Z])
+        return Q @ np.block([[np.zeros((rank, rank)), YZ], [YZ.T, 0.5 * (ZZ + ZZ.T)]]) @ Q.T
+    H = np.column_stack([(jacobian(z + FD_STEP * e).T @ nu - g0) / FD_STEP for e in np.eye(K)])
+    return 0.5 * (H + H.T)
 
 
 def _row_max(X: ca.MX) -> ca.MX:
@@ -201,11 +246,13 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     :func:`~.switching.nonlinear_switching_on_intervals`) and, when arcs outnumber the end conditions, the
     Hessian of the Lagrangian ``sum(d) + nu^T (x_N - x_end)`` in the durations (``K x K``, physical units:
     ``nu`` the multiplier with ``1 + J^T nu = 0`` for ``J = dx_N/dd``, independent of the state and time
-    scaling; the rank-one-updated one at convergence), else None. ``hessian0``: such a Hessian of the same
-    arcs from a warm start's solve; the first KKT steps use it instead of ``K`` chains of differences (a step
-    that fails still gets a fresh difference Hessian). The linear model's closed-form Hessian as ``hessian0``
-    of a cold refinement was tried and dropped: 3 of 10 nonlinear thesis moves at r = 1, 2 faster by 15-25 %,
-    the robust descent r = 1 1.8x slower (its first steps failed). Raises
+    scaling; the rank-one-updated one at convergence, from differences along the null space of ``J``: its
+    action on the directions the steps use), else None. ``hessian0``: such a Hessian of the same
+    arcs from a warm start's solve; the first KKT steps use it instead of the chains of differences (a step
+    that fails still gets a fresh difference Hessian), unless it is not positive definite on the null space of
+    the first ``J`` (no Hessian at a nearby minimum: it would steer Newton away from one). The linear model's
+    closed-form Hessian as ``hessian0`` of a cold refinement was tried and dropped: 3 of 10 nonlinear thesis
+    moves at r = 1, 2 faster by 15-25 %, the robust descent r = 1 1.8x slower (its first steps failed). Raises
     :class:`SolveError` when Newton does not converge, an arc shrinks to zero (``return_status = "zero_arc"``)
     or a node leaves the position range.
     """
@@ -236,10 +283,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     G = kkt(z, nu, J, r)
 
     def hessian(z: np.ndarray, nu: np.ndarray, J: np.ndarray) -> np.ndarray:
-        """The Hessian of ``nu^T r`` by differences of exact Jacobians (one chain per arc), symmetrised."""
-        g0 = J.T @ nu
-        H = np.column_stack([(resid(z + FD_STEP * e)[1].T @ nu - g0) / FD_STEP for e in np.eye(K)])
-        return 0.5 * (H + H.T)
+        return difference_hessian(lambda zz: resid(zz)[1], z, nu, J)
 
     it = 0
     # The Hessian by differences first, then symmetric rank-one updates from the exact Jacobians after every
@@ -254,7 +298,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     H, exact_h = None, False
     if K > nx and hessian0 is not None:
         h0 = np.asarray(hessian0, float)
-        if h0.shape == (K, K) and np.all(np.isfinite(h0)):
+        if h0.shape == (K, K) and np.all(np.isfinite(h0)) and _reduced_positive(h0, J):
             H = 0.5 * (h0 + h0.T) * t_ref  # in z = d / T_ref (the z-Lagrangian is the physical one / T_ref)
     while it < MAX_ITER:
         if np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL):
