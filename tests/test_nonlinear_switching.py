@@ -404,9 +404,10 @@ def test_the_merit_line_search_takes_fewer_chains_to_the_same_kkt_point(monkeypa
     # the lagged descent to first bond at robust order 2 (problems/nonlinear/descent_first_bond.toml): 13 arcs,
     # 9 end conditions. Accepting a damped step where the l1 merit decreases (arc_newton.MERIT_FACTOR), not only
     # where the KKT residual does: the move ending 0.5 deg lower cold (from the linear seed), then this move warm
-    # from it (its converged Hessian seeds Newton) took 29 + 12 chains instead of 44 + 58 when measured; the
-    # points must be the same. Source: the KKT-residual-only line search (MERIT_FACTOR = 0, the code before),
-    # whose optimum matches IPOPT's (test_newton_reaches_the_ipopt_optimum): 1e-12 of the move
+    # from it (its converged Hessian seeds Newton) took 29 + 12 chains instead of 44 + 58 when measured (30 in all
+    # instead of 66 since the null-space difference Hessian); the points must be the same. Source: the
+    # KKT-residual-only line search (MERIT_FACTOR = 0, the code before), whose optimum matches IPOPT's
+    # (test_newton_reaches_the_ipopt_optimum): 1e-12 of the move
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.design import solve
     from wb_ocp.io import load_problem
