@@ -13,10 +13,13 @@ at robust orders 1 and 2, without and with the amplifier lag (20 designs), this 
 
 with the wall time of each (for orientation only) and the move times; ``--random N`` adds ``N`` cold designs of
 seeded random moves (0.5-30 deg, at least 3 deg long, r = 1 or 2, lag or not: valid inputs only, the same draws in
-every run). ``--baseline ROOT`` runs the same in another checkout (``git archive <commit> | tar -x -C ROOT``) and
-compares the move times. Each tree runs in a fresh process. Run::
+every run); ``--nodes K ...`` the 20 again with ``K`` shooting nodes per arc (the files' 12: other RK4 chains, other
+paths through the Newton's line search). A run that ends in the grid stage (IPOPT on the grid after the arcs
+failed) is marked ``(grid)``: its IPOPT time is not in the arc counts, so the totals per group give the wall time
+and how many did. ``--baseline ROOT`` runs the same in another checkout (``git archive <commit> | tar -x -C ROOT``)
+and compares the move times. Each tree runs in a fresh process. Run::
 
-    python benchmarks/bench_arc_newton.py [--baseline ROOT] [--random N] [--name arc_newton]
+    python benchmarks/bench_arc_newton.py [--baseline ROOT] [--random N] [--nodes K ...] [--name arc_newton]
 
 Writes ``benchmarks/results/<name>.json`` and ``<name>.md``.
 """
@@ -53,9 +56,11 @@ def random_moves(n: int) -> list[tuple[float, float, int, bool]]:
     return out
 
 
-def worker(n_random: int = 0) -> dict[str, Any]:
+def worker(n_random: int = 0, nodes: tuple[int, ...] = ()) -> dict[str, Any]:
     """The 20 designs (and ``n_random`` random ones) in this process (the wb_ocp on ``sys.path``), counting arc
-    evaluations and chains."""
+    evaluations and chains; ``nodes``: the 20 again with these shooting nodes per arc (the files': 12)."""
+    import dataclasses
+
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.design import solve
     from wb_ocp.io import load_problem
@@ -86,22 +91,27 @@ def worker(n_random: int = 0) -> dict[str, Any]:
         t = time.perf_counter()
         sol = solve(*args, **kwargs)
         return sol, {"arc_evaluations": counts["arcs"], "chains": counts["chains"], "wall_s": time.perf_counter() - t,
-                     "move_time_s": sol.move_time_s, "status": sol.status}
+                     "move_time_s": sol.move_time_s, "status": sol.status,
+                     "grid_stage": any("grid" in s["stage"] for s in sol.stats["stages"])}
 
     rows = {}
-    for name in MOVES:
-        prob = load_problem(ROOT / "problems" / "nonlinear" / f"{name}.toml")
-        move, tr = prob.move, prob.transcription
-        near = move.replace(end=move.end + math.copysign(math.radians(NEARBY_DEG), move.end - move.start))
-        for r in (1, 2):
-            for lag in (False, True):
-                plant = from_spec({**prob.plant.spec(), "amplifier_lag": lag})
-                _, cold = run(plant, move, robust=r, transcription=tr)
-                seed = solve(plant, near, robust=r, transcription=tr)
-                _, warm = run(plant, move, robust=r, transcription=tr, warm_start=seed)
-                rows[f"{name} r={r} lag={'yes' if lag else 'no'}"] = {"cold": cold, "warm": warm}
-                print(f"{name} r={r} lag={lag}: cold {cold['arc_evaluations']} arcs, warm {warm['arc_evaluations']}",
-                      file=sys.stderr, flush=True)
+    for k in (None, *nodes):
+        for name in MOVES:
+            prob = load_problem(ROOT / "problems" / "nonlinear" / f"{name}.toml")
+            move, tr = prob.move, prob.transcription
+            if k is not None:
+                tr = dataclasses.replace(tr, nodes_per_segment=k)
+            near = move.replace(end=move.end + math.copysign(math.radians(NEARBY_DEG), move.end - move.start))
+            for r in (1, 2):
+                for lag in (False, True):
+                    plant = from_spec({**prob.plant.spec(), "amplifier_lag": lag})
+                    _, cold = run(plant, move, robust=r, transcription=tr)
+                    seed = solve(plant, near, robust=r, transcription=tr)
+                    _, warm = run(plant, move, robust=r, transcription=tr, warm_start=seed)
+                    key = f"{name} r={r} lag={'yes' if lag else 'no'}" + ("" if k is None else f" nodes={k}")
+                    rows[key] = {"cold": cold, "warm": warm}
+                    print(f"{key}: cold {cold['arc_evaluations']} arcs, warm {warm['arc_evaluations']}",
+                          file=sys.stderr, flush=True)
     base = load_problem(ROOT / "problems" / "nonlinear" / "descent_first_bond.toml")
     for a, b, r, lag in random_moves(n_random):
         plant = from_spec({**base.plant.spec(), "amplifier_lag": lag})
@@ -112,12 +122,18 @@ def worker(n_random: int = 0) -> dict[str, Any]:
     return rows
 
 
-def spawn(tree: Path, n_random: int) -> dict[str, Any]:
+def spawn(tree: Path, n_random: int, nodes: tuple[int, ...] = ()) -> dict[str, Any]:
     env = {**os.environ, "PYTHONPATH": str(tree), "OPENBLAS_NUM_THREADS": "1", "WB_OCP_CACHE_DIR": "off"}
     env.pop("WB_OCP_COMPILE", None)
-    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", "--random", str(n_random)],
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", "--random", str(n_random),
+                        *(["--nodes", *map(str, nodes)] if nodes else [])],
                        env=env, capture_output=True, text=True, check=True, cwd=str(tree))
     return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _group(key: str) -> str:
+    """The designs' group of a row: the 20 thesis designs, the same with other nodes per arc, or the random ones."""
+    return "random moves" if key.startswith("random") else key.split(" ")[-1] if "nodes=" in key else "thesis"
 
 
 def markdown(data: dict[str, Any]) -> str:
@@ -126,38 +142,57 @@ def markdown(data: dict[str, Any]) -> str:
              f"Run: `{data['command']}` on {env['date_utc']} ({env['cpu_count']} cores, CasADi {env['casadi']}), "
              "CasADi's virtual machine, no disk cache. Counts are exact (they do not depend on the host); wall "
              "times are for orientation. Cold = `solve` from nothing (the linear-model seed, the arc Newton, its "
-             f"repairs, where those fail the grid stage); warm = from the move ending {NEARBY_DEG} deg further. An "
-             "arc evaluation = one move arc's RK4 steps with their Jacobians; a chain = all arcs once.", ""]
+             f"repairs, where those fail the grid stage: `grid`); warm = from the move ending {NEARBY_DEG} deg "
+             "further. An arc evaluation = one move arc's RK4 steps with their Jacobians; a chain = all arcs once.",
+             ""]
     head = "| design | cold arcs | cold chains | cold s | warm arcs | warm chains | warm s | status |"
     sep = "|---|---|---|---|---|---|---|---|"
     if base:
         head = head[:-len(" status |")] + " baseline cold arcs | baseline warm arcs | move time vs baseline | status |"
         sep += "---|---|---|"
     lines += [head, sep]
-    tot = {k: 0 for k in ("cold", "warm", "bcold", "bwarm", "rcold", "brcold")}
+    totals: dict[str, dict[str, dict[str, float]]] = {}
+
+    def add(group: str, which: str, c: dict[str, Any], w: dict[str, Any] | None) -> None:
+        t = totals.setdefault(group, {}).setdefault(which, dict.fromkeys(
+            ("designs", "cold", "warm", "cold_s", "warm_s", "grid"), 0.0))
+        t["designs"] += 1
+        t["cold"] += c["arc_evaluations"]
+        t["cold_s"] += c["wall_s"]
+        t["grid"] += bool(c.get("grid_stage")) + bool(w and w.get("grid_stage"))
+        if w:
+            t["warm"] += w["arc_evaluations"]
+            t["warm_s"] += w["wall_s"]
+
+    def grid(d: dict[str, Any]) -> str:
+        return " (grid)" if d.get("grid_stage") else ""
+
     for key, row in cur.items():
         c, w = row["cold"], row.get("warm")
         rand = w is None
-        tot["rcold" if rand else "cold"] += c["arc_evaluations"]
-        tot["warm"] += 0 if rand else w["arc_evaluations"]
-        cells = [key, c["arc_evaluations"], c["chains"], f"{c['wall_s']:.3f}"]
-        cells += ["-", "-", "-"] if rand else [w["arc_evaluations"], w["chains"], f"{w['wall_s']:.3f}"]
+        add(_group(key), "current", c, w)
+        cells = [key, f"{c['arc_evaluations']}{grid(c)}", c["chains"], f"{c['wall_s']:.3f}"]
+        cells += ["-", "-", "-"] if rand else [f"{w['arc_evaluations']}{grid(w)}", w["chains"], f"{w['wall_s']:.3f}"]
         if base:
             b = base[key]
-            tot["brcold" if rand else "bcold"] += b["cold"]["arc_evaluations"]
+            add(_group(key), "baseline", b["cold"], b.get("warm"))
             dt = abs(c["move_time_s"] / b["cold"]["move_time_s"] - 1)
             if not rand:
-                tot["bwarm"] += b["warm"]["arc_evaluations"]
                 dt = max(dt, abs(w["move_time_s"] / b["warm"]["move_time_s"] - 1))
-            cells += [b["cold"]["arc_evaluations"], "-" if rand else b["warm"]["arc_evaluations"], f"{dt:.1e}"]
+            cells += [f"{b['cold']['arc_evaluations']}{grid(b['cold'])}",
+                      "-" if rand else f"{b['warm']['arc_evaluations']}{grid(b['warm'])}", f"{dt:.1e}"]
         cells.append(c["status"] if rand else f"{c['status']} / {w['status']}")
         lines.append("| " + " | ".join(str(x) for x in cells) + " |")
-    total = f"Total arc evaluations of the 20 thesis designs: cold {tot['cold']}, warm {tot['warm']}"
-    if base:
-        total += f"; baseline (`{data['baseline_root']}`) cold {tot['bcold']}, warm {tot['bwarm']}"
-    if any("warm" not in row for row in cur.values()):
-        total += f". Random moves, cold: {tot['rcold']}" + (f", baseline {tot['brcold']}" if base else "")
-    lines += ["", total + "."]
+    lines += ["", "Totals per group (arc evaluations, wall seconds, runs that ended in the grid stage, cold and warm):",
+              "",
+              "| group | code | designs | cold arcs | warm arcs | cold s | warm s | grid stage |",
+              "|---|---|---|---|---|---|---|---|"]
+    for group, by in totals.items():
+        for which, t in by.items():
+            name = "this tree" if which == "current" else f"baseline `{data['baseline_root']}`"
+            lines.append(f"| {group} | {name} | {int(t['designs'])} | {int(t['cold'])} | "
+                         f"{int(t['warm']) if group != 'random moves' else '-'} | {t['cold_s']:.2f} | "
+                         f"{t['warm_s']:.2f} | {int(t['grid'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -166,22 +201,26 @@ def main() -> int:
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--baseline", metavar="ROOT", help="also count with the wb_ocp of ROOT")
     ap.add_argument("--random", type=int, default=0, metavar="N", help="also N seeded random moves, cold")
+    ap.add_argument("--nodes", type=int, nargs="*", default=[], metavar="K",
+                    help="also the 20 designs with K shooting nodes per arc (the files' 12)")
     ap.add_argument("--name", default="arc_newton")
     a = ap.parse_args()
     if a.worker:
-        print(json.dumps(worker(a.random)))
+        print(json.dumps(worker(a.random, tuple(a.nodes))))
         return 0
     sys.path.insert(0, str(HERE))
     from _common import environment, write_results
 
-    data: dict[str, Any] = {"environment": environment(), "current": spawn(ROOT, a.random),
+    nodes = tuple(a.nodes)
+    data: dict[str, Any] = {"environment": environment(), "current": spawn(ROOT, a.random, nodes),
                             "command": "python benchmarks/bench_arc_newton.py"
                                        + (" --baseline ROOT" if a.baseline else "")
                                        + (f" --random {a.random}" if a.random else "")
+                                       + (f" --nodes {' '.join(map(str, nodes))}" if nodes else "")
                                        + (f" --name {a.name}" if a.name != "arc_newton" else "")}
     if a.baseline:
         data["baseline_root"] = a.baseline
-        data["baseline"] = spawn(Path(a.baseline).resolve(), a.random)
+        data["baseline"] = spawn(Path(a.baseline).resolve(), a.random, nodes)
     j, md = write_results(a.name, data, markdown(data))
     print(f"wrote {j} and {md}")
     return 0
