@@ -13,7 +13,10 @@ and judged on an **independent dense grid** over the box (``CHECK_OMEGA`` x ``CH
 points, none of them the design's own scenario set or search grid): the worst residual of any move,
 the worst grid point re-simulated by scipy (:func:`wb_ocp.analysis.evaluate`, DOP853; the grid itself by
 the fixed-step RK4 of :func:`wb_ocp.analysis.worst_case.box_residuals`, or the modal propagation on
-the linear model). The cycle time is on the nominal evaluation plant (SPEC 4.2).
+the linear model). Both simulate the command the drive plays: the design's command, gravity-compensated for
+the *nominal* evaluation plant where the design plant has no gravity (:func:`played`), on the scaled plant;
+a scaled plant's own gravity torque (``inertia_scale`` scales it) is not known to the drive. The cycle time
+is on the nominal evaluation plant (SPEC 4.2).
 
 Scenario lists are seeded by the robust order 2 design of the same move (a cold scenario design often
 stops at IPOPT's iteration limit); box designs run as a problem file's ``[robustness] box`` does (seeded
@@ -43,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import RESULTS, environment, markdown_table, write_results  # noqa: E402
 
 from wb_ocp import Box, load_problem  # noqa: E402
+from wb_ocp.analysis import evaluate  # noqa: E402
 from wb_ocp.analysis.worst_case import box_residuals  # noqa: E402
 from wb_ocp.cycle import evaluate_move, gravity_compensated, solve_cycle  # noqa: E402
 from wb_ocp.demo import table_7_3_plants  # noqa: E402
@@ -77,6 +81,17 @@ def relabel(sol: Any) -> Any:
     return sol.replace(plant_spec={**sol.plant_spec, "robust_order": 0}, scenario_specs=[])
 
 
+def played(sol: Any, design_plant: Any, nominal: Any, scales: dict[str, float]) -> float:
+    """Residual (scipy DOP853, the full settling window) of what the drive plays -- ``sol``'s command
+    gravity-compensated for the ``nominal`` evaluation plant, as the check grid simulates it -- on ``nominal``
+    scaled by ``scales``. (``evaluate_move`` on the scaled plant would compensate for the scaled plant's own
+    gravity torque, which the drive does not know: on the box cycle's descent 10.04 m/s^2 against 9.96.)"""
+    cmd = gravity_compensated(sol, design_plant, nominal)
+    rep, _ = evaluate(cmd, nominal.scaled(**scales), target=sol.move.end, limit=sol.move.vibration_limit,
+                      start=sol.move.start)
+    return rep.residual_vibration_m_s2
+
+
 def judge(res: Any, w: float, own_plant: bool = False) -> dict[str, Any]:
     """Worst residual of the cycle's moves over the check grid of the box of half-width ``w``, on the
     cycle's evaluation plant (``own_plant``: each move on its own design plant, the linear model)."""
@@ -92,11 +107,11 @@ def judge(res: Any, w: float, own_plant: bool = False) -> dict[str, Any]:
         if r[i] > worst:
             worst, worst_at, worst_move, worst_ev = float(r[i]), grid[i], m, ev
     # the worst grid point re-simulated by scipy (DOP853), the full settling window
-    rep, _ = evaluate_move(worst_move.solution, worst_move.design_plant, worst_ev.scaled(**worst_at))
+    scipy = played(worst_move.solution, worst_move.design_plant, worst_ev, worst_at)
     limit = res.moves[0].solution.move.vibration_limit
     return {"worst_residual_m_s2": worst, "worst_point": worst_at, "worst_move": worst_move.name,
-            "worst_residual_scipy_m_s2": rep.residual_vibration_m_s2,
-            "within_limit": bool(max(worst, rep.residual_vibration_m_s2) <= limit),
+            "worst_residual_scipy_m_s2": scipy,
+            "within_limit": bool(max(worst, scipy) <= limit),
             "grid_points": len(grid), "check_time_s": time.perf_counter() - t0}
 
 
@@ -190,7 +205,7 @@ def judge_saved(directory: Path, w: float) -> dict[str, Any]:
         np.linspace(1 - w, 1 + w, 9), (1 - JB, 1.0, 1 + JB), (1 - JB, 1.0, 1 + JB))]
     worst = []
     for m in res.moves:
-        r = [evaluate_move(m.solution, m.design_plant, ev.scaled(**p))[0].residual_vibration_m_s2 for p in grid]
+        r = [played(m.solution, m.design_plant, ev, p) for p in grid]
         worst.append({"move": m.name, "worst_residual_scipy_m_s2": max(r), "at": grid[int(np.argmax(r))]})
     out["scipy_9x3x3"] = worst
     out["within_limit_scipy_9x3x3"] = bool(max(x["worst_residual_scipy_m_s2"] for x in worst) <= 10.0)
