@@ -161,11 +161,17 @@ def main() -> None:
             t_p = runs[f"{best_cold} r={r}"][0]["move_time_s"] if best_cold else None
             pc = peers[best_cold]["cold_s"] if best_cold else float("nan")
             pw = peers[best_warm]["warm_s"] if best_warm else float("nan")
-            summary[f"r={r}"][m] = {**med, "cold_ratio": pc / med["cold_s"], "warm_ratio": pw / med["warm_s"],
+            # a ratio only between like and like: the peers run in CasADi's virtual machine (a jit-compiled peer is
+            # not run), so wb_ocp's compiled rows get none
+            like = not m.endswith("_compiled")
+            summary[f"r={r}"][m] = {**med, "cold_ratio": pc / med["cold_s"] if like else None,
+                                    "warm_ratio": pw / med["warm_s"] if like else None,
                                     "move_time_s": t_w, "no_longer_than_peer": t_p is None or t_w <= t_p}
             rows.append([f"r={r}", m, f"{med['cold_s'] * 1e3:.0f}", f"{best_cold} {pc * 1e3:.0f}",
-                         f"{pc / med['cold_s']:.2f}x", f"{med['warm_s'] * 1e3:.0f}", f"{best_warm} {pw * 1e3:.0f}",
-                         f"{pw / med['warm_s']:.2f}x", f"{med['nearby_s'] * 1e3:.1f}", f"{t_w * 1e3:.6f}",
+                         f"{pc / med['cold_s']:.2f}x" if like else "- (peers uncompiled)",
+                         f"{med['warm_s'] * 1e3:.0f}", f"{best_warm} {pw * 1e3:.0f}",
+                         f"{pw / med['warm_s']:.2f}x" if like else "-", f"{med['nearby_s'] * 1e3:.1f}",
+                         f"{t_w * 1e3:.6f}",
                          f"{t_p * 1e3:.6f}" if t_p else "-",
                          f"{w[0]['residual_m_s2']:.3g}", " + ".join(w[0]["stages"]),
                          " + ".join(w[0]["nearby_stages"])])

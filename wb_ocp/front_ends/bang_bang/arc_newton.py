@@ -77,7 +77,9 @@ ARC_MEMO = 1024
 #: with the memo); ``Y^T H Y`` is set to 0 (the rank-one updates start from it: 0 took fewer evaluations than
 #: ``I`` or ``10 I``). Measured on the 20 nonlinear thesis designs (five moves, r = 1, 2, with and without the lag)
 #: against along every duration: arc evaluations cold 3072 -> 2278, warm from the move 0.5 deg further
-#: 1783 -> 1350, 14 seeded random moves cold 1494 -> 1339, the same optima to 5e-14 (``bench_arc_newton.py``).
+#: 1783 -> 1350, 40 seeded random moves cold 3072 -> 2794, the same optima to 8e-14; with 6 nodes per arc warm
+#: 2140 -> 1882 but cold 3826 -> 4158, where the descent to first bond at r = 1 now drops a needed arc and ends in
+#: the grid stage (0.60 s instead of 0.11 s, the same move: ``bench_arc_newton.py --random 40 --nodes 6``).
 #: False: along every duration.
 NULL_SPACE_HESSIAN = True
 
