@@ -170,6 +170,27 @@ class EndWithinBudget(Constraint):
         if any(self.free_rigid):
             self.key = "budget-free" + "".join("1" if f else "0" for f in self.free_rigid)
 
+    def _parts(self, plant, s, X, x_end) -> dict[str, Any]:
+        """The end error's pieces: ``{"response": tip rows}`` of a free-rigid scenario with a sampled free
+        response, else ``{"zero": rows that must vanish, "terms": (re, im) of each amplitude term}``
+        (``im`` None for a coasting crank's real tip contribution)."""
+        A, c, n = plant.linearization(self.targets[s])
+        free = s < len(self.free_rigid) and self.free_rigid[s]
+        d = X[:, -1] - x_end
+        if free:
+            d = d - rigid_offset_curvature(plant, X[:, -1], self.targets[s])
+            rows = free_response_rows(A, c, n)
+            if rows is not None:  # the free response sampled: |tip(t_k)| <= budget, both signs (linear rows)
+                return {"response": ca.mtimes(ca.DM(rows), d[:n]) / FREE_RESPONSE_MARGIN}
+        d = d[:n]
+        real, cplx = modal_rows(A, c, n)
+        if free:
+            real = []
+        zero = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
+        terms = [(ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)) for co in cplx]
+        terms += [(ca.mtimes(ca.DM(r).T, d), None) for r in (real_tip_rows(A, c, n) if free else [])]
+        return {"zero": zero, "terms": terms}
+
     def expressions(self, plant, s, X, x_end, budget):
         """End conditions allowing a residual vibration up to ``budget`` (m/s^2).
 
@@ -180,30 +201,41 @@ class EndWithinBudget(Constraint):
         left free: a budget replaces exact rest. A free-rigid scenario instead bounds its sampled
         linearised free response, both signs (:func:`free_response_rows`; linear rows).
         """
-        A, c, n = plant.linearization(self.targets[s])
-        free = s < len(self.free_rigid) and self.free_rigid[s]
-        d = X[:, -1] - x_end
-        if free:
-            d = d - rigid_offset_curvature(plant, X[:, -1], self.targets[s])
-            rows = free_response_rows(A, c, n)
-            if rows is not None:  # the free response sampled: |tip(t_k)| <= budget, both signs (linear rows)
-                tip = ca.mtimes(ca.DM(rows), d[:n]) / FREE_RESPONSE_MARGIN
-                g = ca.vertcat(tip - budget, -tip - budget)
-                return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
-        d = d[:n]
-        real, cplx = modal_rows(A, c, n)
-        if free:
-            real = []
-        g = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
+        parts = self._parts(plant, s, X, x_end)
+        if "response" in parts:
+            return _response_rows(parts["response"], budget)
+        g = list(parts["zero"])
         amp = 0
-        for co in cplx:
-            re, im = ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)
-            amp = amp + ca.sqrt(re**2 + im**2 + 1e-12)
-        for r in real_tip_rows(A, c, n) if free else []:  # a free scenario without a lightly damped mode
-            amp = amp + ca.sqrt(ca.mtimes(ca.DM(r).T, d) ** 2 + 1e-12)
+        for re, im in parts["terms"]:
+            amp = amp + ca.sqrt(re**2 + (0 if im is None else im**2) + 1e-12)
         n_zero = len(g)
         g.append(amp - budget)
         return ca.vertcat(*g), [0.0] * n_zero + [-np.inf], [0.0] * (n_zero + 1)
+
+    def polygon_expressions(self, plant, s, X, x_end, budget, sides: int):
+        """:meth:`expressions` with the amplitude circle replaced by the inscribed regular polygon of ``sides``
+        sides (``Re(e^{-i phi} z) <= cos(pi / sides) budget``; a real tip term: ``|r d| <= budget``): rows
+        linear in the end error, conservative by at most ``1 - cos(pi / sides)`` of the budget. Only where
+        one term carries the amplitude (a sum over several needs their split as variables); else None."""
+        parts = self._parts(plant, s, X, x_end)
+        if "response" in parts:
+            return _response_rows(parts["response"], budget)
+        if len(parts["terms"]) != 1:
+            return None
+        re, im = parts["terms"][0]
+        if im is None:
+            amp = [re - budget, -re - budget]
+        else:
+            phis = 2 * np.pi * np.arange(sides) / sides
+            amp = [np.cos(ph) * re + np.sin(ph) * im - np.cos(np.pi / sides) * budget for ph in phis]
+        n_zero = len(parts["zero"])
+        return ca.vertcat(*parts["zero"], *amp), [0.0] * n_zero + [-np.inf] * len(amp), [0.0] * (n_zero + len(amp))
+
+
+def _response_rows(tip: Any, budget: float) -> tuple[Any, list[float], list[float]]:
+    """``|tip_k| <= budget`` as rows ``tip - budget <= 0``, ``-tip - budget <= 0``."""
+    g = ca.vertcat(tip - budget, -tip - budget)
+    return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
 
 
 def end_constraints(budget_targets: list[np.ndarray] | None, free_rigid: tuple[bool, ...] = ()) -> list[Constraint]:

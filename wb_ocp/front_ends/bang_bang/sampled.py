@@ -35,10 +35,13 @@ tip-acceleration amplitude the end error leaves) and the command is re-simulated
 Non-LTI plants (the nonlinear slider crank, with or without the lag): each ``N`` on the fixed grid,
 through the plant's RK4 step (``plant.discretize("zoh", substeps, Ts)``), rest at both ends (the hold
 torque after the move keeps the plant there), the crank's operating range, ``|u| <= limit``.
-With rest at the end (the bond cycle) each ``N`` is decided by the least peak of its samples,
-by sequential LP (:func:`.sequential.min_peak`): feasible when it is within the limit, infeasible when
-a converged min-peak point is above it; the minimal ``N``'s samples then get the secondary objective by
-Gauss-Newton SQP (:func:`.sequential.smoothest`). With a vibration budget, or where those do not
+Each ``N`` is decided by the least peak of its samples, by sequential LP (:func:`.sequential.min_peak`):
+feasible when it is within the limit, infeasible when a converged min-peak point is above it; the minimal
+``N``'s samples then get the secondary objective by Gauss-Newton SQP (:func:`.sequential.smoothest`). With rest
+at the end (the bond cycle) the end rows are the end state; with a vibration budget (the box cycle's scenario
+designs) each scenario's amplitude circle is its inscribed 64-gon (:data:`.sequential.BUDGET_POLYGON`: at most
+0.12 % of the budget given away; on the box cycle the moves' exchanges took 19 s in all instead of 6.9 min
+of IPOPT, one move a sample longer). Where those do not apply (a budget summed over several modes) or do not
 converge, an NLP per ``N`` (IPOPT): decisions the samples and the node states of every scenario,
 continuity by ``Function.map`` over the samples, the same secondary objective; ``N`` then counts as
 infeasible when IPOPT finds no feasible point (reports infeasibility, or has not converged within
@@ -712,7 +715,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     """``N`` down from ``n0`` while a feasible point is found, up (at most to ``limit_n``, default
     :func:`search_limit`) while not (see the module's docstring).
 
-    With ``sequential`` (None, the default: when the end mode is rest, the scope of :mod:`.sequential`; the
+    With ``sequential`` (None, the default: where :mod:`.sequential` applies, :func:`~.sequential.applies`; the
     front end's ``min_peak = false`` passes False) each ``N`` is
     decided by the least peak of its samples (:func:`~.sequential.min_peak`, sequential LP): feasible when it
     is within the limit, not when a converged min-peak point is above it (a local certificate); the
@@ -722,7 +725,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     and 4-7 QPs for the smoothing, the same minimal ``N`` of every move as IPOPT's search and the same
     samples to 2e-6 of the limit (IPOPT's bound relaxation).
 
-    IPOPT (``sequential=False``, the vibration budget, or the fallback): a probe below a feasible ``N`` starts
+    IPOPT (``sequential=False``, outside that scope, or the fallback): a probe below a feasible ``N`` starts
     from that ``N``'s samples and gets ``probe_factor`` (default :data:`NLP_PROBE_FACTOR`) times its
     iterations. With ``probe_from_seed`` a failed probe (either method) is tried again from ``seed_cmd``
     (recorded as ``"guess": "seed"``). Measured on the box cycle's descent_first_bond (nominal + omega edges,
@@ -734,7 +737,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     ``n0`` then starts from the warm start's samples with :data:`~wb_ocp.front_ends.bang_bang.WARM_START_IPOPT`
     and the probe is taken over (recorded with ``"carried": True``) instead of re-run.
     """
-    from .sequential import min_peak
+    from .sequential import applies, min_peak
 
     tries: list[dict[str, Any]] = []
     found: dict[int, tuple[np.ndarray, list[np.ndarray]]] = {}
@@ -745,7 +748,7 @@ def _search_nlp(ctx: Any, rate: float, n0: int, seed_cmd: Command,
     carried = dict(carried or {})
     factor = NLP_PROBE_FACTOR if probe_factor is None else probe_factor
     if sequential is None:
-        sequential = ctx.end_mode == "rest"
+        sequential = applies(ctx)
 
     def by_min_peak(N: int, guess: np.ndarray) -> tuple[Any, dict[str, Any]] | None:
         mp = min_peak(ctx, N, rate, guess / ctx.limit)

@@ -110,22 +110,13 @@ class SampledNLP:
         W = ca.MX.sym("w", w)
         V = W[:N].T
         ends, end_funcs = [], []
-        for j, (p, nx) in enumerate(zip(scenarios, nxs)):
-            xs, sj = ca.SX.sym("xN", nx), ca.SX.sym("s", nx)
-            if budget is None:
-                e, lb, ub = xs, None, None  # bounds: x_end / s, given per move
-            else:
-                ge, lb, ub = EndWithinBudget(end_targets, tuple(free_rigid)).expressions(
-                    p, j, ca.diag(sj) @ xs, ca.DM(end_targets[j]), budget)
-                e = ca.vertcat(*[ge[i] if lb[i] == ub[i] else ge[i] / budget for i in range(ge.shape[0])])
-            lam = ca.SX.sym("lam", e.shape[0])
-            E = ca.Function("end", [xs, sj], [e])
-            EJ = ca.Function("end_jac", [xs, sj], [ca.densify(ca.jacobian(e, xs))])
-            EH = ca.Function("end_hess", [xs, sj, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, e), xs)[0]))])
+        for j, p in enumerate(scenarios):
+            E, EJ, EH, lb, ub = end_rows(p, None if budget is None else end_targets[j],
+                                         j < len(free_rigid) and free_rigid[j], budget)
             end_funcs.append((E, EJ, EH))
             eoff.append(g)
-            ne.append(e.shape[0])
-            g += e.shape[0]
+            ne.append(E.size1_out(0))
+            g += E.size1_out(0)
             ends.append((lb, ub))
         self.lay = _Layout(N, xoff, goff, soff, eoff, ne, w, g)
         self.ends = ends
@@ -287,6 +278,40 @@ class SampledNLP:
                 lbx[idx], ubx[idx] = rng[0] / s[pi], rng[1] / s[pi]
         p[q:q + 3] = vb, va, limit
         return w0, p, lbx, ubx, lbg, ubg
+
+
+def end_rows(p: Any, target: np.ndarray | None, free_rigid: bool, budget: float | None,
+             polygon: int | None = None) -> tuple[Any, ...] | None:
+    """The end rows of one scenario on its scaled end state ``xs`` (``x_N = s * xs``): ``(E, EJ, EH, lb, ub)``,
+    ``E(xs, s)`` the rows, ``EJ`` their dense Jacobian in ``xs``, ``EH(xs, s, lam)`` the upper Hessian of
+    ``lam' E``. At rest (``budget`` None) the rows are ``xs`` itself, ``lb = ub = None`` (the bounds are the
+    move's ``x_end / s``); with a budget, :class:`~wb_ocp.ocp.constraints.EndWithinBudget` linearised at
+    ``target`` (``free_rigid``: an inertia or damping scenario), its amplitude rows divided by the budget, with
+    their bounds; ``polygon``: the amplitude circle as its inscribed polygon of that many sides
+    (:meth:`~wb_ocp.ocp.constraints.EndWithinBudget.polygon_expressions`; None where that does not apply).
+    Cached by the plant, target and budget (the NLP of every ``N`` and :mod:`.sequential` share them)."""
+    def build() -> tuple[Any, ...] | None:
+        nx = p.nx
+        xs, sj = ca.SX.sym("xN", nx), ca.SX.sym("s", nx)
+        if budget is None:
+            e, lb, ub = xs, None, None
+        else:
+            con = EndWithinBudget([np.asarray(target, float)], (bool(free_rigid),))
+            args = (p, 0, ca.diag(sj) @ xs, ca.DM(target), budget)
+            rows = con.expressions(*args) if polygon is None else con.polygon_expressions(*args, polygon)
+            if rows is None:
+                return None
+            ge, lb, ub = rows
+            e = ca.vertcat(*[ge[i] if lb[i] == ub[i] else ge[i] / budget for i in range(ge.shape[0])])
+        lam = ca.SX.sym("lam", e.shape[0])
+        E = ca.Function("end", [xs, sj], [e])
+        EJ = ca.Function("end_jac", [xs, sj], [ca.densify(ca.jacobian(e, xs))])
+        EH = ca.Function("end_hess", [xs, sj, lam], [ca.densify(ca.triu(ca.hessian(ca.dot(lam, e), xs)[0]))])
+        return E, EJ, EH, lb, ub
+
+    key = structure_key(p.spec(), budget, None if budget is None else np.round(target, 12).tolist(), bool(free_rigid),
+                        polygon)
+    return CACHE.get(("sampled-end-rows", key), build)
 
 
 def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any, np.ndarray | None]:
