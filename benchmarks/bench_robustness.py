@@ -77,8 +77,14 @@ def check_grid(w: float) -> list[dict[str, float]]:
 
 
 def relabel(sol: Any) -> Any:
-    """A robust-order design as the seed of a robust-order-0 scenario design (its samples / arcs)."""
-    return sol.replace(plant_spec={**sol.plant_spec, "robust_order": 0}, scenario_specs=[])
+    """A robust-order design as the seed of a robust-order-0 scenario design (its samples / arcs; its node states
+    without the robust copies, which follow the plant's own states, so that it is a consistent solution: the
+    worker processes of ``--workers 2`` receive it as a solution file's dict, which checks the state count)."""
+    from wb_ocp.plants import from_spec
+
+    spec = {**sol.plant_spec, "robust_order": 0}
+    nx = from_spec(spec).nx
+    return sol.replace(plant_spec=spec, scenario_specs=[], node_states=np.asarray(sol.node_states)[:, :nx])
 
 
 def played(sol: Any, design_plant: Any, nominal: Any, scales: dict[str, float]) -> float:
