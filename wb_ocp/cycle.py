@@ -426,9 +426,11 @@ def solve_cycle(
 def _auto_threads(jobs: list[dict[str, Any]], fe_name: str, box_or_scenarios: bool) -> int:
     """``threads="auto"`` of :func:`solve_cycle`. Threads pay where CasADi's evaluations dominate (bang-bang on one
     plant: the arc Newton, the drive-rate LPs, the LTI path): one per core (:func:`wb_ocp.parallel.auto_threads`).
-    IPOPT runs one at a time (:func:`wb_ocp.parallel.native_solver`), and a box's scenario exchanges, several
-    scenarios (``box_or_scenarios``) or another front end run mostly IPOPT (the demo's box cycle: 448 s in two threads,
-    281 s in two processes): one thread. So does a re-run, every move warm-started from a design of the same move:
+    IPOPT and HiGHS run one at a time (:func:`wb_ocp.parallel.native_solver`), and a box's scenario exchanges or
+    several scenarios (``box_or_scenarios``: the min-peak LPs of every scenario, the worst-case search, Python between
+    them) or another front end (mostly IPOPT) gain nothing from a second thread (the box cycle, compiled blocks:
+    40-48 s in one thread, 43-44 s in two, 32 s in two processes, ``workers=2``): one thread. So does a re-run,
+    every move warm-started from a design of the same move:
     each is then one warm IPOPT re-solve and the scipy check, which holds the GIL (the robust bond cycle from its
     own files: 0.08 s in one thread, 0.10 s in two)."""
     rerun = all(j["warm_start"] is not None and j["warm_start"].move == j["move"] for j in jobs)

@@ -16,12 +16,14 @@ by the exchange method of semi-infinite programming:
    :class:`~wb_ocp.errors.SolveError` naming the worst point and its residual, never a result.
 
 Every front end and plant works (the exchange only adds scenarios; the sub-designs are the ordinary
-scenario designs, the amplifier lag and the drive-rate grid included). On the slider crank the
-drive-rate NLP's derivative blocks -- 80 % of its time -- are one set per plant family
+scenario designs, the amplifier lag and the drive-rate grid included). On the non-LTI plants each sample
+count of a scenario design is decided by the min-peak LP over every scenario's end rows (the amplitude
+circles as inscribed polygons: :mod:`~wb_ocp.front_ends.bang_bang.sequential`), not by IPOPT: the box cycle in
+24-31 s instead of 325 s (``benchmarks/results/box_cycle.md``). On the slider crank the
+per-step derivative blocks it differentiates with are one set per plant family
 (:meth:`~wb_ocp.plants.base.Plant.scale_family`): every scenario, move and exchange passes its scales
-as parameters to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions. What an exchange
-builds anew is the NLP's assembly (its end rows are linearised per scenario: 0.1-0.2 s, cached by the
-solver cache of :mod:`wb_ocp.ocp.cache` for a repeated design).
+as parameters to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions; the end rows are built
+per scenario (its linearisation at the target) and cached.
 
 If the search finds the worst point among the scenarios already designed for (the linearised end
 constraint let it exceed the budget there), the scenarios' design budget is tightened by

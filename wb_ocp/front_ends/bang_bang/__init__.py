@@ -93,9 +93,10 @@ class BangBangOptions:
     probe_from_seed: bool | None = option(None, "drive-rate designs on non-LTI plants: a probe that fails from "
                                           "the last feasible N's samples is tried again from the seed's command "
                                           "(default false)")
-    min_peak: bool = option(True, "drive-rate designs on non-LTI plants, rest at the end: decide each N by the "
-                            "least peak of its samples (sequential LP) and smooth the minimal N by SQP; false: "
-                            "IPOPT's NLP per N (always so with a vibration budget)")
+    min_peak: bool = option(True, "drive-rate designs on non-LTI plants: decide each N by the least peak of its "
+                            "samples (sequential LP; with a vibration budget each amplitude circle as its "
+                            "inscribed 64-gon) and smooth the minimal N by SQP; false: IPOPT's NLP per N (always "
+                            "so with a budget summed over several modes)")
 
     def __post_init__(self) -> None:
         if self.intervals is not None:
