@@ -148,8 +148,6 @@ def test_problem_file_box_and_its_errors():
         with pytest.raises(ProblemError, match=match):
             loads_problem(TOML.format(robustness=text))
     # a box and the shipped cycle file
-    from pathlib import Path
-
     cyc = wb_ocp.load_problem(Path(__file__).resolve().parent.parent / "problems" / "bond_cycle_box.toml")
     assert cyc.robustness.axes == {"omega_scale": (0.95, 1.05), "inertia_scale": (0.9, 1.1),
                                    "damping_scale": (0.9, 1.1)}
@@ -257,36 +255,6 @@ def test_sampled_search_stops_at_its_upper_bound():
     assert max(tried) <= 177
     with pytest.raises(ProblemError, match=r"front_end\.max_samples: must be an integer"):
         get_front_end("bang-bang", max_samples=0)
-
-
-def test_sampled_nlp_leaves_an_inertia_scenario_free_to_land_elsewhere():
-    # A box point with an inertia error cannot land at the target under the nominal plant's command (the
-    # crank ends ~0.05 rad off, still turning): its rigid body must be left free, as in the Opti reference
-    # formulation, and its end error read relative to the curved rest manifold of the slider crank
-    # (x_P(theta)), else the linearised budget sees 10-200 m/s^2 that is not there and every N looks
-    # infeasible (issue 13: the box cycle walked up from 175 samples to 244 and never ended).
-    # ascent_clamp (SPEC 4.2) on the nonlinear plant with the lag at 5 kHz: few samples, fast.
-    from wb_ocp.front_ends.bang_bang import sampled as S
-    from wb_ocp.ocp.context import make_context
-
-    prob = wb_ocp.load_problem(Path(__file__).resolve().parent.parent / "problems" / "nonlinear" / "ascent_clamp.toml")
-    plant = wb_ocp.NonlinearWireBonder(amplifier_lag=True)
-    rate = 5000.0
-    seed = wb_ocp.solve(plant, prob.move, "bang-bang", robust=1, transcription=prob.transcription, drive_rate_hz=rate)
-    point = {"omega_scale": 0.95, "inertia_scale": 0.9}
-    ctx = make_context(plant, seed.move.replace(vibration_budget=9.0), robust=0, scenarios=[point],
-                       transcription=prob.transcription)
-    assert ctx.free_rigid_end == (False, True)
-    N = len(seed.decision.samples)
-    guess = S.averaged_samples(seed.command, rate, N)
-    ok_a, u_a, _, st_a = S._nlp_solve(ctx, N, rate, guess)
-    ok_b, u_b, _, st_b = S._nlp_solve_opti(ctx, N, rate, guess)
-    assert ok_a and ok_b, (st_a["return_status"], st_b["return_status"])
-    np.testing.assert_allclose(u_a, u_b, rtol=0, atol=1e-6)  # the same NLP (IPOPT tol 1e-10)
-    cmd = wb_ocp.Command(np.arange(N + 1) / rate, u_a, "zoh", ctx.hold_after, ctx.hold_before)
-    res = box_residuals(cmd, plant, [{}, point], start=ctx.move.start)
-    # both plants within the design budget when simulated (RK4, 3 mode periods after the move)
-    assert res.max() <= 9.0 * (1 + 1e-3), res
 
 
 def test_sub_design_options_bound_the_search_and_keep_the_users():

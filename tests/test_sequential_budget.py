@@ -164,6 +164,27 @@ def clamp_box():
     return prob, plant, rate, seed, point, ctx
 
 
+def test_sampled_nlp_leaves_an_inertia_scenario_free_to_land_elsewhere(clamp_box):
+    # (moved from test_box_robustness.py) A box point with an inertia error cannot land at the target under the
+    # nominal plant's command (the crank ends ~0.05 rad off, still turning): its rigid body must be left free, as
+    # in the Opti reference formulation, and its end error read relative to the curved rest manifold of the
+    # slider crank (x_P(theta)), else the linearised budget sees 10-200 m/s^2 that is not there and every N looks
+    # infeasible (issue 13: the box cycle walked up from 175 samples to 244 and never ended). IPOPT's NLP (the
+    # exact circle, the path of min_peak = false) against the same NLP in Opti.
+    prob, plant, rate, seed, point, ctx = clamp_box
+    assert ctx.free_rigid_end == (False, True)
+    N = len(seed.decision.samples)
+    guess = S.averaged_samples(seed.command, rate, N)
+    ok_a, u_a, _, st_a = S._nlp_solve(ctx, N, rate, guess)
+    ok_b, u_b, _, st_b = S._nlp_solve_opti(ctx, N, rate, guess)
+    assert ok_a and ok_b, (st_a["return_status"], st_b["return_status"])
+    np.testing.assert_allclose(u_a, u_b, rtol=0, atol=1e-6)  # the same NLP (IPOPT tol 1e-10)
+    cmd = wb_ocp.Command(np.arange(N + 1) / rate, u_a, "zoh", ctx.hold_after, ctx.hold_before)
+    res = box_residuals(cmd, plant, [{}, point], start=ctx.move.start)
+    # both plants within the design budget when simulated (RK4, 3 mode periods after the move)
+    assert res.max() <= 9.0 * (1 + 1e-3), res
+
+
 def _min_peak_opti(ctx, N, rate, guess):
     """min t s.t. |v_k| <= t, RK4 continuity of every scenario, EndWithinBudget's polygon rows: IPOPT on Opti."""
     h = 1.0 / rate
