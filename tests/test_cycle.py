@@ -171,6 +171,24 @@ def test_cli_cycle_threads(quick_problem_file, tmp_path, capsys):
     assert not (tmp_path / "o").exists()  # refused before any design: nothing written
 
 
+def test_cli_cycle_workers(quick_problem_file, tmp_path, capsys):
+    # --workers 2 designs the moves in two processes: the same move times and switch times as in this process
+    # (the designs are deterministic; the processes only run them side by side); bad values are refused, naming
+    # the flag, before any design
+    outs = []
+    for extra in ([], ["--workers", "2"]):
+        assert main(["cycle", str(quick_problem_file), "--plant", "linear", "--json", *extra]) == 0
+        outs.append(json.loads(capsys.readouterr().out))
+    assert [m["move_time_s"] for m in outs[0]["moves"]] == [m["move_time_s"] for m in outs[1]["moves"]]
+    assert [m["switch_times_s"] for m in outs[0]["moves"]] == [m["switch_times_s"] for m in outs[1]["moves"]]
+    for bad in ("0", "two", "65"):
+        assert main(["cycle", str(quick_problem_file), "--workers", bad, "--out", str(tmp_path / "o")]) == 2
+        assert f"--workers: must be an integer in 1..64 or 'auto', got '{bad}'" in capsys.readouterr().err
+    assert main(["cycle", str(quick_problem_file), "--workers", "2", "--threads", "2"]) == 2
+    assert "give one of them" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_cli_cycle_needs_a_cycle(capsys):
     rc = main(["cycle", str(PROBLEMS / "thesis" / "ascent_loop.toml"), "--json"])
     assert rc == 2

@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, metavar="N", help="moves designed at once, in threads of this process "
                    "(default: one per core for bang-bang moves without a box or scenarios, else 1; the designs are "
                    "the same)")
+    p.add_argument("--workers", metavar="N", help="moves designed at once in N worker processes, or 'auto' (a pool "
+                   "only on idle cores, for non-LTI moves); default 1: this process, --threads. A box cycle gains from "
+                   "processes, not threads (problems/bond_cycle_box.toml: 32 s in two processes, 40-48 s in one "
+                   "thread, 43-44 s in two)")
     add_output(p)
     p.set_defaults(func=run)
 
@@ -49,6 +53,13 @@ def run(args: argparse.Namespace) -> int:
     check_output_paths(argparse.Namespace(plot=args.plot))
     if args.threads is not None and args.threads < 1:
         raise ProblemError(f"--threads: must be an integer >= 1, got {args.threads}")
+    workers: int | str = 1
+    if args.workers is not None:
+        if args.workers != "auto" and not (args.workers.isdigit() and 1 <= int(args.workers) <= 64):
+            raise ProblemError(f"--workers: must be an integer in 1..64 or 'auto', got {args.workers!r}")
+        workers = args.workers if args.workers == "auto" else int(args.workers)
+        if args.threads is not None and args.threads > 1 and workers != 1:
+            raise ProblemError("--workers and --threads: give one of them (threads run inside one process)")
     if args.out and Path(args.out).exists() and not Path(args.out).is_dir():
         raise ProblemError(f"--out: {args.out} is a file; give a folder for the move solution files")
     t0 = time.perf_counter()
@@ -74,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
         plants = cycle_plants(load_problem(args.problem, args.plant_file).plant, prob.cycle, args.plant)
     try:
-        result = solve_cycle(prob, plants=plants, warm_start=args.warm_start, progress=on_move,
+        result = solve_cycle(prob, plants=plants, warm_start=args.warm_start, progress=on_move, workers=workers,
                              threads="auto" if args.threads is None else args.threads)
     finally:
         bar.close()
