@@ -90,6 +90,8 @@ KKT_SWAPS = 4
 #: only in the flexible mode are nearly the same rows (the KKT matrix's condition number 1e19 on the box cycle's
 #: descent, nominal and omega +-5 %), which leaves the step determined and the multipliers not.
 KKT_RCOND = 1e-12
+#: Relative singular-value cut of the smoothing QP's equality rows (:func:`_independent_rows`).
+QP_RCOND = 1e-9
 HIGHS_OPTIONS = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
 
@@ -369,7 +371,7 @@ def smoothest(ctx, N: int, rate: float, v_start: np.ndarray, max_iter: int = SQP
         w = _kkt_step(H, g, G, lo, hi, held, v) if step <= KKT_SWITCH else None
         exact = w is not None
         if w is None:
-            w, _ = solve_qp(H, g, G, lo, hi, lb, ub, v)
+            w, _ = solve_qp(H, g, *_independent_rows(G, lo, hi, sc.eq), lb, ub, v)
             if w is None:
                 reason = "the QP failed"
                 break
@@ -387,6 +389,24 @@ def smoothest(ctx, N: int, rate: float, v_start: np.ndarray, max_iter: int = SQP
             reason = "converged"
             break
     return sc.result(v, e, Xs, it, reason)
+
+
+def _independent_rows(G: np.ndarray, lo: np.ndarray, hi: np.ndarray, eq: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(A, lo, hi)`` of the QP: the equality rows of ``lo <= G w <= hi`` replaced by an orthonormal basis of their
+    row space (singular values above :data:`QP_RCOND` of the largest) where they are dependent, the inequality rows
+    as they are. The rest rows of scenarios that differ only in the flexible mode are nearly the same rows (rank 2
+    of 6 on the linear model with the omega edges, exactly): DAQP then fails on every QP of the box cycle and
+    HiGHS's QP (~90 ms each, 7 of the box cycle's 35 s) took over; the polish restores the dropped directions to
+    the exact KKT step."""
+    m = int(eq.sum())
+    if m < 2:
+        return G, lo, hi
+    U, sv, Vt = np.linalg.svd(G[eq], full_matrices=False)
+    k = int(np.count_nonzero(sv > QP_RCOND * sv[0]))
+    if k == m:
+        return G, lo, hi
+    r = (U[:, :k].T @ lo[eq]) / sv[:k]
+    return np.vstack([Vt[:k], G[~eq]]), np.concatenate([r, lo[~eq]]), np.concatenate([r, hi[~eq]])
 
 
 def _kkt_step(H: np.ndarray, g: np.ndarray, G: np.ndarray, lo: np.ndarray, hi: np.ndarray, rows: np.ndarray,
