@@ -183,9 +183,8 @@ class _Scenarios:
 
         sub = _substeps(rate)
         budget = ctx.move.vibration_budget if ctx.end_mode == "budget" else None
-        free = list(ctx.free_rigid_end) + [False] * len(ctx.scenarios)
         self.chains = [_Chain(p, x0, xe, N, rate, sub, ctx.limit, v_scales, budget, f)
-                       for p, x0, xe, f in zip(ctx.scenarios, ctx.x_start, ctx.x_end, free)]
+                       for p, x0, xe, f in zip(ctx.scenarios, ctx.x_start, ctx.x_end, _free_rigid(ctx))]
         self.lo = np.concatenate([c.lo for c in self.chains])
         self.hi = np.concatenate([c.hi for c in self.chains])
         self.eq = self.lo == self.hi
@@ -260,9 +259,14 @@ def applies(ctx) -> bool:
         return True
     from .sampled_nlp import end_rows
 
-    free = list(ctx.free_rigid_end) + [False] * len(ctx.scenarios)
     return all(end_rows(p, xe, f, ctx.move.vibration_budget, BUDGET_POLYGON) is not None
-               for p, xe, f in zip(ctx.scenarios, ctx.x_end, free))
+               for p, xe, f in zip(ctx.scenarios, ctx.x_end, _free_rigid(ctx)))
+
+
+def _free_rigid(ctx) -> list[bool]:
+    """Per scenario of ``ctx``: whether its rigid body is free to end off the target (``ctx.free_rigid_end``,
+    empty when none is)."""
+    return [bool(f) for f in ctx.free_rigid_end] + [False] * (len(ctx.scenarios) - len(ctx.free_rigid_end))
 
 
 def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_ITER) -> SequentialResult:
@@ -317,7 +321,7 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
         sg = np.sign(vn)
         q = G @ dv - x_lp[N + 1:N + 1 + m] + x_lp[N + 1 + m:]
         rows = sc.eq | (en > sc.hi) | (np.isfinite(sc.hi) & (q >= sc.hi - e - ACTIVE))
-        target = np.where(en > sc.hi, sc.hi, np.where(en < sc.lo, sc.lo, np.where(sc.eq, sc.lo, sc.hi)))
+        target = np.where(en < sc.lo, sc.lo, sc.hi)  # an equality row's lo = hi; an inequality row's lo = -inf
         M = np.hstack([G[rows][:, ~act], (G[rows][:, act] @ sg[act])[:, None]])
         d = np.linalg.lstsq(M, target[rows] - en[rows], rcond=None)[0]
         vc = vn.copy()
