@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -229,14 +230,9 @@ def test_a_seeded_lagrangian_hessian_reaches_the_same_kkt_point(hessian) -> None
     assert np.all(np.isfinite(h))
 
 
-def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> None:
-    # the lagged rise to reset at robust order 2 (problems/nonlinear/rise_reset.toml): of the linear model's 11
-    # arcs two shrink to zero on the slider crank. Newton drops them once they are below VANISHING_ARC of the move
-    # and shrinking (a zero_arc error, logged with its time), and the 9 arcs refine to the point that following
-    # them to zero (VANISHING_ARC = 0: ~4e-9 of the move, then dropped by ZERO_ARC) reaches: the same 9 durations
-    # to 1e-9 of the move (measured 3e-14), in fewer arc evaluations (measured 239 instead of 249 with the
-    # null-space difference Hessian; 20 chains instead of 32 with the one along every duration). Source: that
-    # slower path, the code before the early drop.
+def _rise_reset_design(monkeypatch) -> Any:
+    """``design()``: the lagged rise to reset at robust order 2 (problems/nonlinear/rise_reset.toml) by the linear
+    seed and the arc Newton, returning ``(result, solve log, arcs of every chain)``."""
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.io import load_problem
 
@@ -257,8 +253,24 @@ def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch) -> 
         out = BangBang()._design_continuous(ctx, as_seed=True)
         return out, ctx.solve_log, list(chains)
 
+    return design
+
+
+@pytest.mark.parametrize("rule", ["VANISHING_ARC", "SLIVER_ARC"])
+def test_a_vanishing_arc_is_dropped_early_with_the_same_optimum(monkeypatch, rule) -> None:
+    # the lagged rise to reset at robust order 2: of the linear model's 11 arcs two shrink to zero on the slider
+    # crank. Newton drops them early (a zero_arc error, logged with its time) by either rule, the other one off:
+    # VANISHING_ARC, once they are below that fraction of the move and shrinking; SLIVER_ARC, once a full KKT step
+    # takes one of them (~1e-3 of the move) below zero, and the 9 arcs refine to the point that following them to
+    # zero (both off: ~4e-9 of the move, then dropped by ZERO_ARC) reaches: the same 9 durations to 1e-9 of the move
+    # (measured 4e-14 and 1.3e-13), in fewer arc evaluations (measured VANISHING_ARC 239, SLIVER_ARC 98, instead of
+    # 249). Source: that slower path, the code before either early drop.
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+
+    design = _rise_reset_design(monkeypatch)
+    monkeypatch.setattr(an, "SLIVER_ARC" if rule == "VANISHING_ARC" else "VANISHING_ARC", 0.0)
     early, log, n_early = design()
-    monkeypatch.setattr(an, "VANISHING_ARC", 0.0)
+    monkeypatch.setattr(an, rule, 0.0)
     late, _, n_late = design()
     dropped = [e for e in log if e["stage"] == "bang-bang arcs (11), Newton"]
     assert len(dropped) == 1 and dropped[0]["return_status"] == "zero_arc" and not dropped[0]["success"]

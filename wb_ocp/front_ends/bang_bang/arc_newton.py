@@ -26,8 +26,9 @@ disk, :func:`wb_ocp.ocp.cache.compiled_function`, about 6x faster), and the stag
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
 so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
-result as on IPOPT's. Bounds are not handled: an arc that shrinks to zero or a node outside the
-position range is a :class:`~wb_ocp.errors.SolveError` (the caller merges arcs, or falls back to IPOPT).
+result as on IPOPT's. Bounds are not handled: an arc that shrinks to zero (or, short, is stepped below zero:
+:data:`SLIVER_ARC`) or a node outside the position range is a :class:`~wb_ocp.errors.SolveError` (the caller merges
+arcs, or falls back to IPOPT).
 """
 
 from __future__ import annotations
@@ -58,6 +59,18 @@ FD_STEP = 1e-7
 #: 4e-9 of the move in 29 chains (0.6 s) before the merge; the 9 arcs then took 3 chains. The shortest
 #: arc of an optimum on the thesis moves is ~1e-3 of the move; 1e-5 of a 8 ms move is 80 ns.
 VANISHING_ARC = 1e-5
+#: An arc shorter than this fraction of the move that a full KKT step takes to zero or below is dropped at once (a
+#: ``zero_arc`` error, as :data:`VANISHING_ARC`'s), on a refinement without a warm start's Hessian: the step's
+#: quadratic model puts the bound ``d_j >= 0`` in its active set, as an active-set SQP would, where the line search
+#: instead halved the step and followed the arc down over many chains (the switching-function check puts back an arc
+#: the optimum needs). Measured with ``bench_arc_newton.py --random 40 --nodes 6`` against not dropping: arc evaluations
+#: on the 20 thesis designs cold 2278 -> 2055, warm 1350 -> 1344, with 6 nodes per arc cold 4158 -> 3847, warm
+#: 1882 -> 1678, the 40 random moves unchanged (2794), the same move times (to 5e-16) and the same runs in the grid
+#: stage; the robust bond cycle (``problems/bond_cycle.toml``) 591 -> 450 (its rise to reset: 11 arcs, two of them
+#: ~1e-3 of the move, dropped after 2 chains instead of 12). With 0.03 a thesis design ended in the grid stage;
+#: 0.003 gave about the same counts. A warm start's arcs are a nearby optimum's: its short arcs stay (one was
+#: stepped through zero on its first step from the move 0.5 deg away, and IPOPT took 1.6 s to refine the 13 arcs).
+SLIVER_ARC = 1e-2
 #: With more arcs than end conditions a damped step is also accepted where it decreases the l1 merit
 #: ``sum(z) + mu |r|_1`` enough (Armijo, :data:`ARMIJO`; ``mu = MERIT_FACTOR max |nu|``, an exact penalty, and
 #: only along a descent direction of it), not only where the KKT residual decreases: the KKT residual rejects
@@ -322,6 +335,11 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                 break
             y, n_z = np.concatenate([z, nu]), K
         norm = np.abs(G).max()
+        through = (z - step[:n_z] <= 0) & (z < SLIVER_ARC * z.sum()) if K > nx and hessian0 is None else None
+        if through is not None and through.any():  # a short arc the full step takes below zero: dropped now
+            err = SolveError("arc Newton: the step takes a short arc below zero", "zero_arc")
+            err.durations = np.where(through, 0.0, z) * t_ref  # type: ignore[attr-defined]
+            raise err
         # the l1 merit sum(z) + mu |r|_1 (an exact penalty for mu > |nu|_inf) and its slope along the step
         mu = MERIT_FACTOR * float(np.abs(nu).max(initial=0.0)) if K > nx else 0.0
         phi = z.sum() + mu * np.abs(r).sum()
