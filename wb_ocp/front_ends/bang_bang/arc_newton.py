@@ -98,10 +98,28 @@ NULL_SPACE_HESSIAN = True
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
-    """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``)."""
-    key = ("arc_chain", structure_key(plant.spec()), steps)
-    # compiled to C and kept on disk if enabled (wb_ocp.ocp.cache.compiled_function), else CasADi's SX virtual machine
-    return CACHE.get(key, lambda: compiled_function(rk4_substep(plant), optimise="-O2").mapaccum("arc", steps))
+    """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``), every output
+    dense (for :class:`~wb_ocp.numeric.Buffered`: ``A`` holds the steps' ``dx1/dx`` side by side)."""
+    def build() -> ca.Function:
+        # compiled to C and kept on disk if enabled (wb_ocp.ocp.cache.compiled_function), else CasADi's SX VM
+        F = compiled_function(rk4_substep(plant), optimise="-O2").mapaccum("arc", steps)
+        x0, u, h = ca.MX.sym("x0", plant.nx), ca.MX.sym("u"), ca.MX.sym("h")
+        return ca.Function("arc_steps", [x0, u, h], [ca.densify(v) for v in F(x0, u, h)])
+
+    return CACHE.get(("arc_chain", structure_key(plant.spec()), steps), build)
+
+
+def _suffix_products(A: np.ndarray) -> np.ndarray:
+    """``P[i] = A[N-1] @ ... @ A[i+1]`` (``P[N-1] = I``) of a stack ``A (N, n, n)``: an inclusive suffix scan in
+    ``log2 N`` batched products (Hillis-Steele), not ``N`` products in a Python loop."""
+    Q = A.copy()
+    s = 1
+    while s < len(Q):
+        Q[:-s] = Q[s:] @ Q[:-s]
+        s *= 2
+    P = np.empty_like(A)
+    P[:-1], P[-1] = Q[1:], np.eye(A.shape[1])
+    return P
 
 
 def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
@@ -180,7 +198,7 @@ class ArcChain:
         self.u = np.asarray(signs, float) * limit
         self.m, self.S = nodes_per_segment, substeps
         self.n = nodes_per_segment * substeps
-        self.F = _arc_function(plant, self.n)
+        self.F = Buffered(_arc_function(plant, self.n))
         self.arc = Buffered(_arc_end(plant, self.n))
         self._B_end = rk4_substep(plant)
         self._memo: OrderedDict[tuple[int, bytes, float], tuple] = OrderedDict()
@@ -227,23 +245,17 @@ class ArcChain:
         n, nx = self.n, self.nx
         x = np.asarray(x0, float)
         X, A, b, B = [x[None]], [], [], []
-        for j, dj in enumerate(d):
+        for j, dj in enumerate(d):  # the buffers are column-major: a column per step
             Xj, Aj, bj, Bj = self.F(x, self.u[j], dj / n)
-            Xj = np.array(Xj).T
+            Xj = Xj.reshape(n, nx)
             X.append(Xj)
-            A.append(np.array(Aj).reshape(nx, n, nx).transpose(1, 0, 2))
-            b.append(np.array(bj).T / n)  # d x_{i+1} / d d_j
-            B.append(np.array(Bj).T)
+            A.append(Aj.reshape(n, nx, nx).transpose(0, 2, 1))
+            b.append(bj.reshape(n, nx) / n)  # d x_{i+1} / d d_j
+            B.append(Bj.reshape(n, nx))
             x = Xj[-1]
         A_all = np.concatenate(A)
         b_all = np.concatenate(b)
-        # backward: P_i = d x_N / d x_{i+1}
-        N = A_all.shape[0]
-        P = np.empty((N, nx, nx))
-        Pc = np.eye(nx)
-        for i in range(N - 1, -1, -1):
-            P[i] = Pc
-            Pc = Pc @ A_all[i]
+        P = _suffix_products(A_all)  # P_i = d x_N / d x_{i+1}
         dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
         B_end = np.array(self._B_end(x, self.u[-1], 0.0)[3]).ravel()
         return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P,
