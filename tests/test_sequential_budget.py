@@ -124,6 +124,33 @@ def test_min_peak_with_a_budget_reaches_the_lp_optimum_on_an_affine_step(linear)
         assert np.max(Aub @ res.v - bub) <= 1e-7 and np.abs(Aeq @ res.v - beq).max() <= 1e-7 * s.max()
 
 
+def test_lp_matrix_through_end_states_is_the_direct_lp(linear):
+    # min_peak's LP writes a scenario's polygon rows as W_s y_s with y_s = dx_N/dv dv as rows of their own
+    # (_LPMatrix). Source: the direct rows, assembled densely here: for any dv, t, r+, r- and y_s = (d x_N / d v) dv
+    # the matrix gives the peak rows dv - t and -dv - t, the end rows (W_s dx_N/dv) dv - r+ + r- of every scenario,
+    # and 0 on the rows that define y (to rounding: 1e-12 of the largest entry). Random numbers for the Jacobian
+    # parts (the matrix is linear in them), the polygon's own W.
+    from wb_ocp.front_ends.bang_bang.sequential import _LPMatrix, _Scenarios
+
+    ctx, _, guess = linear
+    N = 66
+    sc = _Scenarios(ctx, N, RATE, guess(N))
+    _, Xs = sc.errors(guess(N))
+    rng = np.random.default_rng(3)
+    parts = [(rng.standard_normal((c.nx, N)), c.row_jacobian(X)) for c, X in zip(sc.chains, Xs)]
+    A = _LPMatrix(sc, N)
+    m = sc.lo.size
+    assert A.factored == [True] * len(sc.chains) and A.ny == sum(c.nx for c in sc.chains)
+    dv, t, rp, rm = rng.standard_normal(N), 0.7, rng.standard_normal(m), rng.standard_normal(m)
+    y = np.concatenate([G @ dv for G, _ in parts])
+    got = A.matrix(parts) @ np.concatenate([dv, [t], rp, rm, y])
+    G = np.vstack([W @ G for G, W in parts])
+    want = np.concatenate([dv - t, -dv - t, G @ dv - rp + rm, np.zeros(A.ny)])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(G).max() * np.abs(dv).sum())
+    # the dense rows: nx of N entries per scenario, not one per polygon side
+    assert A.matrix(parts).nnz < 2 * N * A.ny + 20 * m + 4 * N
+
+
 def test_smoothest_with_a_budget_reaches_the_qp_optimum_on_an_affine_step(linear):
     ctx, steps, guess = linear
     N = 74  # the least N within the limit (above)

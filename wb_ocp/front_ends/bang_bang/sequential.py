@@ -154,8 +154,8 @@ class _Chain:
             return (X[-1] - self.xe) / self.s
         return self.w * np.asarray(self.E(X[-1] / self.s, self.s)).ravel()
 
-    def jacobian(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``d c / d v`` (``rows x N``) of the end rows."""
+    def state_jacobian(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``d (x_N / s) / d v`` (``nx x N``): the scaled end state's Jacobian in the samples."""
         nx, N = self.nx, self.N
         Z = np.vstack([(X[:-1] / self.s).T, v[None]])
         # per step k: [A_k | B_k] (nx x (nx + 1)); the buffer is column-major
@@ -165,9 +165,18 @@ class _Chain:
         for k in range(N - 1, -1, -1):
             G[:, k] = P @ J[:, k, nx]
             P = P @ J[:, k, :nx]
+        return G
+
+    def row_jacobian(self, X: np.ndarray) -> np.ndarray | None:
+        """``d c / d (x_N / s)`` (``rows x nx``) of the end rows; None at rest (the rows are the scaled end state)."""
         if self.E is None:
-            return G
-        return (self.w[:, None] * np.asarray(self.EJ(X[-1] / self.s, self.s))) @ G
+            return None
+        return self.w[:, None] * np.asarray(self.EJ(X[-1] / self.s, self.s))
+
+    def jacobian(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``d c / d v`` (``rows x N``) of the end rows."""
+        G, W = self.state_jacobian(X, v), self.row_jacobian(X)
+        return G if W is None else W @ G
 
     def in_range(self, X: np.ndarray) -> bool:
         pi, rng = self.range
@@ -201,6 +210,11 @@ class _Scenarios:
     def jacobian(self, Xs: list[np.ndarray], v: np.ndarray) -> np.ndarray:
         return np.vstack([c.jacobian(X, v) for c, X in zip(self.chains, Xs)])
 
+    def jacobian_parts(self, Xs: list[np.ndarray], v: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """Per scenario ``(d (x_N / s) / d v, d c / d (x_N / s))`` (:meth:`_Chain.state_jacobian`,
+        :meth:`_Chain.row_jacobian`): the rows' Jacobian is their product."""
+        return [(c.state_jacobian(X, v), c.row_jacobian(X)) for c, X in zip(self.chains, Xs)]
+
     def result(self, v: np.ndarray, e: np.ndarray, Xs: list[np.ndarray], iterations: int,
                reason: str) -> SequentialResult:
         """The result at ``v``: converged when ``reason`` says so and every trajectory is in the crank's range."""
@@ -209,6 +223,68 @@ class _Scenarios:
             ok, reason = False, "outside the crank's operating range"
         return SequentialResult(float(np.abs(v).max()), v, float(self.violation(e).max()), iterations, ok, reason,
                                 Xs)
+
+
+class _LPMatrix:
+    """The constraint matrix of :func:`min_peak`'s LPs, its sparsity fixed and its values filled per iteration.
+
+    Columns ``[dv (N), t, r+ (m), r- (m), y]``, rows ``+-dv - t`` (the peak), the ``m`` end rows ``G dv - r+ + r-``
+    and, for every scenario with more end rows than states (a vibration budget's polygon: up to 66 rows on 9
+    states), ``y_s = d (x_N / s) / d v  dv`` as ``nx`` rows of their own, its end rows then ``W_s y_s - r+ + r-``
+    with ``W_s`` their Jacobian in the scaled end state: the same LP (``y`` eliminated), with ``nx`` dense rows
+    of ``N`` entries instead of one per polygon side. On the box cycle's descent (9 scenarios, 175 samples) a
+    polygon LP had ~100,000 entries in its dense rows, ~16,000 so. A rest scenario's ``nx`` rows are its state
+    already (``W = I``): no ``y``. The CSC order of the entries is found once (:meth:`matrix` only permutes
+    the values)."""
+
+    def __init__(self, sc: "_Scenarios", N: int) -> None:
+        m = sc.lo.size
+        rows, cols = [], []
+        # the peak rows: dv_k - t <= -v_k, -dv_k - t <= v_k
+        k = np.arange(N)
+        rows += [k, k, N + k, N + k]
+        cols += [k, np.full(N, N), k, np.full(N, N)]
+        static = [np.ones(N), -np.ones(N), -np.ones(N), -np.ones(N)]
+        i = np.arange(m)  # the end rows' slacks
+        rows += [2 * N + i, 2 * N + i]
+        cols += [N + 1 + i, N + 1 + m + i]
+        static += [-np.ones(m), np.ones(m)]
+        self.factored, self.blocks = [], []  # the dense blocks, in the order of matrix()'s values
+        off, ny = 0, 0
+        for c in sc.chains:
+            m_s, nx = c.lo.size, c.nx
+            f = c.E is not None and m_s > nx
+            self.factored.append(f)
+            if f:
+                r0, c0 = 2 * N + m + ny, N + 1 + 2 * m + ny  # the definition rows of y_s, its columns
+                rows.append(np.full(nx, r0) + np.arange(nx))  # -y_s
+                cols.append(c0 + np.arange(nx))
+                static.append(-np.ones(nx))
+                self.blocks.append((2 * N + off, c0, m_s, nx))  # W_s in y_s's columns
+                self.blocks.append((r0, 0, nx, N))  # d (x_N / s) / d v in dv's columns
+                ny += nx
+            else:
+                self.blocks.append((2 * N + off, 0, m_s, N))  # G_s in dv's columns
+            off += m_s
+        self.ny = ny
+        self.shape = (2 * N + m + ny, N + 1 + 2 * m + ny)
+        self._static = np.concatenate(static)
+        for r0, c0, nr, nc in self.blocks:  # row-major within a block, as ndarray.ravel()
+            rows.append(np.repeat(r0 + np.arange(nr), nc))
+            cols.append(np.tile(c0 + np.arange(nc), nr))
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        order = np.lexsort((rows, cols))  # column-major: by column, then row
+        self._order = order
+        self.indices = rows[order].astype(np.int32)
+        self.indptr = np.searchsorted(cols[order], np.arange(self.shape[1] + 1)).astype(np.int32)
+
+    def matrix(self, parts: list[tuple[np.ndarray, np.ndarray | None]]) -> sp.csc_matrix:
+        """The matrix at the scenarios' Jacobian parts (:meth:`_Scenarios.jacobian_parts`)."""
+        vals = [self._static]
+        for (G, W), f in zip(parts, self.factored):
+            vals += [W.ravel(), G.ravel()] if f else [(G if W is None else W @ G).ravel()]
+        data = np.concatenate(vals)[self._order]
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
 class _WarmLP:
@@ -283,23 +359,22 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
     m = e.size
     phi = penalty(v, e)
     rho = RHO_START
-    # the LP over [dv (N), t, r+ (m), r- (m)]: lo - e <= G dv - r+ + r- <= hi - e, +-(v + dv) <= t, |dv| <= rho
-    c = np.concatenate([np.zeros(N), [1.0], np.full(2 * m, MU)])
-    eye = sp.identity(N, format="csr")
-    ones = sp.csr_matrix(np.ones((N, 1)))
-    A_ub = sp.vstack([sp.hstack([eye, -ones, sp.csr_matrix((N, 2 * m))]),
-                      sp.hstack([-eye, -ones, sp.csr_matrix((N, 2 * m))])], format="csr")
-    slack = np.hstack([-np.eye(m), np.eye(m)])
-    col_lo, col_hi = np.concatenate([np.full(N, -np.inf), np.zeros(1 + 2 * m)]), np.full(N + 1 + 2 * m, np.inf)
+    # the LP over [dv (N), t, r+ (m), r- (m), y]: lo - e <= G dv - r+ + r- <= hi - e, +-(v + dv) <= t, |dv| <= rho
+    # (G dv through y where a scenario has more rows than states: _LPMatrix)
+    A = _LPMatrix(sc, N)
+    ny = A.ny
+    c = np.concatenate([np.zeros(N), [1.0], np.full(2 * m, MU), np.zeros(ny)])
+    col_lo = np.concatenate([np.full(N, -np.inf), np.zeros(1 + 2 * m), np.full(ny, -np.inf)])
+    col_hi = np.full(N + 1 + 2 * m + ny, np.inf)
     lp = _WarmLP()
     reason, it = "iteration limit", 0
-    G = sc.jacobian(Xs, v)
+    parts = sc.jacobian_parts(Xs, v)
+    G = np.vstack([g if w is None else w @ g for g, w in parts])
     while it < max_iter:
         it += 1
         col_lo[:N], col_hi[:N] = -rho, rho
-        out = lp.solve(c, sp.vstack([A_ub, sp.csr_matrix(np.hstack([G, np.zeros((m, 1)), slack]))], format="csc"),
-                       np.concatenate([np.full(2 * N, -np.inf), sc.lo - e]), np.concatenate([-v, v, sc.hi - e]),
-                       col_lo, col_hi)
+        out = lp.solve(c, A.matrix(parts), np.concatenate([np.full(2 * N, -np.inf), sc.lo - e, np.zeros(ny)]),
+                       np.concatenate([-v, v, sc.hi - e, np.zeros(ny)]), col_lo, col_hi)
         if isinstance(out, str):
             reason = f"HiGHS: {out}"
             break
@@ -319,7 +394,7 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
         # holds at their bound or the trial point violates, brought to that bound
         act = np.abs(vn) >= t_lp - ACTIVE
         sg = np.sign(vn)
-        q = G @ dv - x_lp[N + 1:N + 1 + m] + x_lp[N + 1 + m:]
+        q = G @ dv - x_lp[N + 1:N + 1 + m] + x_lp[N + 1 + m:N + 1 + 2 * m]
         rows = sc.eq | (en > sc.hi) | (np.isfinite(sc.hi) & (q >= sc.hi - e - ACTIVE))
         target = np.where(en < sc.lo, sc.lo, sc.hi)  # an equality row's lo = hi; an inequality row's lo = -inf
         M = np.hstack([G[rows][:, ~act], (G[rows][:, act] @ sg[act])[:, None]])
@@ -335,7 +410,8 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
         ratio = (phi - phin) / pred if pred > 0 else 0.0
         if ratio > 0.1:
             v, e, Xs, phi = vn, en, Xn, phin
-            G = sc.jacobian(Xs, v)
+            parts = sc.jacobian_parts(Xs, v)
+            G = np.vstack([g if w is None else w @ g for g, w in parts])
             if ratio > 0.75 and np.abs(dv).max() > 0.99 * rho:
                 rho = min(2.0 * rho, RHO_MAX)
         else:
