@@ -124,13 +124,14 @@ def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
 def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool]:
     """``(step Function, tip Function, family)`` of the search's RK4 (one substep): the plant's scale
     family's (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the scales a last input), else the plant's
-    own; cached by structure."""
-    from ..ocp.cache import CACHE, structure_key
+    own; cached by structure (compiled where enabled: :func:`~wb_ocp.ocp.cache.compiled_function`)."""
+    from ..ocp.cache import CACHE, compiled_function, structure_key
 
     fam = plant.scale_family()
     runs = plant if fam is None else fam[1]
     key = structure_key(plant.spec() if fam is None else fam[0], hold, fam is not None, "search-step")
-    F = CACHE.get(("search-step", key), lambda: runs.discretize(hold, 1))
+    # compiled to C and kept on disk where compiling is enabled (the demo's box cycle), else CasADi's SX VM
+    F = CACHE.get(("search-step", key), lambda: compiled_function(runs.discretize(hold, 1), key, "-O2"))
     return F, runs.tip_acceleration, fam is not None
 
 
