@@ -34,6 +34,7 @@ import numpy as np
 from ..command import Command
 from ..errors import ProblemError
 from ..ocp.box import Box
+from ..ocp.cache import Cache
 from ..plants.base import Plant
 from .sensitivity import _matrices, _modal_curve
 from .simulate import simulate
@@ -44,6 +45,8 @@ SEARCH_AFTER_PERIODS = 3
 #: RK4 steps per period of the fastest flexible mode in the non-LTI search (error of the sampled
 #: peak 1 - cos(pi/48) = 0.2 %; the step's own error is ~(omega h)^5/120 = 1e-6 per step).
 RK4_STEPS_PER_PERIOD = 48
+#: The box search's remembered command grids and mapped Functions (apart from the design's cache: many small ones).
+_SEARCH = Cache(32)
 #: Worst grid points a local search starts from, and step halvings of each search.
 DEFAULT_STARTS = 3
 DEFAULT_HALVINGS = 3
@@ -135,48 +138,91 @@ def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool]:
     return F, runs.tip_acceleration, fam is not None
 
 
+def _move_steps(cmd: Command, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(h, ua, ub)`` of the move's RK4 steps: every knot interval in equal steps of at most ``dt`` (zero-length
+    intervals skipped), the input at each step's ends. Remembered for the last commands (:data:`_SEARCH`): a box
+    search evaluates one command at many batches of points."""
+    def build() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        k = cmd.knots_s
+        H, UA, UB = [], [], []
+        for j, (a, b) in enumerate(zip(k[:-1], k[1:])):
+            if b <= a:
+                continue
+            n = max(1, int(math.ceil((b - a) / dt)))
+            s = np.linspace(a, b, n + 1)
+            H.append(np.diff(s))
+            if cmd.hold == "zoh":
+                UA.append(np.full(n, cmd.values[j]))
+                UB.append(np.full(n, cmd.values[j]))
+            else:
+                u = cmd.values[j] + (cmd.values[j + 1] - cmd.values[j]) * (s - a) / (b - a)
+                UA.append(u[:-1])
+                UB.append(u[1:])
+        return tuple(np.concatenate(v) for v in (H, UA, UB))  # type: ignore[return-value]
+
+    key = ("move-steps", np.asarray(cmd.knots_s, float).tobytes(), np.asarray(cmd.values, float).tobytes(),
+           cmd.hold, float(dt))
+    return _SEARCH.get(key, build)
+
+
+def _padded(n: int) -> int:
+    """``n`` rounded up to a multiple of ``2^(floor(log2 n) - 4)`` (at most 1/16 more): the step counts of one
+    box search fall on a few sizes, each one mapped Function (:func:`_search_function`)."""
+    q = 1 << max(0, n.bit_length() - 5)
+    return -(-n // q) * q
+
+
+def _search_function(plant: Plant, hold: str, n: int, points: int) -> Any:
+    """``(x0, ua, ub, h[, scales]) -> tip`` of ``n`` search steps from each of ``points`` start states (point-major
+    columns), the tip acceleration after every step under the held input; dense, through buffers. Cached per
+    structure, ``n`` and ``points``."""
+    import casadi as ca
+
+    from ..numeric import Buffered
+    from ..ocp.cache import structure_key
+
+    step, tip_fn, family = _search_step(plant, hold)
+    fam = plant.scale_family()
+    key = ("search-function", structure_key(plant.spec() if fam is None else fam[0], hold, family), n, points)
+
+    def build() -> Any:
+        ins = [ca.MX.sym("x0", plant.nx, points)] + [ca.MX.sym(nm, 1, n * points) for nm in ("ua", "ub", "h")]
+        if family:
+            ins.append(ca.MX.sym("scales", fam[2].size, n * points))
+        X = step.mapaccum(n).map(points)(*ins)
+        hold_u = ca.MX.sym("hold")
+        tip = tip_fn.map(n * points)(X, ca.repmat(hold_u, 1, n * points), *ins[4:])
+        return Buffered(ca.Function("box_search", [*ins, hold_u], [ca.densify(tip)]))
+
+    return _SEARCH.get(key, build)
+
+
 def _rk4_residuals(cmd: Command, plants: list[Plant], start: float, after_s: float | None) -> np.ndarray:
     """Residuals of ``cmd`` on the non-LTI ``plants`` by fixed-step RK4, all in one CasADi call: the plants
     are one scale family (the family's step, each plant's scales an input) or a single plant.
     Steps of at most 1 / :data:`RK4_STEPS_PER_PERIOD` of a period of the fastest mode of any plant, every
     command knot a step boundary; after the move each plant's own window (:func:`_after`) in as many
-    steps. The residual is the max |tip acceleration| at the steps after the move."""
+    steps, then steps of zero length up to a padded count (:func:`_padded`: an RK4 step of length 0 leaves the
+    state as it is, bit for bit). The residual is the max |tip acceleration| at the steps after the move."""
     w = max((m[0] for pl in plants for m in pl.flexible_modes() if m[0] > 0),
             default=2 * math.pi / cmd.duration_s * 20)
     dt = 2 * math.pi / w / RK4_STEPS_PER_PERIOD
-    k = cmd.knots_s
-    H, UA, UB = [], [], []
-    for j, (a, b) in enumerate(zip(k[:-1], k[1:])):
-        if b <= a:
-            continue
-        n = max(1, int(math.ceil((b - a) / dt)))
-        s = np.linspace(a, b, n + 1)
-        H.append(np.diff(s))
-        if cmd.hold == "zoh":
-            UA.append(np.full(n, cmd.values[j]))
-            UB.append(np.full(n, cmd.values[j]))
-        else:
-            u = cmd.values[j] + (cmd.values[j + 1] - cmd.values[j]) * (s - a) / (b - a)
-            UA.append(u[:-1])
-            UB.append(u[1:])
-    h_move, ua, ub = (np.concatenate(v) for v in (H, UA, UB))
+    h_move, ua, ub = _move_steps(cmd, dt)
     n_move = h_move.size
     afters = np.array([_after(pl, cmd, after_s) for pl in plants])
     n_after = max(1, int(math.ceil(afters.max() / dt)))
     n, P = n_move + n_after, len(plants)
-    h = np.concatenate([np.tile(h_move, (P, 1)), np.repeat(afters[:, None] / n_after, n_after, axis=1)], axis=1)
-    ua, ub = (np.tile(np.concatenate([v, np.full(n_after, cmd.hold_after)]), P)[None, :] for v in (ua, ub))
+    nb = _padded(n)
+    h = np.concatenate([np.tile(h_move, (P, 1)), np.repeat(afters[:, None] / n_after, n_after, axis=1),
+                        np.zeros((P, nb - n))], axis=1).reshape(1, -1)  # point-major
+    ua, ub = (np.tile(np.concatenate([v, np.full(nb - n_move, cmd.hold_after)]), P) for v in (ua, ub))
     x0 = np.column_stack([pl.rest_state(start) for pl in plants])
-    step, tip_fn, family = _search_step(plants[0], cmd.hold)
-    extra = [np.repeat(np.column_stack([pl.scale_family()[2] for pl in plants]), n, axis=1)] if family else []
-    X = np.array(step.mapaccum(n).map(P)(x0, ua, ub, h.reshape(1, -1), *extra))  # (nx, n * P): point-major
-    # states from the end of the move (column n_move - 1 of each point: after the move's last step) on
-    cols = (np.arange(P)[:, None] * n + np.arange(n_move - 1, n)[None, :]).ravel()
-    after = X[:, cols]
-    tip_in = [e[:, cols] for e in extra]
-    hold = np.full((1, cols.size), cmd.hold_after)
-    tip = np.asarray(tip_fn.map(cols.size)(after, hold, *tip_in))
-    return np.abs(tip).reshape(P, -1).max(axis=1)
+    family = plants[0].scale_family() is not None
+    extra = [np.repeat(np.column_stack([pl.scale_family()[2] for pl in plants]), nb, axis=1)] if family else []
+    args = [x0, ua, ub, h, *extra]  # column-major, as the Function's buffers (points' columns side by side)
+    tip = _search_function(plants[0], cmd.hold, nb, P)(*(a.ravel(order="F") for a in args), cmd.hold_after)
+    # from the end of the move (step n_move - 1 of each point: after the move's last step) on
+    return np.abs(tip.reshape(P, nb)[:, n_move - 1:n]).max(axis=1)
 
 
 def worst_in_box(command: Any, plant: Plant, box: Box, *, start: float | None = None,
