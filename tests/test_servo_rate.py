@@ -203,3 +203,42 @@ def test_continuous_design_in_the_servo_loop_saturates_without_reserve():
     rep, _, _ = simulate_servo(sol, from_spec({**sol.plant_spec, "robust_order": 0}), RATE, after_s=0.01)
     assert rep.saturated_samples > 0 and not rep.within_limit
     assert rep.peak_pd_torque_Nm >= SATURATION_RTOL * TM
+
+
+def test_nonlinear_loop_one_dop853_step_per_hold_equals_scipys_adaptive_run(monkeypatch):
+    # on a non-LTI plant the loop propagates each hold by one DOP853 step (scipy's tableau in one CasADi call)
+    # with the points inside it from DOP853's dense output, kept when the step passes scipy's own acceptance
+    # test. Source: scipy's adaptive solve_ivp(DOP853) over every hold at the same tolerances (the fallback,
+    # forced here): the same trajectory to 1e-9 of each state's range (measured 6e-13 on the descent to first
+    # bond at r = 2) and the same residual to 1e-6 m/s^2, on the lagged slider crank at 20 kHz, 17-bit encoder,
+    # one sample of delay (the demo's loop).
+    import wb_ocp.analysis.servo as servo
+    from wb_ocp.design import solve
+    from wb_ocp.plants import NonlinearWireBonder
+
+    prob = load_problem(PROBLEMS / "nonlinear" / "ascent_clamp.toml")
+    plant = NonlinearWireBonder(amplifier_lag=True)
+    sol = solve(plant, prob.move.replace(drive_rate_hz=RATE), "bang-bang", robust=1,
+                transcription=prob.transcription)
+    calls = []
+    init = servo._Stepper.__init__
+
+    def counted(self, *a, **k):
+        init(self, *a, **k)
+        calls.append(self)
+
+    monkeypatch.setattr(servo._Stepper, "__init__", counted)
+    rep, traj, _ = simulate_servo(sol, plant, RATE, encoder_bits=17, delay_samples=1)
+    assert calls[-1].dop is not None  # the one-step path ran
+
+    def adaptive(self, *a, **k):
+        init(self, *a, **k)
+        self.dop = None
+
+    monkeypatch.setattr(servo._Stepper, "__init__", adaptive)
+    ref, ref_traj, _ = simulate_servo(sol, plant, RATE, encoder_bits=17, delay_samples=1)
+    span = np.abs(ref_traj.x).max(axis=0)
+    assert traj.x.shape == ref_traj.x.shape
+    assert np.max(np.abs(traj.x - ref_traj.x) / span) < 1e-9
+    assert rep.residual_vibration_m_s2 == pytest.approx(ref.residual_vibration_m_s2, abs=1e-6)
+    assert rep.saturated_samples == ref.saturated_samples

@@ -20,7 +20,8 @@ Discrete time at ``rate_hz`` (period ``Ts``). At each sample ``t_k = k Ts``:
   ``[t_{k+1}, t_{k+2})``; the feedforward rows are known ahead and are not delayed).
 
 The plant is propagated exactly over each hold for an LTI plant (matrix exponential), or by
-scipy DOP853 (rtol 1e-10) for a nonlinear one, with output points at least 64 per period of the
+DOP853 (rtol 1e-10; one step per hold where it passes scipy's acceptance test, else scipy's adaptive
+``solve_ivp``: :class:`_Stepper`) for a nonlinear one, with output points at least 64 per period of the
 fastest flexible mode; the vibration metrics are :mod:`wb_ocp.analysis.vibration`'s. The loop
 keeps running after the move over the same window as :func:`wb_ocp.analysis.simulate`.
 
@@ -56,6 +57,8 @@ from .report import nominal_plant
 from .simulate import SAMPLES_PER_PERIOD, Trajectory, _tip, default_window_s
 
 SERVO_FEEDFORWARDS = ("command", "none")
+#: DOP853's tolerances over each hold (``atol`` per state, times ``max(|x|, 1)`` at the hold's start).
+RTOL_ATOL = (1e-10, 1e-12)
 
 
 @dataclass
@@ -87,15 +90,30 @@ class ServoReport(LoopReport):
 
 
 class _Stepper:
-    """Propagates the plant over one hold ``Ts`` with ``sub`` output points."""
+    """Propagates the plant over one hold ``Ts`` with ``sub`` output points.
+
+    A non-LTI plant: one DOP853 step over the hold (scipy's tableau, evaluated in one CasADi call:
+    :func:`wb_ocp.analysis.simulate._grid_step`), the points inside it from DOP853's dense output, kept when the
+    step passes the acceptance test scipy's adaptive DOP853 applies to its own steps (the same ``rtol``, ``atol``);
+    else scipy's adaptive ``solve_ivp`` over the hold, as :mod:`wb_ocp.analysis.simulate` does. On the bond cycle
+    at 20 kHz every hold passes (a few us a sample instead of ~0.35 ms through ``solve_ivp``)."""
 
     def __init__(self, plant: Plant, Ts: float, sub: int) -> None:
         self.plant, self.Ts, self.sub = plant, Ts, sub
         self.lti = plant.is_lti
+        self.dop = None
         if self.lti:
             self.Phi, self.Gam = plant.exact_step(Ts / sub)
         else:
             self.f = plant.ode_numeric
+            ode = plant.ode
+            if ode.n_in() == 2 and ode.numel_in(1) == 1:  # (x, u) -> xdot with a scalar input
+                from ..numeric import Buffered
+                from .simulate import _grid_step
+
+                self.dop = Buffered(_grid_step(ode)[1])
+                self.n_u = self.dop.f.numel_in(1)  # the input at the step's stages (constant over a hold)
+                self.theta = np.arange(1, sub) / sub  # the points inside the hold, as fractions of it
 
     def step(self, x: np.ndarray, u: float, t0: float) -> np.ndarray:
         """(sub, nx) states at ``t0 + j Ts / sub``, ``j = 1..sub``."""
@@ -105,13 +123,25 @@ class _Stepper:
                 x = self.Phi @ x + self.Gam * u
                 out[j] = x
             return out
+        scale = np.maximum(np.abs(x), 1.0)
+        if self.dop is not None:
+            from .simulate import _dense
+
+            x1, err, F = self.dop(x, np.full(self.n_u, u), self.Ts, RTOL_ATOL[1] * scale, RTOL_ATOL[0])
+            if err[0] < 1.0 and np.all(np.isfinite(x1)):
+                out = np.empty((self.sub, x.size))
+                m = self.sub - 1
+                if m:
+                    out[:m] = _dense(np.broadcast_to(F.reshape(1, -1, x.size), (m, F.size // x.size, x.size)),
+                                     np.broadcast_to(x, (m, x.size)), self.theta)
+                out[m] = x1
+                return out
         f = self.f
         t_eval = t0 + self.Ts * np.arange(1, self.sub + 1) / self.sub
-        scale = np.maximum(np.abs(x), 1.0)
         from scipy.integrate import solve_ivp  # lazy (issue 11 item 4)
 
         r = solve_ivp(lambda t, y: f(y, u), (t0, t0 + self.Ts), x, method="DOP853",
-                      t_eval=t_eval, rtol=1e-10, atol=1e-12 * scale)
+                      t_eval=t_eval, rtol=RTOL_ATOL[0], atol=RTOL_ATOL[1] * scale)
         if not r.success:
             raise ProblemError(f"servo simulation failed at t = {t0:g} s: {r.message}")
         return r.y.T

@@ -230,7 +230,7 @@ GRID_STRIDE = 16
 
 
 def _grid_step(ode: Any) -> dict[int, Any]:
-    """``{CH: mapaccum}`` over ``CH`` (:data:`GRID_CHUNK`, :data:`GRID_CHUNK_SMALL`) DOP853 steps of
+    """``{CH: mapaccum}`` over ``CH`` (:data:`GRID_CHUNK`, :data:`GRID_CHUNK_SMALL`; 1: the step itself) DOP853 steps of
     ``ode(x, u)``: ``(x0, U[16 x CH], h[1 x CH], atol, rtol) -> (X[nx x CH], error_norm[1 x CH], F[7 nx x CH])``;
     ``U`` holds the input at the step's 12 stages, at its end (the error estimate's extra evaluation) and at
     the dense output's 3 extra stages, ``error_norm`` is scipy's ``_estimate_error_norm`` of the step
@@ -275,7 +275,7 @@ def _build_grid_step(ode: Any) -> Any:
     step = ca.Function("dop853_step", [x, U, h, atol, rtol], [x_new, err, ca.vertcat(*F)])
     # compiled to C where enabled (WB_OCP_COMPILE, kept on disk), else CasADi's SX virtual machine
     step = compiled_function(step, optimise="-O2")
-    return {ch: step.mapaccum("dop853_grid", ch, [0], [0]) for ch in (GRID_CHUNK, GRID_CHUNK_SMALL)}
+    return {1: step, **{ch: step.mapaccum("dop853_grid", ch, [0], [0]) for ch in (GRID_CHUNK, GRID_CHUNK_SMALL)}}
 
 
 def _dense(F: np.ndarray, x_start: np.ndarray, theta: np.ndarray) -> np.ndarray:
