@@ -180,6 +180,36 @@ def test_nonlinear_search_rk4_matches_scipy():
     np.testing.assert_allclose(fast, slow, rtol=3e-3)  # 48 RK4 steps per mode period: sampled peak within 0.2 %
 
 
+@pytest.mark.parametrize("hold", ["zoh", "foh"])
+def test_search_step_grid_is_numpys_linspace_per_interval(hold):
+    # the box search's RK4 steps over a command (worst_case._move_steps, vectorised and remembered per command):
+    # every knot interval of positive length in ceil(length / dt) equal steps. Source: np.linspace over each
+    # interval and np.diff, as the search did one interval at a time; bit for bit (the same operations), on
+    # seeded random commands with zero-length intervals among their knots.
+    import math
+
+    from wb_ocp.analysis.worst_case import _move_steps
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        K = int(rng.integers(2, 120))
+        knots = np.concatenate([[0.0], np.cumsum(rng.choice([0.0, 1.0], K, p=[0.1, 0.9]) * rng.uniform(1e-6, 1e-3, K))])
+        vals = rng.uniform(-1.7, 1.7, K + (hold == "foh"))
+        cmd = wb_ocp.Command(knots, vals, hold, 0.1, -0.1)
+        dt = float(rng.uniform(1e-6, 5e-5))
+        H, UA, UB = [], [], []
+        for j, (a, b) in enumerate(zip(knots[:-1], knots[1:])):
+            if b <= a:
+                continue
+            t = np.linspace(a, b, max(1, math.ceil((b - a) / dt)) + 1)
+            H.append(np.diff(t))
+            u = np.full(t.size, vals[j]) if hold == "zoh" else vals[j] + (vals[j + 1] - vals[j]) * (t - a) / (b - a)
+            UA.append(u[:-1])
+            UB.append(u[1:])
+        for got, want in zip(_move_steps(cmd, dt), (H, UA, UB)):
+            np.testing.assert_array_equal(got, np.concatenate(want))
+
+
 # --- the robust-order seed as an upper bound (a box-feasible seed is never lost) --------------------------
 
 #: A budget the robust-order-2 seed meets over the box (its worst there: 12.1 m/s^2, measured), so the seed

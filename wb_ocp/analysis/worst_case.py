@@ -143,22 +143,25 @@ def _move_steps(cmd: Command, dt: float) -> tuple[np.ndarray, np.ndarray, np.nda
     intervals skipped), the input at each step's ends. Remembered for the last commands (:data:`_SEARCH`): a box
     search evaluates one command at many batches of points."""
     def build() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        k = cmd.knots_s
-        H, UA, UB = [], [], []
-        for j, (a, b) in enumerate(zip(k[:-1], k[1:])):
-            if b <= a:
-                continue
-            n = max(1, int(math.ceil((b - a) / dt)))
-            s = np.linspace(a, b, n + 1)
-            H.append(np.diff(s))
-            if cmd.hold == "zoh":
-                UA.append(np.full(n, cmd.values[j]))
-                UB.append(np.full(n, cmd.values[j]))
-            else:
-                u = cmd.values[j] + (cmd.values[j + 1] - cmd.values[j]) * (s - a) / (b - a)
-                UA.append(u[:-1])
-                UB.append(u[1:])
-        return tuple(np.concatenate(v) for v in (H, UA, UB))  # type: ignore[return-value]
+        from .simulate import _within
+
+        k = np.asarray(cmd.knots_s, float)
+        j = np.nonzero(k[1:] > k[:-1])[0]  # the knot intervals of positive length
+        a, b = k[j], k[j + 1]
+        n = np.maximum(1, np.ceil((b - a) / dt).astype(int))
+        piece = np.repeat(np.arange(j.size), n)
+        i = _within(n)
+        # np.linspace(a, b, n + 1) per interval (i * ((b - a) / n) + a, its last point b itself): the same numbers
+        step = ((b - a) / n)[piece]
+        lo = i * step + a[piece]
+        hi = np.where(i + 1 == n[piece], b[piece], (i + 1) * step + a[piece])
+        v = np.asarray(cmd.values, float)
+        if cmd.hold == "zoh":
+            ua = ub = v[j][piece]
+        else:
+            va, dv, w = v[j][piece], (v[j + 1] - v[j])[piece], (b - a)[piece]
+            ua, ub = va + dv * (lo - a[piece]) / w, va + dv * (hi - a[piece]) / w
+        return hi - lo, ua, ub
 
     key = ("move-steps", np.asarray(cmd.knots_s, float).tobytes(), np.asarray(cmd.values, float).tobytes(),
            cmd.hold, float(dt))
