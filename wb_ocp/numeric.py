@@ -68,3 +68,18 @@ class Buffered:
                 return b.res[0].copy()
             out = [r.copy() for r in b.res]
         return out[0] if len(out) == 1 else out
+
+
+def suffix_products(A: np.ndarray) -> np.ndarray:
+    """``P[i] = A[N-1] @ ... @ A[i+1]`` (``P[N-1] = I``) of a stack ``A (N, n, n)``: an inclusive suffix scan in
+    ``log2 N`` batched products (Hillis-Steele), not ``N`` products in a Python loop (the transitions from each
+    step of a chain to its end: the arc Newton's costates, the sampled end state's Jacobian). The products are
+    associated otherwise than a loop's, so they agree with it to rounding, not bit for bit."""
+    Q = A.copy()
+    s = 1
+    while s < len(Q):
+        Q[:-s] = Q[s:] @ Q[:-s]
+        s *= 2
+    P = np.empty_like(A)
+    P[:-1], P[-1] = Q[1:], np.eye(A.shape[1])
+    return P

@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from ...errors import SolveError
-from ...numeric import Buffered
+from ...numeric import Buffered, suffix_products
 from ...ocp.cache import CACHE, compiled_function, structure_key
 from ...ocp.transcription import NLPResult
 from ...plants.base import Plant
@@ -107,19 +107,6 @@ def _arc_function(plant: Plant, steps: int) -> ca.Function:
         return ca.Function("arc_steps", [x0, u, h], [ca.densify(v) for v in F(x0, u, h)])
 
     return CACHE.get(("arc_chain", structure_key(plant.spec()), steps), build)
-
-
-def _suffix_products(A: np.ndarray) -> np.ndarray:
-    """``P[i] = A[N-1] @ ... @ A[i+1]`` (``P[N-1] = I``) of a stack ``A (N, n, n)``: an inclusive suffix scan in
-    ``log2 N`` batched products (Hillis-Steele), not ``N`` products in a Python loop."""
-    Q = A.copy()
-    s = 1
-    while s < len(Q):
-        Q[:-s] = Q[s:] @ Q[:-s]
-        s *= 2
-    P = np.empty_like(A)
-    P[:-1], P[-1] = Q[1:], np.eye(A.shape[1])
-    return P
 
 
 def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
@@ -255,7 +242,7 @@ class ArcChain:
             x = Xj[-1]
         A_all = np.concatenate(A)
         b_all = np.concatenate(b)
-        P = _suffix_products(A_all)  # P_i = d x_N / d x_{i+1}
+        P = suffix_products(A_all)  # P_i = d x_N / d x_{i+1}
         dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
         B_end = np.array(self._B_end(x, self.u[-1], 0.0)[3]).ravel()
         return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P,

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ...numeric import Buffered
+from ...numeric import Buffered, suffix_products
 from ...parallel import native_solver
 from .sampled_nlp import step_blocks
 
@@ -159,13 +159,9 @@ class _Chain:
         nx, N = self.nx, self.N
         Z = np.vstack([(X[:-1] / self.s).T, v[None]])
         # per step k: [A_k | B_k] (nx x (nx + 1)); the buffer is column-major
-        J = self.jac(Z, *self.fixed).reshape(N * (nx + 1), nx).T.reshape(nx, N, nx + 1)
-        G = np.empty((nx, N))
-        P = np.eye(nx)
-        for k in range(N - 1, -1, -1):
-            G[:, k] = P @ J[:, k, nx]
-            P = P @ J[:, k, :nx]
-        return G
+        J = self.jac(Z, *self.fixed).reshape(N, nx + 1, nx)  # [k, column, row]
+        # G[:, k] = A_{N-1} ... A_{k+1} B_k
+        return np.einsum("kij,kj->ik", suffix_products(J[:, :nx].transpose(0, 2, 1)), J[:, nx])
 
     def row_jacobian(self, X: np.ndarray) -> np.ndarray | None:
         """``d c / d (x_N / s)`` (``rows x nx``) of the end rows; None at rest (the rows are the scaled end state)."""
