@@ -302,7 +302,7 @@ def end_rows(p: Any, target: np.ndarray | None, free_rigid: bool, budget: float 
             if rows is None:
                 return None
             ge, lb, ub = rows
-            e = ca.vertcat(*[ge[i] if lb[i] == ub[i] else ge[i] / budget for i in range(ge.shape[0])])
+            e = ge / ca.DM([1.0 if lb[i] == ub[i] else budget for i in range(ge.shape[0])])  # amplitudes per budget
         lam = ca.SX.sym("lam", e.shape[0])
         E = ca.Function("end", [xs, sj], [e])
         EJ = ca.Function("end_jac", [xs, sj], [ca.densify(ca.jacobian(e, xs))])
