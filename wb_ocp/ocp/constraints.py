@@ -226,10 +226,11 @@ class EndWithinBudget(Constraint):
         if im is None:
             amp = [re - budget, -re - budget]
         else:
-            phis = 2 * np.pi * np.arange(sides) / sides
-            amp = [np.cos(ph) * re + np.sin(ph) * im - np.cos(np.pi / sides) * budget for ph in phis]
-        n_zero = len(parts["zero"])
-        return ca.vertcat(*parts["zero"], *amp), [0.0] * n_zero + [-np.inf] * len(amp), [0.0] * (n_zero + len(amp))
+            phis = 2 * np.pi * np.arange(sides) / sides  # every side in one product (not an expression per side)
+            amp = [ca.mtimes(ca.DM(np.column_stack([np.cos(phis), np.sin(phis)])), ca.vertcat(re, im))
+                   - np.cos(np.pi / sides) * budget]
+        n_zero, n_amp = len(parts["zero"]), 2 if im is None else sides
+        return ca.vertcat(*parts["zero"], *amp), [0.0] * n_zero + [-np.inf] * n_amp, [0.0] * (n_zero + n_amp)
 
 
 def _response_rows(tip: Any, budget: float) -> tuple[Any, list[float], list[float]]:
