@@ -19,7 +19,7 @@ Every front end and plant works (the exchange only adds scenarios; the sub-desig
 scenario designs, the amplifier lag and the drive-rate grid included). On the non-LTI plants each sample
 count of a scenario design is decided by the min-peak LP over every scenario's end rows (the amplitude
 circles as inscribed polygons: :mod:`~wb_ocp.front_ends.bang_bang.sequential`), not by IPOPT: the box cycle in
-24-31 s instead of 325 s (``benchmarks/results/box_cycle.md``). On the slider crank the
+9.4 s instead of 216 s by IPOPT per N (``benchmarks/results/box_cycle.md``). On the slider crank the
 per-step derivative blocks it differentiates with are one set per plant family
 (:meth:`~wb_ocp.plants.base.Plant.scale_family`): every scenario, move and exchange passes its scales
 as parameters to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions; the end rows are built

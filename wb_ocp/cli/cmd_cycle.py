@@ -36,8 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the same)")
     p.add_argument("--workers", metavar="N", help="moves designed at once in N worker processes, or 'auto' (a pool "
                    "only on idle cores, for non-LTI moves); default 1: this process, --threads. A box cycle gains from "
-                   "processes, not threads (problems/bond_cycle_box.toml: 32 s in two processes, 40-48 s in one "
-                   "thread, 43-44 s in two)")
+                   "processes, not threads (problems/bond_cycle_box.toml, compiled: 10-12 s in two processes, "
+                   "15 s in one)")
     add_output(p)
     p.set_defaults(func=run)
 

@@ -40,10 +40,10 @@ feasible when it is within the limit, infeasible when a converged min-peak point
 ``N``'s samples then get the secondary objective by Gauss-Newton SQP (:func:`.sequential.smoothest`). With rest
 at the end (the bond cycle) the end rows are the end state; with a vibration budget (the box cycle's scenario
 designs) each scenario's amplitude circle is its inscribed 64-gon (:data:`.sequential.BUDGET_POLYGON`: at most
-0.12 % of the budget given away; the box cycle in 24-31 s instead of 217 s by IPOPT per N and 325 s before,
-one move a sample longer: ``benchmarks/results/box_cycle.md``). Where those do not apply (a budget summed over
-several modes) or do not
-converge, an NLP per ``N`` (IPOPT): decisions the samples and the node states of every scenario,
+0.12 % of the budget given away; the box cycle in 9.4 s instead of 216 s by IPOPT per N, the same samples as
+fd39f95, one move a sample longer than 7e6a4e2's: ``benchmarks/results/box_cycle.md``). Where those do not
+apply (a budget summed over several modes) or do not converge, an NLP per ``N`` (IPOPT): decisions the samples
+and the node states of every scenario,
 continuity by ``Function.map`` over the samples, the same secondary objective; ``N`` then counts as
 infeasible when IPOPT finds no feasible point (reports infeasibility, or has not converged within
 :data:`NLP_PROBE_MIN_ITER` or :data:`NLP_PROBE_FACTOR` times the iterations of the last feasible ``N``,

@@ -169,11 +169,6 @@ class _Chain:
             return None
         return self.w[:, None] * np.asarray(self.EJ(X[-1] / self.s, self.s))
 
-    def jacobian(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``d c / d v`` (``rows x N``) of the end rows."""
-        G, W = self.state_jacobian(X, v), self.row_jacobian(X)
-        return G if W is None else W @ G
-
     def in_range(self, X: np.ndarray) -> bool:
         pi, rng = self.range
         return rng is None or bool(np.all((X[:, pi] >= rng[0]) & (X[:, pi] <= rng[1])))
@@ -204,11 +199,12 @@ class _Scenarios:
         return np.maximum(self.lo - e, 0.0) + np.maximum(e - self.hi, 0.0)
 
     def jacobian(self, Xs: list[np.ndarray], v: np.ndarray) -> np.ndarray:
-        return np.vstack([c.jacobian(X, v) for c, X in zip(self.chains, Xs)])
+        """``d c / d v`` (``rows x N``) of every scenario's end rows."""
+        return _rows_jacobian(self.jacobian_parts(Xs, v))
 
     def jacobian_parts(self, Xs: list[np.ndarray], v: np.ndarray) -> list[tuple[np.ndarray, np.ndarray | None]]:
         """Per scenario ``(d (x_N / s) / d v, d c / d (x_N / s))`` (:meth:`_Chain.state_jacobian`,
-        :meth:`_Chain.row_jacobian`): the rows' Jacobian is their product."""
+        :meth:`_Chain.row_jacobian`): the rows' Jacobian is their product (:func:`_rows_jacobian`)."""
         return [(c.state_jacobian(X, v), c.row_jacobian(X)) for c, X in zip(self.chains, Xs)]
 
     def result(self, v: np.ndarray, e: np.ndarray, Xs: list[np.ndarray], iterations: int,
@@ -219,6 +215,12 @@ class _Scenarios:
             ok, reason = False, "outside the crank's operating range"
         return SequentialResult(float(np.abs(v).max()), v, float(self.violation(e).max()), iterations, ok, reason,
                                 Xs)
+
+
+def _rows_jacobian(parts: list[tuple[np.ndarray, np.ndarray | None]]) -> np.ndarray:
+    """The end rows' Jacobian in the samples from :meth:`_Scenarios.jacobian_parts` (a rest scenario's rows are
+    its scaled end state)."""
+    return np.vstack([G if W is None else W @ G for G, W in parts])
 
 
 class _LPMatrix:
@@ -365,7 +367,7 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
     lp = _WarmLP()
     reason, it = "iteration limit", 0
     parts = sc.jacobian_parts(Xs, v)
-    G = np.vstack([g if w is None else w @ g for g, w in parts])
+    G = _rows_jacobian(parts)
     while it < max_iter:
         it += 1
         col_lo[:N], col_hi[:N] = -rho, rho
@@ -407,7 +409,7 @@ def min_peak(ctx, N: int, rate: float, v_guess: np.ndarray, max_iter: int = MAX_
         if ratio > 0.1:
             v, e, Xs, phi = vn, en, Xn, phin
             parts = sc.jacobian_parts(Xs, v)
-            G = np.vstack([g if w is None else w @ g for g, w in parts])
+            G = _rows_jacobian(parts)
             if ratio > 0.75 and np.abs(dv).max() > 0.99 * rho:
                 rho = min(2.0 * rho, RHO_MAX)
         else:
