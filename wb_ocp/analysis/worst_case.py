@@ -124,8 +124,8 @@ def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
     return SEARCH_AFTER_PERIODS * 2 * math.pi / min(w) if w else cmd.duration_s
 
 
-def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool]:
-    """``(step Function, tip Function, family)`` of the search's RK4 (one substep): the plant's scale
+def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool, str]:
+    """``(step Function, tip Function, family, structure key)`` of the search's RK4 (one substep): the plant's scale
     family's (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the scales a last input), else the plant's
     own; cached by structure (compiled where enabled: :func:`~wb_ocp.ocp.cache.compiled_function`)."""
     from ..ocp.cache import CACHE, compiled_function, structure_key
@@ -135,7 +135,7 @@ def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool]:
     key = structure_key(plant.spec() if fam is None else fam[0], hold, fam is not None, "search-step")
     # compiled to C and kept on disk where compiling is enabled (the demo's box cycle), else CasADi's SX VM
     F = CACHE.get(("search-step", key), lambda: compiled_function(runs.discretize(hold, 1), key, "-O2"))
-    return F, runs.tip_acceleration, fam is not None
+    return F, runs.tip_acceleration, fam is not None, key
 
 
 def _move_steps(cmd: Command, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -182,22 +182,19 @@ def _search_function(plant: Plant, hold: str, n: int, points: int) -> Any:
     import casadi as ca
 
     from ..numeric import Buffered
-    from ..ocp.cache import structure_key
 
-    step, tip_fn, family = _search_step(plant, hold)
-    fam = plant.scale_family()
-    key = ("search-function", structure_key(plant.spec() if fam is None else fam[0], hold, family), n, points)
+    step, tip_fn, family, key = _search_step(plant, hold)
 
     def build() -> Any:
         ins = [ca.MX.sym("x0", plant.nx, points)] + [ca.MX.sym(nm, 1, n * points) for nm in ("ua", "ub", "h")]
         if family:
-            ins.append(ca.MX.sym("scales", fam[2].size, n * points))
+            ins.append(ca.MX.sym("scales", step.size1_in(4), n * points))
         X = step.mapaccum(n).map(points)(*ins)
         hold_u = ca.MX.sym("hold")
         tip = tip_fn.map(n * points)(X, ca.repmat(hold_u, 1, n * points), *ins[4:])
         return Buffered(ca.Function("box_search", [*ins, hold_u], [ca.densify(tip)]))
 
-    return _SEARCH.get(key, build)
+    return _SEARCH.get(("search-function", key, n, points), build)
 
 
 def _rk4_residuals(cmd: Command, plants: list[Plant], start: float, after_s: float | None) -> np.ndarray:
