@@ -67,8 +67,8 @@ def worker(n_random: int = 0, nodes: tuple[int, ...] = ()) -> dict[str, Any]:
     from wb_ocp.ocp.problem import Move
     from wb_ocp.plants import from_spec
 
-    counts = {"arcs": 0, "chains": 0}
-    init, end = an.ArcChain.__init__, an.ArcChain.end
+    counts = {"arcs": 0, "chains": 0, "runs": 0}
+    init, end, run_all = an.ArcChain.__init__, an.ArcChain.end, an.ArcChain.run
 
     def counted_init(self, *a, **k):
         init(self, *a, **k)
@@ -84,13 +84,18 @@ def worker(n_random: int = 0, nodes: tuple[int, ...] = ()) -> dict[str, Any]:
         counts["chains"] += 1
         return end(self, *a, **k)
 
-    an.ArcChain.__init__, an.ArcChain.end = counted_init, counted_end
+    def counted_run(self, *a, **k):
+        counts["runs"] += 1
+        return run_all(self, *a, **k)
+
+    an.ArcChain.__init__, an.ArcChain.end, an.ArcChain.run = counted_init, counted_end, counted_run
 
     def run(*args, **kwargs):
-        counts.update(arcs=0, chains=0)
+        counts.update(arcs=0, chains=0, runs=0)
         t = time.perf_counter()
         sol = solve(*args, **kwargs)
-        return sol, {"arc_evaluations": counts["arcs"], "chains": counts["chains"], "wall_s": time.perf_counter() - t,
+        return sol, {"arc_evaluations": counts["arcs"], "chains": counts["chains"], "runs": counts["runs"],
+                     "wall_s": time.perf_counter() - t,
                      "move_time_s": sol.move_time_s, "status": sol.status,
                      "grid_stage": any("grid" in s["stage"] for s in sol.stats["stages"])}
 
@@ -136,6 +141,11 @@ def _group(key: str) -> str:
     return "random moves" if key.startswith("random") else key.split(" ")[-1] if "nodes=" in key else "thesis"
 
 
+def _chains(d: dict[str, Any]) -> str:
+    """A row's chains and runs, ``"30 + 1"`` (files written before runs were counted: the chains alone)."""
+    return f"{d['chains']} + {d['runs']}" if "runs" in d else str(d["chains"])
+
+
 def markdown(data: dict[str, Any]) -> str:
     env, cur, base = data["environment"], data["current"], data.get("baseline")
     lines = ["# Arc Newton work on the nonlinear thesis designs (issue 11)", "",
@@ -143,12 +153,14 @@ def markdown(data: dict[str, Any]) -> str:
              "CasADi's virtual machine, no disk cache. Counts are exact (they do not depend on the host); wall "
              "times are for orientation. Cold = `solve` from nothing (the linear-model seed, the arc Newton, its "
              f"repairs, where those fail the grid stage: `grid`); warm = from the move ending {NEARBY_DEG} deg "
-             "further. An arc evaluation = one move arc's RK4 steps with their Jacobians; a chain = all arcs once.",
-             ""]
+             "further. An arc evaluation = one move arc's RK4 steps with their Jacobians; a chain = all arcs once "
+             "(`ArcChain.end`); `+ n` = the runs (`ArcChain.run`: every step's data, ~1.3x a chain in the virtual "
+             "machine), one per refinement that converges.", ""]
     head = "| design | cold arcs | cold chains | cold s | warm arcs | warm chains | warm s | status |"
     sep = "|---|---|---|---|---|---|---|---|"
     if base:
-        head = head[:-len(" status |")] + " baseline cold arcs | baseline warm arcs | move time vs baseline | status |"
+        head = head[:-len(" status |")] + (" baseline cold arcs (chains) | baseline warm arcs (chains) | "
+                                           "move time vs baseline | status |")
         sep += "---|---|---|"
     lines += [head, sep]
     totals: dict[str, dict[str, dict[str, float]]] = {}
@@ -171,16 +183,17 @@ def markdown(data: dict[str, Any]) -> str:
         c, w = row["cold"], row.get("warm")
         rand = w is None
         add(_group(key), "current", c, w)
-        cells = [key, f"{c['arc_evaluations']}{grid(c)}", c["chains"], f"{c['wall_s']:.3f}"]
-        cells += ["-", "-", "-"] if rand else [f"{w['arc_evaluations']}{grid(w)}", w["chains"], f"{w['wall_s']:.3f}"]
+        cells = [key, f"{c['arc_evaluations']}{grid(c)}", _chains(c), f"{c['wall_s']:.3f}"]
+        cells += ["-", "-", "-"] if rand else [f"{w['arc_evaluations']}{grid(w)}", _chains(w), f"{w['wall_s']:.3f}"]
         if base:
             b = base[key]
             add(_group(key), "baseline", b["cold"], b.get("warm"))
             dt = abs(c["move_time_s"] / b["cold"]["move_time_s"] - 1)
             if not rand:
                 dt = max(dt, abs(w["move_time_s"] / b["warm"]["move_time_s"] - 1))
-            cells += [f"{b['cold']['arc_evaluations']}{grid(b['cold'])}",
-                      "-" if rand else f"{b['warm']['arc_evaluations']}{grid(b['warm'])}", f"{dt:.1e}"]
+            cells += [f"{b['cold']['arc_evaluations']}{grid(b['cold'])} ({_chains(b['cold'])})",
+                      "-" if rand else f"{b['warm']['arc_evaluations']}{grid(b['warm'])} ({_chains(b['warm'])})",
+                      f"{dt:.1e}"]
         cells.append(c["status"] if rand else f"{c['status']} / {w['status']}")
         lines.append("| " + " | ".join(str(x) for x in cells) + " |")
     lines += ["", "Totals per group (arc evaluations, wall seconds, runs that ended in the grid stage, cold and warm):",

@@ -95,6 +95,13 @@ ARC_MEMO = 1024
 #: the grid stage (0.60 s instead of 0.11 s, the same move: ``bench_arc_newton.py --random 40 --nodes 6``).
 #: False: along every duration.
 NULL_SPACE_HESSIAN = True
+#: A full step shorter than this fraction of every arc is taken as the last one: its point is evaluated by
+#: :meth:`ArcChain.run` (every step's data, which the result needs anyway: node states, costates, switching
+#: function) instead of :meth:`ArcChain.end`, so a converged refinement's final chain is not run twice. Where the
+#: point does not converge Newton goes on (the run cost ~1 ms more than an end chain in CasADi's virtual machine,
+#: 0.5 ms compiled). On the 20 nonlinear thesis designs the last step's relative length was ~1e-9 (the one before
+#: 1e-8 to 1e-6).
+FINAL_STEP = 1e-8
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
@@ -310,6 +317,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     # (K - nx chains) was 458 / 136: fewer chains warm, but poor steps cold (the robust ascent to clamp 215
     # chains instead of 18)
     H, exact_h = None, False
+    ran: tuple | None = None  # (z, chain.run's data at z) of a last step's point (FINAL_STEP)
     if K > nx and hessian0 is not None:
         h0 = np.asarray(hessian0, float)
         if h0.shape == (K, K) and np.all(np.isfinite(h0)) and _reduced_positive(h0, J):
@@ -343,12 +351,17 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
         mu = MERIT_FACTOR * float(np.abs(nu).max(initial=0.0)) if K > nx else 0.0
         phi = z.sum() + mu * np.abs(r).sum()
         slope = -float(step[:n_z].sum()) - mu * np.abs(r).sum()
+        last = bool(np.all(np.abs(step[:n_z]) <= FINAL_STEP * z))  # its point is evaluated by run (FINAL_STEP)
         t = 1.0
         for _ in range(12):  # halve the step until the KKT residual or the merit decreases
             yn = y - t * step
             zn = yn[:n_z]
             if np.all(zn > 0):
-                rn, Jn, outn = resid(zn)
+                if last and t == 1.0:
+                    ran = (zn, chain.run(zn * t_ref, x0))
+                    rn, Jn, outn = resid(zn, (ran[1]["x_end"], ran[1]["dx_dd"], None))
+                else:
+                    rn, Jn, outn = resid(zn)
                 nun = yn[n_z:] if K > nx else np.linalg.lstsq(Jn.T, -np.ones(K), rcond=None)[0]
                 Gn = kkt(zn, nun, Jn, rn)
                 if np.all(np.isfinite(Gn)) and (np.abs(Gn).max() < norm or (
@@ -369,7 +382,10 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             err = SolveError("arc Newton: an arc shrinks to zero", "zero_arc")
             err.durations = np.where(vanishing, 0.0, zn) * t_ref  # type: ignore[attr-defined]
             raise err
-        if K > nx:  # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too
+        if K > nx and not (last and t == 1.0):
+            # symmetric rank-one update from the exact Jacobians (no extra chains), damped steps too; not on a
+            # last step: J there is run's (other rounding), and over a step of ~1e-9 of the arcs the difference of
+            # J is rounding (the update made a nearby re-solve's Hessian 7x larger: 11 steps instead of 7)
             sz, yz = zn - z, (Jn - J).T @ nun
             v = yz - H @ sz
             den = float(v @ sz)
@@ -381,7 +397,8 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
                          f"stationarity {np.abs(G[:K]).max() if K > nx else 0.0:.3g} after {it} steps)",
                          "newton_failed")
     d = z * t_ref
-    out = chain.run(d, x0)  # every step's data, once: node states, costates, switching function
+    # every step's data, once: node states, costates, switching function (a last step's, if Newton ended there)
+    out = ran[1] if ran is not None and ran[0] is z else chain.run(d, x0)
     X = out["X"]
     node_idx = np.arange(0, X.shape[0], substeps)
     if position_range is not None:  # interior nodes, as the NLP's bounds
