@@ -445,3 +445,54 @@ def test_the_merit_line_search_takes_fewer_chains_to_the_same_kkt_point(monkeypa
     np.testing.assert_allclose(near_m, near_k, rtol=0, atol=1e-12 * near_k.sum())
     np.testing.assert_allclose(d_m, d_k, rtol=0, atol=1e-12 * d_k.sum())
     assert n_m < n_k
+
+
+def test_a_last_step_is_evaluated_by_the_run_with_the_same_result(monkeypatch) -> None:
+    # The descent to first bond at robust order 1 (8 arcs, 6 end conditions), warm from the move ending 0.5 deg
+    # lower: Newton's last step (shorter than arc_newton.FINAL_STEP of every arc) is evaluated by ArcChain.run,
+    # whose data the result needs anyway, instead of by a chain and then that run. Source: the code before
+    # (FINAL_STEP = 0: every point by a chain, then one run): the same durations to 1e-12 of the move, the same
+    # switching function to 1e-9 of its peak, one chain fewer (measured 7 + 1 run instead of 8 + 1).
+    import wb_ocp.front_ends.bang_bang.arc_newton as an
+    from wb_ocp.design import solve
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_first_bond.toml")
+    plant = NonlinearWireBonder()
+    near = solve(plant, prob.move.replace(end=math.radians(-0.5)), robust=1, transcription=prob.transcription)
+    calls = {"end": 0, "run": 0}
+
+    def counting(name: str) -> Any:
+        f = getattr(an.ArcChain, name)
+
+        def counted(self, *a):
+            calls[name] += 1
+            return f(self, *a)
+
+        return counted
+
+    for name in calls:
+        monkeypatch.setattr(an.ArcChain, name, counting(name))
+    captured = []
+    newton = an.solve_arcs_newton
+
+    def solve_and_keep(*a, **k):
+        captured.append(newton(*a, **k))
+        return captured[-1]
+
+    monkeypatch.setattr(an, "solve_arcs_newton", solve_and_keep)
+
+    def warm():
+        calls.update(end=0, run=0)
+        captured.clear()
+        sol = solve(plant, prob.move, robust=1, transcription=prob.transcription, warm_start=near)
+        assert sol.status == "optimal" and len(captured) == 1
+        return np.asarray(sol.decision.durations_s), captured[0][1][1], dict(calls)
+
+    d_last, s_last, n_last = warm()
+    monkeypatch.setattr(an, "FINAL_STEP", 0.0)
+    d_ref, s_ref, n_ref = warm()
+    assert d_last.size == 8
+    np.testing.assert_allclose(d_last, d_ref, rtol=0, atol=1e-12 * d_ref.sum())
+    assert np.abs(s_last - s_ref).max() <= 1e-9 * np.abs(s_ref).max()
+    assert n_last == {"end": n_ref["end"] - 1, "run": 1} and n_ref["run"] == 1
