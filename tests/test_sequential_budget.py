@@ -30,7 +30,7 @@ from wb_ocp.analysis.worst_case import box_residuals
 from wb_ocp.front_ends.bang_bang import sampled as S
 from wb_ocp.front_ends.bang_bang.sequential import BUDGET_POLYGON, applies, min_peak, smoothest
 from wb_ocp.io import load_problem
-from wb_ocp.ocp.constraints import EndWithinBudget
+from wb_ocp.ocp.constraints import EndWithinBudget, inscribed_polygon
 from wb_ocp.ocp.context import make_context
 
 PROBLEMS = Path(__file__).resolve().parent.parent / "problems"
@@ -88,6 +88,21 @@ def _budget_rows(ctx, steps, N):
                     Aub.append(row @ M)
                     bub.append(math.cos(math.pi / M_sides) * BUDGET - row @ f)
     return np.array(Aeq), np.array(beq), np.array(Aub), np.array(bub)
+
+
+@pytest.mark.parametrize("sides", [3, 16, 64])
+def test_the_budget_polygon_is_inscribed_in_the_circle(sides):
+    # the half-planes D_k . (Re z, Im z) <= c of every budget polygon row: on the unit circle the largest D_k . z is
+    # cos of the angle to the nearest side's normal, so 1 on a normal and c = cos(pi / M) between two normals, where
+    # the polygon's vertices then lie on the circle (inscribed). Source: the regular M-gon's geometry.
+    D, c = inscribed_polygon(sides)
+    assert D.shape == (sides, 2) and c == pytest.approx(math.cos(math.pi / sides), abs=1e-16)
+    theta = np.linspace(0.0, 2 * np.pi, 7919)
+    reach = (D @ np.vstack([np.cos(theta), np.sin(theta)])).max(axis=0)
+    assert reach.min() >= c - 1e-15 and reach.max() <= 1 + 1e-15
+    normals, vertices = 2 * np.pi * np.arange(sides) / sides, (2 * np.arange(sides) + 1) * np.pi / sides
+    np.testing.assert_allclose((D @ np.vstack([np.cos(normals), np.sin(normals)])).max(axis=0), 1.0, atol=1e-15)
+    np.testing.assert_allclose((D @ np.vstack([np.cos(vertices), np.sin(vertices)])).max(axis=0), c, atol=1e-15)
 
 
 def test_modal_rows_of_the_reference_are_the_constraints(linear):

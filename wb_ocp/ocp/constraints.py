@@ -226,11 +226,20 @@ class EndWithinBudget(Constraint):
         if im is None:
             amp = [re - budget, -re - budget]
         else:
-            phis = 2 * np.pi * np.arange(sides) / sides  # every side in one product (not an expression per side)
-            amp = [ca.mtimes(ca.DM(np.column_stack([np.cos(phis), np.sin(phis)])), ca.vertcat(re, im))
-                   - np.cos(np.pi / sides) * budget]
+            sides_dir, inset = inscribed_polygon(sides)  # every side in one product (not an expression per side)
+            amp = [ca.mtimes(ca.DM(sides_dir), ca.vertcat(re, im)) - inset * budget]
         n_zero, n_amp = len(parts["zero"]), 2 if im is None else sides
         return ca.vertcat(*parts["zero"], *amp), [0.0] * n_zero + [-np.inf] * n_amp, [0.0] * (n_zero + n_amp)
+
+
+def inscribed_polygon(sides: int) -> tuple[np.ndarray, float]:
+    """``(D, c)``: the regular polygon of ``sides`` sides inscribed in the unit circle as the half-planes
+    ``D[k] . (Re z, Im z) <= c`` (``D[k] = (cos phi_k, sin phi_k)``, ``phi_k = 2 pi k / sides``,
+    ``c = cos(pi / sides)``): ``|z| <= a`` replaced by ``Re(e^{-i phi_k} z) <= c a``, conservative by at most
+    ``1 - c`` of ``a``. The one geometry of the budget's polygon rows (:meth:`EndWithinBudget.polygon_expressions`,
+    the drive-rate LP's ``sampled._LTIGrid``)."""
+    phis = 2 * np.pi * np.arange(sides) / sides
+    return np.column_stack([np.cos(phis), np.sin(phis)]), float(np.cos(np.pi / sides))
 
 
 def _response_rows(tip: Any, budget: float) -> tuple[Any, list[float], list[float]]:

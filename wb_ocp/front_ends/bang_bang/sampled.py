@@ -74,7 +74,7 @@ from scipy.optimize import linprog
 from ...command import Command
 from ...errors import InfeasibleMoveError, ProblemError, SolveError
 from ...numeric import Buffered
-from ...ocp.constraints import EndWithinBudget, modal_rows, real_tip_rows
+from ...ocp.constraints import EndWithinBudget, inscribed_polygon, modal_rows, real_tip_rows
 from ...parallel import native_solver
 from ..base import FrontEndResult
 
@@ -324,14 +324,14 @@ class _LTIGrid:
                 nr = max(np.abs(rs).max(), 1e-300)
                 Aeq.append(np.concatenate([(r @ G) / nr, np.zeros(self.n_alpha)])[None])
                 beq.append(np.array([-(r @ f) / nr]))
-            phis = 2 * np.pi * np.arange(POLYGON_SIDES) / POLYGON_SIDES
+            sides_dir, inset = inscribed_polygon(POLYGON_SIDES)
             for co in m["complex"]:
-                for ph in phis:
-                    # Re(e^{-i ph} z) <= cos(pi/M) * amplitude: the inscribed M-gon
-                    w = (np.cos(ph) * np.real(co) + np.sin(ph) * np.imag(co)) / self.budget
+                for c_k, s_k in sides_dir:
+                    # Re(e^{-i phi_k} z) <= cos(pi/M) * amplitude: the inscribed M-gon
+                    w = (c_k * np.real(co) + s_k * np.imag(co)) / self.budget
                     row = np.zeros(nv)
                     row[:N] = w @ G
-                    row[ia] = -math.cos(math.pi / POLYGON_SIDES)
+                    row[ia] = -inset
                     Aub.append(row[None])
                     bub.append(np.array([-(w @ f)]))
                 ia += 1
