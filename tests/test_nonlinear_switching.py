@@ -496,3 +496,32 @@ def test_a_last_step_is_evaluated_by_the_run_with_the_same_result(monkeypatch) -
     np.testing.assert_allclose(d_last, d_ref, rtol=0, atol=1e-12 * d_ref.sum())
     assert np.abs(s_last - s_ref).max() <= 1e-9 * np.abs(s_ref).max()
     assert n_last == {"end": n_ref["end"] - 1, "run": 1} and n_ref["run"] == 1
+
+
+def test_a_repair_whose_arcs_shrink_away_keeps_the_best_arcs_without_refining_them_again() -> None:
+    # The descent to second bond at robust order 1 (problems/nonlinear/descent_second_bond.toml), cold: the linear
+    # seed's 6 arcs refine, the switching function asks for 8, then for 10, whose two new arcs Newton drops
+    # (zero_arc). The merged arcs are the 8 refined before, so they are kept as they are (refining them again took
+    # 4 Newton steps back to the same point). Source: IPOPT on those 8 arcs (the same transcription, started at the
+    # result with the warm-start options, so that it certifies that KKT point rather than leaving it: cold, its
+    # barrier pushed the 13 us arc away and it ended at a longer local optimum, 5.7547 ms): the same point (measured
+    # 1.6e-9 of the move, the same move time to 2e-14); and the solve log ends at the dropped repair.
+    from wb_ocp.design import solve
+    from wb_ocp.front_ends.bang_bang import warm_solver_options
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_second_bond.toml")
+    plant = NonlinearWireBonder()
+    sol = solve(plant, prob.move, robust=1, transcription=prob.transcription)
+    stages = [(s["stage"], s["return_status"]) for s in sol.stats["stages"]]
+    assert stages[1:] == [("bang-bang arcs (6), Newton", "Solve_Succeeded"),
+                          ("bang-bang arcs (8), Newton", "Solve_Succeeded"),
+                          ("bang-bang arcs (10), Newton", "zero_arc")]
+    assert sol.status == "optimal" and "shrank away" in sol.checks["structure_repair"]
+    signs, d = list(sol.decision.signs), np.asarray(sol.decision.durations_s)
+    ctx = make_context(plant, prob.move, robust=1, transcription=prob.transcription)
+    ctx.solver = warm_solver_options(ctx.solver)
+    res, _ = _ipopt_arcs(BangBang(), ctx, signs, d)
+    assert len(signs) == 8 and res.success
+    np.testing.assert_allclose(d, res.p, rtol=0, atol=1e-8 * res.p.sum())
+    assert sol.move_time_s == pytest.approx(float(res.p.sum()), rel=1e-12)

@@ -335,6 +335,18 @@ class BangBang(FrontEnd):
         """
         lti = all(p.is_lti for p in ctx.scenarios)
         best = None
+
+        def back_to_best(merged: list[int]) -> bool:
+            # arcs merged after a repair's arcs shrank away that are the best extremal's: refining them again returns
+            # to it (the descent to second bond at r = 1 went 8 -> 10 -> 8 arcs, 4 Newton steps back to the same
+            # point), so the repair is exhausted
+            if best is None or list(merged) != best[1]:
+                return False
+            log.info("the arcs the switching function asked for shrank away: the best extremal's arcs kept")
+            if outcome is not None:
+                outcome["repair_exhausted"] = True
+            return True
+
         for _ in range(MAX_REFINEMENTS):
             try:
                 # non-LTI repairs by Newton only: IPOPT from an inserted arc took hundreds of iterations
@@ -346,6 +358,8 @@ class BangBang(FrontEnd):
                     keep = d > ZERO_ARC * d.sum()
                     if keep.sum() >= 1:
                         signs, durations = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+                        if back_to_best(signs):
+                            break
                         log.info("Newton dropped %d arcs, refining again", int((~keep).sum()))
                         continue
                 if best is None:
@@ -355,6 +369,8 @@ class BangBang(FrontEnd):
             keep = d > ZERO_ARC * d.sum()
             if not keep.all():
                 signs, durations = merge_arcs([s for s, k in zip(signs, keep) if k], d[keep])
+                if back_to_best(signs):
+                    break
                 log.info("dropped %d zero-length arcs, refining again", int((~keep).sum()))
                 continue
             if best is not None and d.sum() >= best[2].sum() * (1 - 1e-9):
