@@ -525,3 +525,26 @@ def test_a_repair_whose_arcs_shrink_away_keeps_the_best_arcs_without_refining_th
     assert len(signs) == 8 and res.success
     np.testing.assert_allclose(d, res.p, rtol=0, atol=1e-8 * res.p.sum())
     assert sol.move_time_s == pytest.approx(float(res.p.sum()), rel=1e-12)
+
+
+def test_an_update_that_would_make_the_reduced_hessian_indefinite_is_skipped() -> None:
+    # The descent to first bond at r = 1 with 6 shooting nodes per arc (problems/nonlinear/descent_first_bond.toml,
+    # nodes_per_segment = 6): with every rank-one update taken, one made the Hessian indefinite on the null space of
+    # J, Newton wandered, dropped a needed arc and the design ended in the grid stage (0.65 s); with such updates
+    # skipped (arc_newton.SKIP_INDEFINITE) the seeded arcs refine to the optimum by Newton alone. Source: the grid
+    # stage (linear_seed=False), an independent route: the same extremal, move time to 1e-9, the same arcs.
+    import dataclasses
+
+    from wb_ocp import solve
+    from wb_ocp.io import load_problem
+
+    prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_first_bond.toml")
+    tr = dataclasses.replace(prob.transcription, nodes_per_segment=6)
+    plant = NonlinearWireBonder()
+    seeded = solve(plant, prob.move, robust=1, transcription=tr)
+    grid = solve(plant, prob.move, robust=1, transcription=tr, linear_seed=False)
+    assert [st["stage"] for st in seeded.stats["stages"]] == ["linear-model seed", "bang-bang arcs (8), Newton"]
+    assert grid.stats["stages"][0]["stage"] == "bang-bang grid"
+    assert seeded.status == grid.status == "optimal"
+    assert seeded.move_time_s == pytest.approx(grid.move_time_s, rel=1e-9)
+    assert list(seeded.decision.signs) == list(grid.decision.signs)

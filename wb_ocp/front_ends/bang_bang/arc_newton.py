@@ -102,6 +102,15 @@ NULL_SPACE_HESSIAN = True
 #: 0.5 ms compiled). On the 20 nonlinear thesis designs the last step's relative length was ~1e-9 (the one before
 #: 1e-8 to 1e-6).
 FINAL_STEP = 1e-8
+#: A rank-one update that makes the Hessian indefinite on the null space of the new ``J``, where the Hessian before
+#: it was positive definite, is skipped (the old one kept): an indefinite reduced Hessian makes the KKT step a
+#: saddle step, which the line search then halves over many chains. Measured with ``bench_arc_newton.py --random 40
+#: --nodes 6`` against updating always: arc evaluations with 6 nodes per arc cold 3303 -> 2933 (the descent to first
+#: bond at r = 1 no longer ends in the grid stage: 0.65 -> 0.14 s, the same move), warm 1395 -> 1227, the 40 random
+#: moves 2333 -> 2285, the 20 thesis designs warm 1090 -> 1090 but cold 1706 -> 1960 (the lagged rise to reset at
+#: r = 2, which ends in the grid stage either way, 411 -> 665), the robust bond cycle 392 -> 392, every move time
+#: equal to 5e-14. Skipping also where the Hessian before was indefinite there too was worse (thesis warm 1114).
+SKIP_INDEFINITE = True
 
 
 def _arc_function(plant: Plant, steps: int) -> ca.Function:
@@ -390,7 +399,9 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             v = yz - H @ sz
             den = float(v @ sz)
             if abs(den) > 1e-8 * np.linalg.norm(sz) * np.linalg.norm(v):
-                H, exact_h = H + np.outer(v, v) / den, False
+                H_new = H + np.outer(v, v) / den
+                if not SKIP_INDEFINITE or _reduced_positive(H_new, Jn) or not _reduced_positive(H, Jn):
+                    H, exact_h = H_new, False  # (else: skipped, SKIP_INDEFINITE)
         z, nu, r, J, out, G = zn, nun, rn, Jn, outn, Gn
     if not (np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL)):
         raise SolveError(f"arc Newton: no convergence (end residual {np.abs(r).max():.3g}, "
