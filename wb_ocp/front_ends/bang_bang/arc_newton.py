@@ -109,7 +109,8 @@ FINAL_STEP = 1e-8
 #: bond at r = 1 no longer ends in the grid stage: 0.65 -> 0.14 s, the same move), warm 1395 -> 1227, the 40 random
 #: moves 2333 -> 2285, the 20 thesis designs warm 1090 -> 1090 but cold 1706 -> 1960 (the lagged rise to reset at
 #: r = 2, which ends in the grid stage either way, 411 -> 665), the robust bond cycle 392 -> 392, every move time
-#: equal to 5e-14. Skipping also where the Hessian before was indefinite there too was worse (thesis warm 1114).
+#: equal to 5e-14. Skipping every update that is indefinite there, also where the Hessian before it was, did worse
+#: (thesis warm 1114, 6 nodes cold 2993).
 SKIP_INDEFINITE = True
 
 
