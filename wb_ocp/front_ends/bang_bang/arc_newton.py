@@ -164,9 +164,10 @@ def _null_space(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Vt[:rank].T, Vt[rank:].T
 
 
-def _reduced_positive(H: np.ndarray, J: np.ndarray) -> bool:
-    """Whether ``H`` is positive definite on the null space of ``J`` (the reduced Hessian ``Z^T H Z``)."""
-    Z = _null_space(J)[1]
+def _reduced_positive(H: np.ndarray, J: np.ndarray, Z: np.ndarray | None = None) -> bool:
+    """Whether ``H`` is positive definite on the null space of ``J`` (the reduced Hessian ``Z^T H Z``; ``Z``: that
+    null space's basis, :func:`_null_space`, if already known)."""
+    Z = _null_space(J)[1] if Z is None else Z
     return Z.shape[1] == 0 or float(np.linalg.eigvalsh(Z.T @ H @ Z).min()) > 0.0
 
 
@@ -204,7 +205,7 @@ class ArcChain:
         self.n = nodes_per_segment * substeps
         self.F = Buffered(_arc_function(plant, self.n))
         self.arc = Buffered(_arc_end(plant, self.n))
-        self._B_end = rk4_substep(plant)
+        self._B_end = Buffered(rk4_substep(plant))
         self._memo: OrderedDict[tuple[int, bytes, float], tuple] = OrderedDict()
 
     def _arc(self, j: int, x: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -245,7 +246,9 @@ class ArcChain:
         return x, J, peak
 
     def run(self, d: np.ndarray, x0: np.ndarray) -> dict[str, Any]:
-        """States after every step ``X (K*n + 1, nx)``, the end state, ``dx_N/dd (nx, K)`` and the step data."""
+        """States after every step ``X (K*n + 1, nx)``, the end state, ``dx_N/dd (nx, K)`` and the step data
+        (``P``: ``dx_N/dx_{i+1}`` after every step, ``A0`` the first step's ``dx_1/dx_0``, ``B`` = ``df/du`` at every
+        step's start and at the end)."""
         n, nx = self.n, self.nx
         x = np.asarray(x0, float)
         X, A, b, B = [x[None]], [], [], []
@@ -261,8 +264,8 @@ class ArcChain:
         b_all = np.concatenate(b)
         P = suffix_products(A_all)  # P_i = d x_N / d x_{i+1}
         dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
-        B_end = np.array(self._B_end(x, self.u[-1], 0.0)[3]).ravel()
-        return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P,
+        B_end = self._B_end(x, self.u[-1], 0.0)[3]
+        return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P, "A0": A_all[0],
                 "B": np.concatenate(B + [B_end[None]])}
 
 
@@ -401,7 +404,8 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
             den = float(v @ sz)
             if abs(den) > 1e-8 * np.linalg.norm(sz) * np.linalg.norm(v):
                 H_new = H + np.outer(v, v) / den
-                if not SKIP_INDEFINITE or _reduced_positive(H_new, Jn) or not _reduced_positive(H, Jn):
+                Zn = _null_space(Jn)[1] if SKIP_INDEFINITE else None
+                if Zn is None or _reduced_positive(H_new, Jn, Zn) or not _reduced_positive(H, Jn, Zn):
                     H, exact_h = H_new, False  # (else: skipped, SKIP_INDEFINITE)
         z, nu, r, J, out, G = zn, nun, rn, Jn, outn, Gn
     if not (np.abs(r).max() <= END_TOL and (K == nx or np.abs(G[:K]).max() <= KKT_TOL)):
@@ -423,8 +427,7 @@ def solve_arcs_newton(plant: Plant, signs: list[int], d0: np.ndarray, x0: np.nda
     node_t = np.concatenate([[0.0], np.cumsum(np.repeat(d / nodes_per_segment, nodes_per_segment))])
     step_t = np.concatenate([[0.0], np.cumsum(np.repeat(d / chain.n, chain.n))])
     # sigma = B(x)^T lambda at every step boundary i = 0..N (lambda_0 one step back from lambda_1)
-    A0 = np.array(rk4_substep(plant)(x0, chain.u[0], d[0] / chain.n)[1])
-    lam_b = np.vstack([(A0.T @ lam[0])[None], lam])
+    lam_b = np.vstack([(out["A0"].T @ lam[0])[None], lam])
     sig_b = np.einsum("ki,ki->k", out["B"], lam_b)
     t_list, s_list = [], []
     for a, e in zip(node_idx[:-1], node_idx[1:]):  # per node interval, both ends (as the NLP's)
