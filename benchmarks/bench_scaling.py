@@ -17,7 +17,8 @@ re-solve), medians over ``--rounds``. The growth is summarised by the log-log sl
 against the parameter (intervals, nodes) or, for the robust order, against the state count
 nx = 4 + 2r: slope <= 1 means at most linear growth.
 
-Run ``python benchmarks/bench_scaling.py`` (2 rounds) or ``--quick`` (1 round, fewer points);
+Run ``python benchmarks/bench_scaling.py`` (2 rounds) or ``--quick`` (1 round, fewer points); ``--sweeps``
+and ``--no-peers`` run a part (e.g. ``--sweeps robust --no-peers --rounds 5``);
 ``--render-only`` rewrites ``scaling.md`` from ``scaling.json``. The wb_ocp under test is whatever
 ``import wb_ocp`` gives (``PYTHONPATH=/path/to/checkout``).
 """
@@ -68,20 +69,26 @@ def run_worker(spec: dict[str, Any]) -> dict[str, Any]:
     return bench_nonlinear.run_worker(spec)
 
 
-def points(bench: str, quick: bool) -> list[tuple[str, Any, list[dict[str, Any]]]]:
-    """``(sweep, value, specs)`` for every point of ``bench``."""
+SWEEPS = ("intervals", "robust", "nodes_per_segment")
+
+
+def points(bench: str, quick: bool, sweeps: tuple[str, ...] = SWEEPS,
+           peers: bool = True) -> list[tuple[str, Any, list[dict[str, Any]]]]:
+    """``(sweep, value, specs)`` for every point of ``bench`` in ``sweeps`` (``peers`` false: wb_ocp only)."""
     def sweep(name: str, full: tuple[int, ...]) -> tuple[int, ...]:
-        return QUICK[name] if quick else full
+        return () if name not in sweeps else QUICK[name] if quick else full
+
+    peer_names = PEERS[bench] if peers else ()
 
     out = []
     for n in sweep("intervals", INTERVALS):
         specs = [{"bench": bench, "method": "wb_ocp", "move": MOVE, "robust": 1, "intervals": n}]
         if n <= PEER_MAX_INTERVALS[bench]:
-            specs += [{"bench": bench, "method": p, "move": MOVE, "robust": 1, "N": n} for p in PEERS[bench]]
+            specs += [{"bench": bench, "method": p, "move": MOVE, "robust": 1, "N": n} for p in peer_names]
         out.append(("intervals", n, specs))
     for r in sweep("robust", ROBUST):
         specs = [{"bench": bench, "method": "wb_ocp", "move": MOVE, "robust": r}]
-        specs += [{"bench": bench, "method": p, "move": MOVE, "robust": r, "N": 200} for p in PEERS[bench]]
+        specs += [{"bench": bench, "method": p, "move": MOVE, "robust": r, "N": 200} for p in peer_names]
         out.append(("robust", r, specs))
     for k in sweep("nodes_per_segment", NODES):
         out.append(("nodes_per_segment", k, [{"bench": bench, "method": "wb_ocp", "move": MOVE, "robust": 1,
@@ -122,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, help="rounds (default 2, quick 1)")
     ap.add_argument("--benches", nargs="*", default=["linear", "nonlinear"], choices=["linear", "nonlinear"])
     ap.add_argument("--name", default="scaling")
+    ap.add_argument("--sweeps", nargs="*", default=list(SWEEPS), choices=SWEEPS, help="the sweeps to run (all)")
+    ap.add_argument("--no-peers", action="store_true", help="wb_ocp only (the peers' robust points take minutes)")
     ap.add_argument("--from-runlog", action="store_true",
                     help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true")
@@ -134,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     rounds = args.rounds or (1 if args.quick else 2)
     t0 = time.perf_counter()
     env = environment()
-    pts = [(b, sw, v, specs) for b in args.benches for sw, v, specs in points(b, args.quick)]
+    pts = [(b, sw, v, specs) for b in args.benches
+           for sw, v, specs in points(b, args.quick, tuple(args.sweeps), not args.no_peers)]
     groups = [[{**s, "warm": 1, "label": f"{b} {sw}={v} {s['method']}"} for s in specs] for b, sw, v, specs in pts]
     runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
         Path(__file__), groups, rounds, timeout_s=args.timeout,
