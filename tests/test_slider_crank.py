@@ -228,6 +228,23 @@ def test_scaled_multiplies_and_keeps_variants() -> None:
         plant.scaled(damping_scale=-1.0)
 
 
+def test_scaled_plants_are_made_once_per_scales() -> None:
+    # Plant.scaled keeps the plants it made (SCALED_MEMO): the same scales give the same object, other scales
+    # another; each is the plant a fresh construction gives (its spec). Source: NonlinearWireBonder built directly.
+    import wb_ocp.plants.base as base
+
+    plant = NonlinearWireBonder(amplifier_lag=True).robustified(2)
+    a, b = plant.scaled(omega_scale=1.05, inertia_scale=0.9), plant.scaled(inertia_scale=0.9, omega_scale=1.05)
+    c = plant.scaled(omega_scale=0.95)
+    assert a is b and a is not c
+    fresh = NonlinearWireBonder(amplifier_lag=True, omega_scale=1.05, inertia_scale=0.9).robustified(2)
+    assert a.spec() == fresh.spec() and c.spec()["omega_scale"] == 0.95
+    for k in range(base.SCALED_MEMO + 1):  # the oldest is dropped beyond the memo's size, and made again
+        plant.scaled(damping_scale=1.0 + 1e-3 * (k + 1))
+    assert plant.scaled(omega_scale=1.05, inertia_scale=0.9) is not a
+    assert plant.scaled(omega_scale=1.05, inertia_scale=0.9).spec() == fresh.spec()
+
+
 def test_bad_arguments_name_the_key() -> None:
     with pytest.raises(ProblemError, match="robust"):
         NonlinearWireBonder().robustified(-1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -20,6 +21,8 @@ import numpy as np
 from ..errors import ProblemError
 
 HOLDS = ("zoh", "foh")
+#: Scaled plants a plant keeps (:meth:`Plant.scaled`), least recently used out.
+SCALED_MEMO = 512
 #: Modes with a damping ratio below this count as flexible (lightly damped).
 FLEXIBLE_DAMPING_MAX = 0.3
 
@@ -186,7 +189,23 @@ class Plant(ABC):
         return made[order]
 
     def scaled(self, **scales: float) -> "Plant":
-        """Plant with parameters scaled (omega_scale, zeta_scale, inertia_scale, damping_scale)."""
+        """Plant with parameters scaled (omega_scale, zeta_scale, inertia_scale, damping_scale), made once per
+        scales and kept (the last :data:`SCALED_MEMO` of them): the box search and the scenario designs ask for
+        the same scaled plants again and again (the box cycle: 3227 calls, 377 distinct), and each is a new plant
+        with its own built Functions and rest states. Treat the result as read-only, as :meth:`design_plant`'s."""
+        key = tuple(sorted(scales.items()))
+        memo = self.__dict__.setdefault("_scaled_memo", OrderedDict())
+        plant = memo.get(key)
+        if plant is None:
+            plant = memo[key] = self._scaled(**scales)
+            if len(memo) > SCALED_MEMO:
+                memo.popitem(last=False)
+        else:
+            memo.move_to_end(key)
+        return plant
+
+    def _scaled(self, **scales: float) -> "Plant":
+        """:meth:`scaled`'s new plant (plant kinds with scales override this)."""
         if all(v == 1.0 for v in scales.values()):
             return self
         raise ProblemError(f"robustness: plant kind {self.kind!r} does not support parameter scales")

@@ -134,7 +134,7 @@ class LinearWireBonder(LTIPlant):
             "robust_order": self.robust_order,
         }
 
-    def scaled(self, **scales: float) -> "LinearWireBonder":
+    def _scaled(self, **scales: float) -> "LinearWireBonder":
         plant = LinearWireBonder(self.params, self.inertia_factor, self.amplifier_lag,
                                  **scaled_scales(self.scales, scales))
         return plant.robustified(self.robust_order)

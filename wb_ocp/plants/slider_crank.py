@@ -338,7 +338,7 @@ class NonlinearWireBonder(Plant):
         plant.state_names = plant._base_states() + tuple(names)
         return plant
 
-    def scaled(self, **scales: float) -> NonlinearWireBonder:
+    def _scaled(self, **scales: float) -> NonlinearWireBonder:
         """Copy with the scales multiplied (keys: omega_scale, zeta_scale, inertia_scale, damping_scale)."""
         return NonlinearWireBonder(self.params, self.amplifier_lag, **scaled_scales(self.scales, scales)).robustified(
             self.robust_order)
