@@ -92,7 +92,8 @@ ARC_MEMO = 1024
 #: against along every duration: arc evaluations cold 3072 -> 2278, warm from the move 0.5 deg further
 #: 1783 -> 1350, 40 seeded random moves cold 3072 -> 2794, the same optima to 8e-14; with 6 nodes per arc warm
 #: 2140 -> 1882 but cold 3826 -> 4158, where the descent to first bond at r = 1 now drops a needed arc and ends in
-#: the grid stage (0.60 s instead of 0.11 s, the same move: ``bench_arc_newton.py --random 40 --nodes 6``).
+#: the grid stage (0.60 s instead of 0.11 s, the same move: ``bench_arc_newton.py --random 40 --nodes 6``; no
+#: longer since :data:`SKIP_INDEFINITE`).
 #: False: along every duration.
 NULL_SPACE_HESSIAN = True
 #: A full step shorter than this fraction of every arc is taken as the last one: its point is evaluated by
