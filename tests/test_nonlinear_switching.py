@@ -156,8 +156,9 @@ def test_linear_model_seed_reaches_the_grid_stage_extremal(robust, lag) -> None:
 def test_a_seeded_extremal_whose_repair_finds_no_shorter_arcs_is_kept_as_the_grid_stage_would() -> None:
     # The descent to second bond at r = 1 (problems/nonlinear/descent_second_bond.toml): the seeded arcs refine to
     # 8 arcs whose switching function agrees with u on 99.78 % of the samples; the arc it asks for shrinks away
-    # again. That is above EXTREMAL_AGREEMENT, the IPOPT stages' rule for "optimal", so the seeded extremal is kept
-    # without the grid stage. Source: the grid stage (linear_seed=False), which ends on the same arcs with the
+    # again, or (rounding decides: another BLAS, the compiled RK4 step) the disagreement is too close to a switch to
+    # place one. That is above EXTREMAL_AGREEMENT, the IPOPT stages' rule for "optimal", so the seeded extremal is
+    # kept without the grid stage. Source: the grid stage (linear_seed=False), which ends on the same arcs with the
     # same agreement (benchmarks/results/linear_seed.md: 5.713918 ms, 0.9978, "optimal"): move time to 1e-9
     from wb_ocp import solve
     from wb_ocp.front_ends.bang_bang import EXTREMAL_AGREEMENT
@@ -452,7 +453,8 @@ def test_a_last_step_is_evaluated_by_the_run_with_the_same_result(monkeypatch) -
     # lower: Newton's last step (shorter than arc_newton.FINAL_STEP of every arc) is evaluated by ArcChain.run,
     # whose data the result needs anyway, instead of by a chain and then that run. Source: the code before
     # (FINAL_STEP = 0: every point by a chain, then one run): the same durations to 1e-12 of the move, the same
-    # switching function to 1e-9 of its peak, one chain fewer (measured 7 + 1 run instead of 8 + 1).
+    # switching function to 1e-9 of its peak, one chain fewer (measured 7 + 1 run instead of 8 + 1; on another BLAS
+    # 8 + 2 runs instead of 9 + 1).
     import wb_ocp.front_ends.bang_bang.arc_newton as an
     from wb_ocp.design import solve
     from wb_ocp.io import load_problem
@@ -495,21 +497,39 @@ def test_a_last_step_is_evaluated_by_the_run_with_the_same_result(monkeypatch) -
     assert d_last.size == 8
     np.testing.assert_allclose(d_last, d_ref, rtol=0, atol=1e-12 * d_ref.sum())
     assert np.abs(s_last - s_ref).max() <= 1e-9 * np.abs(s_ref).max()
-    assert n_last == {"end": n_ref["end"] - 1, "run": 1} and n_ref["run"] == 1
+    # one chain fewer where the last step's point converges (measured here), else Newton goes on from it: never more
+    # arc evaluations in all (whether it converges to END_TOL is rounding: on another BLAS it took one step more)
+    assert n_ref["run"] == 1 and n_last["run"] >= 1 and n_last["end"] < n_ref["end"]
+    assert n_last["end"] + n_last["run"] <= n_ref["end"] + n_ref["run"]
 
 
-def test_a_repair_whose_arcs_shrink_away_keeps_the_best_arcs_without_refining_them_again() -> None:
+def test_a_repair_whose_arcs_shrink_away_keeps_the_best_arcs_without_refining_them_again(monkeypatch) -> None:
     # The descent to second bond at robust order 1 (problems/nonlinear/descent_second_bond.toml), cold: the linear
-    # seed's 6 arcs refine, the switching function asks for 8, then for 10, whose two new arcs Newton drops
-    # (zero_arc). The merged arcs are the 8 refined before, so they are kept as they are (refining them again took
-    # 4 Newton steps back to the same point). Source: IPOPT on those 8 arcs (the same transcription, started at the
-    # result with the warm-start options, so that it certifies that KKT point rather than leaving it: cold, its
-    # barrier pushed the 13 us arc away and it ended at a longer local optimum, 5.7547 ms): the same point (measured
-    # 1.6e-9 of the move, the same move time to 2e-14); and the solve log ends at the dropped repair.
+    # seed's 6 arcs refine, the switching function asks for 8, then (8 refined arcs, agreement 0.998) for 10, whose
+    # two new arcs Newton drops (zero_arc). Whether it asks for the 10 depends on rounding (another BLAS or the
+    # compiled RK4 step find the disagreement too close to a switch), so the test places that repair itself: an arc
+    # of the other sign, 1 % of the longest arc, in its middle, where the switching function agrees with u. The
+    # merged arcs are the 8 refined before, so they are kept as they are (refining them again took 4 Newton steps
+    # back to the same point). Source: IPOPT on those 8 arcs (the same transcription, started at the result with the
+    # warm-start options, so that it certifies that KKT point rather than leaving it: cold, its barrier pushed the
+    # 13 us arc away and it ended at a longer local optimum, 5.7547 ms): the same point (measured 1.6e-9 of the
+    # move, the same move time to 2e-14); and the solve log ends at the dropped repair.
+    import wb_ocp.front_ends.bang_bang as bang_bang
     from wb_ocp.design import solve
     from wb_ocp.front_ends.bang_bang import warm_solver_options
     from wb_ocp.io import load_problem
 
+    real, calls = bang_bang.insert_missing_arcs, []
+
+    def repair(plants, res, signs, d, sigma=None):
+        calls.append(len(signs))
+        if len(calls) < 2:
+            return real(plants, res, signs, d, sigma=sigma)
+        j = int(np.argmax(d))
+        return (list(signs[:j]) + [signs[j], -signs[j], signs[j]] + list(signs[j + 1:]),
+                np.r_[d[:j], 0.495 * d[j], 0.01 * d[j], 0.495 * d[j], d[j + 1:]])
+
+    monkeypatch.setattr(bang_bang, "insert_missing_arcs", repair)
     prob = load_problem(Path(__file__).resolve().parents[1] / "problems" / "nonlinear" / "descent_second_bond.toml")
     plant = NonlinearWireBonder()
     sol = solve(plant, prob.move, robust=1, transcription=prob.transcription)
@@ -517,6 +537,7 @@ def test_a_repair_whose_arcs_shrink_away_keeps_the_best_arcs_without_refining_th
     assert stages[1:] == [("bang-bang arcs (6), Newton", "Solve_Succeeded"),
                           ("bang-bang arcs (8), Newton", "Solve_Succeeded"),
                           ("bang-bang arcs (10), Newton", "zero_arc")]
+    assert calls == [6, 8]
     assert sol.status == "optimal" and "shrank away" in sol.checks["structure_repair"]
     signs, d = list(sol.decision.signs), np.asarray(sol.decision.durations_s)
     ctx = make_context(plant, prob.move, robust=1, transcription=prob.transcription)

@@ -326,7 +326,8 @@ class BangBang(FrontEnd):
 
         Keeps the shortest extremal found; stops when a repair no longer shortens the move (then
         ``outcome["repair_exhausted"]`` is True, if ``outcome`` is given: the arcs the switching function asked
-        for were refined and did not shorten the move, or shrank away). ``ipopt``:
+        for were refined and did not shorten the move, or shrank away, or it asked for none that could be placed:
+        where it disagrees with u only beside a switch or below 1e-6 of its peak). ``ipopt``:
         on non-LTI plants the first refinement may fall back to IPOPT when Newton fails (false: a
         seed that Newton cannot refine is given up, as the linear-model seed is). ``repair`` false: the
         first refined arcs are the answer (zero-length arcs are still merged), the switching function
@@ -385,7 +386,9 @@ class BangBang(FrontEnd):
             # Pontryagin: where sign(sigma) disagrees with u an arc of the other sign is missing
             sigma = None if lti else self._nonlinear_sigma(ctx, res, signs, tr)
             new = insert_missing_arcs(ctx.scenarios, res, signs, d, sigma=sigma)
-            if new is None:
+            if new is None:  # an extremal, or disagreements too close to a switch or too small to place an arc in
+                if outcome is not None:
+                    outcome["repair_exhausted"] = True
                 break
             signs, durations = new
             log.info("switching function asks for %d arcs, refining again", len(signs))
