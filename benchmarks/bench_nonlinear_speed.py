@@ -6,8 +6,11 @@ The move: descent to first bond on the nonlinear plant (``problems/nonlinear/des
 * **wb_ocp** -- ``wb_ocp.solve(plant, move, "bang-bang", robust=r, transcription=<the file's>)``; **nearby** =
   the same move with ``warm_start=`` the solution of the move ending 0.5 deg lower (the front end's seed
   path: Newton on the arcs, no IPOPT), timed after that solution was designed in the same process.
-* **wb_ocp_compiled** -- the same with ``WB_OCP_COMPILE=1``: the arc Newton's RK4 step compiled to C, loaded
-  from a disk cache (a temporary folder) that one priming run (reported as ``first_compile``) filled.
+  Run with ``WB_OCP_COMPILE=0`` and no disk cache: CasADi's virtual machine, as the peers (the like-for-like
+  ratio).
+* **wb_ocp_compiled** -- the same calls as a user runs them by default: the arc Newton's RK4 step (one per
+  parameter family) compiled to C and loaded from the disk cache (a temporary folder) that one priming run
+  (reported as ``first_compile``: a fresh machine's first run, the compile included) filled.
 * **nlpsol** and **opti** -- ``bench_nonlinear.make_nlpsol`` / ``make_opti``, the strongest peers we wrote (the
   RK4 step as one SX Function ``.map``-ed over 200 intervals, scaled states, a rigid-body guess, IPOPT/mumps,
   tol 1e-10); imported from there, not copied. The ratio is against the faster of the two, same run.
@@ -120,12 +123,12 @@ def main() -> None:
     if args.child:
         child(args.child[0], int(args.child[1]))
         return
-    # plain wb_ocp as on a fresh machine: no disk cache (compiled files there load even with compiling off)
+    # wb_ocp in CasADi's virtual machine, as the peers: no compiling and no disk cache (compiled files load)
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "WB_OCP_COMPILE": "0", "WB_OCP_CACHE_DIR": "off"}
     import tempfile
 
     compile_dir = tempfile.mkdtemp(prefix="wb_ocp_compiled_")
-    env_c = {**env, "WB_OCP_COMPILE": "1", "WB_OCP_CACHE_DIR": compile_dir}
+    env_c = {**{k: v for k, v in env.items() if k != "WB_OCP_COMPILE"}, "WB_OCP_CACHE_DIR": compile_dir}  # default
 
     def run(m: str, r: int) -> dict[str, Any]:
         e = env_c if m == "wb_ocp_compiled" else env
@@ -192,7 +195,11 @@ def main() -> None:
                           "wb_ocp stages", "nearby stages"], rows), "",
           "The peers:", "", markdown_table(["robust", "peer", "cold ms", "warm ms", "T ms", "status", "residual"],
                                            peer_rows),
-          *(["", "First run of `wb_ocp_compiled` with an empty disk cache (compiles the RK4 step): " + ", ".join(
+          "", "`wb_ocp`: CasADi's virtual machine (`WB_OCP_COMPILE=0`, no disk cache), like the peers. "
+          "`wb_ocp_compiled`: wb_ocp as it runs by default, the arc Newton's RK4 step compiled to C once per "
+          "parameter family and loaded from the disk cache.",
+          *(["", "First run of `wb_ocp_compiled` with an empty disk cache (a fresh machine: compiles the RK4 step): "
+             + ", ".join(
               f"{k} {v:.2f} s" for k, v in first_compile.items()) + "."] if first_compile else []),
           "", f"Load average at the end (1, 5, 15 min, 2 cores): {environment().get('load_average_1_5_15')}: "
           "absolute times scale with it, the interleaved ratios much less.",

@@ -21,7 +21,7 @@ is on the nominal evaluation plant (SPEC 4.2).
 Scenario lists are seeded by the robust order 2 design of the same move (a cold scenario design often
 stops at IPOPT's iteration limit); box designs run as a problem file's ``[robustness] box`` does (seeded
 by their own robust-order design, which bounds the exchange). ``WB_OCP_COMPILE=1`` (compiled step
-blocks, one per plant family: ``Plant.scale_family``) makes the nonlinear run about 4x faster.
+blocks, one per plant family: ``Plant.parameter_family``) makes the nonlinear run about 4x faster.
 
 ``--quick``: the same on the linear model with the Table 7.3 inertias (each move an LP at the drive
 rate; a few minutes) -- the nonlinear cycle takes minutes per design. Results are written after every

@@ -253,6 +253,12 @@ def test_compiled_function_is_off_by_default_and_equal_when_on(monkeypatch):
     assert h.is_a("External")
     for x in (np.array([0.3, -1.2]), np.array([2.0, 0.5])):
         np.testing.assert_allclose(np.array(h(x)), np.array(f(x)), rtol=1e-15, atol=0)
+    # an eager caller (a small Function: the arc Newton's RK4 step) compiles unless WB_OCP_COMPILE=0
+    key2 = cache.structure_key("test-compiled-eager", os.getpid())
+    monkeypatch.setenv(cache.COMPILE_ENV, "0")
+    assert cache._compiled(f, key2, eager=True) is f
+    monkeypatch.delenv(cache.COMPILE_ENV)
+    assert cache._compiled(f, key2) is f and cache._compiled(f, key2, eager=True).is_a("External")
 
 
 def test_auto_workers_uses_a_pool_only_when_it_pays():

@@ -62,7 +62,7 @@ import numpy as np
 
 from .errors import ProblemError, SolveError
 from .parallel import native_solver
-from .params import THESIS_MACHINE, MachineParams
+from .params import THESIS_MACHINE, MachineParams, symbolic_params
 from .plants.base import Plant, RigidBody
 from .plants.linear import LinearWireBonder, wire_bonder_matrices
 from .plants.lti import LTIPlant
@@ -326,18 +326,6 @@ def synthesize_log(
 # symbolic-parameter models (through the plant's own code)
 
 
-def symbolic_machine_params(base: MachineParams, values: dict[str, Any]) -> MachineParams:
-    """A :class:`MachineParams` whose fields in ``values`` are CasADi symbols (or expressions).
-
-    Built without ``__post_init__`` (its checks are float comparisons): the one place the
-    validation is bypassed, for symbolic evaluation of a plant's equations only.
-    """
-    p = object.__new__(MachineParams)
-    for f in dataclasses.fields(MachineParams):
-        object.__setattr__(p, f.name, values.get(f.name, getattr(base, f.name)))
-    return p
-
-
 def linear_wire_bonder_ode(plant: LinearWireBonder, P: dict[str, Any], x: Any, u: Any) -> tuple[Any, Any]:
     """``(xdot, tip)`` of ``plant`` (eq. 4.1/6.22) with machine parameters ``P`` (symbols or floats).
 
@@ -383,7 +371,7 @@ def start_values(plant: Plant, names: tuple[str, ...]) -> np.ndarray:
 def parametric_model(plant: Plant, names: tuple[str, ...], p: ca.SX, x: ca.SX, u: ca.SX) -> tuple[ca.SX, ca.SX]:
     """``(xdot, tip)`` of ``plant`` as SX expressions of ``x, u`` and the parameters ``p`` (named ``names``)."""
     if isinstance(plant, NonlinearWireBonder):
-        params = symbolic_machine_params(plant.params, {n: p[i] for i, n in enumerate(names)})
+        params = symbolic_params(plant.params, {n: p[i] for i, n in enumerate(names)})
         model = NonlinearWireBonder(params, plant.amplifier_lag, **plant.scales)
         return model.ode_expr(x, u), model.tip_expr(x, u)
     if isinstance(plant, LinearWireBonder):

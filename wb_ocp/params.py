@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -131,3 +132,15 @@ INERTIA_FACTORS = {
     "rise_reset": 1.5,
 }
 DEFAULT_INERTIA_FACTOR = 1.6
+
+
+def symbolic_params(base: MachineParams, values: dict[str, Any]) -> MachineParams:
+    """A :class:`MachineParams` whose fields in ``values`` are CasADi symbols (or expressions).
+
+    Built without ``__post_init__`` (its checks are float comparisons): the one place the
+    validation is bypassed, for symbolic evaluation of a plant's equations only.
+    """
+    p = object.__new__(MachineParams)
+    for f in dataclasses.fields(MachineParams):
+        object.__setattr__(p, f.name, values.get(f.name, getattr(base, f.name)))
+    return p

@@ -9,7 +9,7 @@ by the exchange method of semi-infinite programming:
    (the scenario design of :func:`wb_ocp.solve`, :class:`~wb_ocp.ocp.constraints.EndWithinBudget`);
 2. search the box for the worst residual of that command on the nominal plant
    (:func:`~wb_ocp.analysis.worst_case.worst_in_box`: a coarse grid, vectorised on LTI plants and on
-   scale families, then a local pattern search from the worst grid points);
+   parameter families, then a local pattern search from the worst grid points);
 3. if the worst is within ``budget * (1 + tol)``, stop; else add the worst point as a scenario (and
    up to ``points_per_exchange - 1`` other local maxima above the budget) and re-solve, warm-started
    from the last design. After ``max_exchanges`` additions it is a
@@ -21,9 +21,9 @@ count of a scenario design is decided by the min-peak LP over every scenario's e
 circles as inscribed polygons: :mod:`~wb_ocp.front_ends.bang_bang.sequential`), not by IPOPT: the box cycle in
 9.4 s instead of 216 s by IPOPT per N (``benchmarks/results/box_cycle.md``). On the slider crank the
 per-step derivative blocks it differentiates with are one set per plant family
-(:meth:`~wb_ocp.plants.base.Plant.scale_family`): every scenario, move and exchange passes its scales
-as parameters to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions; the end rows are built
-per scenario (its linearisation at the target) and cached.
+(:meth:`~wb_ocp.plants.base.Plant.parameter_family`): every scenario, move and exchange passes its values
+(machine parameters and scales) to the same built (with ``WB_OCP_COMPILE=1``: compiled) Functions; the end
+rows are built per scenario (its linearisation at the target) and cached.
 
 If the search finds the worst point among the scenarios already designed for (the linearised end
 constraint let it exceed the budget there), the scenarios' design budget is tightened by

@@ -12,8 +12,8 @@ Evaluation. On LTI plants all points at once, by the modal propagation of
 :mod:`wb_ocp.analysis.sensitivity` (one batched eigendecomposition; exact for piecewise-constant
 and piecewise-linear inputs), sampled during the move and for three periods after it. On other plants
 (the nonlinear slider-crank) by fixed-step RK4, :data:`RK4_STEPS_PER_PERIOD` steps per period of the
-fastest mode of any point: all points in one CasADi call when the plant has a scale family (the
-family's step Function, each point's scales an input, ``mapaccum`` over the steps and ``map`` over the
+fastest mode of any point: all points in one CasADi call when the plant has a parameter family (the
+family's step Function, each point's parameters and scales an input, ``mapaccum`` over the steps and ``map`` over the
 points: 63 points in 0.2-0.3 s, 4-5x faster than a Function per point), else one ``mapaccum`` call per
 point; about 100 times faster than scipy's DOP853 through Python callbacks, which
 ``method="simulate"`` still offers. The window is the move
@@ -106,7 +106,7 @@ def box_residuals(command: Any, plant: Plant, points: list[dict[str, float]], *,
     if plant.is_lti:
         residual, _ = _modal_curve(cmd, _matrices(plants, start))
         return np.asarray(residual, float)
-    if method == "rk4" and plant.scale_family() is not None:  # every point in one CasADi call
+    if method == "rk4" and plant.parameter_family() is not None:  # every point in one CasADi call
         return _rk4_residuals(cmd, plants, start, after_s)
     out = np.empty(len(plants))
     for i, pl in enumerate(plants):
@@ -126,11 +126,11 @@ def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
 
 def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool, str]:
     """``(step Function, tip Function, family, structure key)`` of the search's RK4 (one substep): the plant's scale
-    family's (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the scales a last input), else the plant's
+    family's (:meth:`~wb_ocp.plants.base.Plant.parameter_family`: the values a last input), else the plant's
     own; cached by structure (compiled where enabled: :func:`~wb_ocp.ocp.cache.compiled_function`)."""
     from ..ocp.cache import CACHE, compiled_function, structure_key
 
-    fam = plant.scale_family()
+    fam = plant.parameter_family()
     runs = plant if fam is None else fam[1]
     key = structure_key(plant.spec() if fam is None else fam[0], hold, fam is not None, "search-step")
     # compiled to C and kept on disk where compiling is enabled (the demo's box cycle), else CasADi's SX VM
@@ -188,7 +188,7 @@ def _search_function(plant: Plant, hold: str, n: int, points: int) -> Any:
     def build() -> Any:
         ins = [ca.MX.sym("x0", plant.nx, points)] + [ca.MX.sym(nm, 1, n * points) for nm in ("ua", "ub", "h")]
         if family:
-            ins.append(ca.MX.sym("scales", step.size1_in(4), n * points))
+            ins.append(ca.MX.sym("params", step.size1_in(4), n * points))
         X = step.mapaccum(n).map(points)(*ins)
         hold_u = ca.MX.sym("hold")
         tip = tip_fn.map(n * points)(X, ca.repmat(hold_u, 1, n * points), *ins[4:])
@@ -199,7 +199,7 @@ def _search_function(plant: Plant, hold: str, n: int, points: int) -> Any:
 
 def _rk4_residuals(cmd: Command, plants: list[Plant], start: float, after_s: float | None) -> np.ndarray:
     """Residuals of ``cmd`` on the non-LTI ``plants`` by fixed-step RK4, all in one CasADi call: the plants
-    are one scale family (the family's step, each plant's scales an input) or a single plant.
+    are one parameter family (the family's step, each plant's values an input) or a single plant.
     Steps of at most 1 / :data:`RK4_STEPS_PER_PERIOD` of a period of the fastest mode of any plant, every
     command knot a step boundary; after the move each plant's own window (:func:`_after`) in as many
     steps, then steps of zero length up to a padded count (:func:`_padded`: an RK4 step of length 0 leaves the
@@ -217,8 +217,8 @@ def _rk4_residuals(cmd: Command, plants: list[Plant], start: float, after_s: flo
                         np.zeros((P, nb - n))], axis=1).reshape(1, -1)  # point-major
     ua, ub = (np.tile(np.concatenate([v, np.full(nb - n_move, cmd.hold_after)]), P) for v in (ua, ub))
     x0 = np.column_stack([pl.rest_state(start) for pl in plants])
-    family = plants[0].scale_family() is not None
-    extra = [np.repeat(np.column_stack([pl.scale_family()[2] for pl in plants]), nb, axis=1)] if family else []
+    family = plants[0].parameter_family() is not None
+    extra = [np.repeat(np.column_stack([pl.parameter_family()[2] for pl in plants]), nb, axis=1)] if family else []
     args = [x0, ua, ub, h, *extra]  # column-major, as the Function's buffers (points' columns side by side)
     tip = _search_function(plants[0], cmd.hold, nb, P)(*(a.ravel(order="F") for a in args), cmd.hold_after)
     # from the end of the move (step n_move - 1 of each point: after the move's last step) on

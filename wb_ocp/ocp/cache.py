@@ -10,7 +10,9 @@ The cache is per process: worker processes of a cycle or sweep build their own
 (see :mod:`wb_ocp.parallel`).
 
 On disk (:func:`saved_function`, :func:`compiled_function`): CasADi Functions saved (``Function.save``)
-or compiled to shared libraries (C code generation, opt-in by ``WB_OCP_COMPILE=1``) once per machine,
+or compiled to shared libraries (C code generation: by default for the small ones that compile in well under a
+second, the arc Newton's RK4 step of each parameter family; the large ones opt-in by ``WB_OCP_COMPILE=1``;
+``WB_OCP_COMPILE=0`` none) once per machine,
 in ``WB_OCP_CACHE_DIR`` (default ``$XDG_CACHE_HOME/wb_ocp`` or ``~/.cache/wb_ocp``; ``off`` disables
 it), in a folder per CasADi and wb_ocp version (:func:`version_tag`: a new version never loads an old
 file), written atomically (a temporary file renamed into place, so concurrent writers are safe).
@@ -92,10 +94,11 @@ def structure_key(*parts: Any) -> str:
 #: an empty value disables it.
 CACHE_DIR_ENV = "WB_OCP_CACHE_DIR"
 #: ``1`` compiles the Functions that :func:`compiled_function` is given (C code generation and the C
-#: compiler of :data:`CC_ENV`, default ``cc``) on a cache miss; otherwise a compiled Function is used only
-#: when it is already on disk. Compiling the sample-step derivatives of the robust lagged slider crank
-#: takes 10-40 s once (they then evaluate ~8x faster than CasADi's virtual machine), which a first run
-#: should not pay unasked.
+#: compiler of :data:`CC_ENV`, default ``cc``) on a cache miss; unset, only the ``eager`` ones (the arc Newton's
+#: RK4 step: 0.2-0.5 s once per parameter family, then ~3x faster than the virtual machine); ``0``, none. A
+#: Function not compiled is used compiled where it is already on disk. Compiling the sample-step derivatives of
+#: the robust lagged slider crank takes 10-40 s once (they then evaluate ~8x faster than CasADi's virtual
+#: machine), which a first run should not pay unasked.
 COMPILE_ENV = "WB_OCP_COMPILE"
 CC_ENV = "WB_OCP_CC"
 #: C compiler flags; the optimisation level is the caller's (:func:`compiled_function`): ``-O1`` for the
@@ -169,10 +172,14 @@ def saved_function(key: str, build: Callable[[], Any]) -> Any:
     return f
 
 
-def compile_enabled() -> bool:
+def compile_enabled(eager: bool = False) -> bool:
+    """Whether a Function missing on disk is compiled: :data:`COMPILE_ENV` set on; for an ``eager`` caller (a small
+    Function, compiled in well under a second: :func:`compiled_function`) also where it is unset (``0`` keeps
+    CasADi's virtual machine either way)."""
     import os
 
-    return os.environ.get(COMPILE_ENV, "").strip().lower() in ("1", "true", "yes", "on")
+    v = os.environ.get(COMPILE_ENV, "").strip().lower()
+    return v in ("1", "true", "yes", "on") or (eager and v == "")
 
 
 @contextlib.contextmanager
@@ -192,19 +199,21 @@ def compiling_by_default() -> Iterator[None]:
         os.environ.pop(COMPILE_ENV, None)
 
 
-def compiled_function(f: Any, key: str | None = None, optimise: str = "-O1") -> Any:
+def compiled_function(f: Any, key: str | None = None, optimise: str = "-O1", eager: bool = False) -> Any:
     """``f`` compiled to a shared library in the on-disk cache (CasADi C code generation), loaded by
     ``casadi.external``; ``f`` itself when there is no compiled copy and compiling is not enabled
-    (:data:`COMPILE_ENV`) or fails. ``key`` defaults to a digest of ``f``'s own serialisation (another
-    plant, robust order or CasADi version is another file). Kept per process in :data:`CACHE`."""
+    (:func:`compile_enabled`; ``eager``: also when :data:`COMPILE_ENV` is unset, for a Function that compiles in
+    well under a second, the arc Newton's RK4 step) or fails. ``key`` defaults to a digest of ``f``'s own
+    serialisation (another plant, robust order or CasADi version is another file). Kept per process in
+    :data:`CACHE`."""
     if disk_cache_dir() is None:  # nothing on disk to load or keep: f itself (its serialisation, the key, is ~5 ms)
         return f
     if key is None:
         key = structure_key(f.serialize(), optimise)
-    return CACHE.get(("compiled", key), lambda: _compiled(f, key, optimise))
+    return CACHE.get(("compiled", key, optimise), lambda: _compiled(f, key, optimise, eager))
 
 
-def _compiled(f: Any, key: str, optimise: str = "-O1") -> Any:
+def _compiled(f: Any, key: str, optimise: str = "-O1", eager: bool = False) -> Any:
     import os
     import shutil
     import subprocess
@@ -225,7 +234,7 @@ def _compiled(f: Any, key: str, optimise: str = "-O1") -> Any:
             return g
         except Exception:
             DISK_COUNTS["failed"] += 1
-    if not compile_enabled() or not f.is_a("SXFunction"):
+    if not compile_enabled(eager) or not f.is_a("SXFunction"):
         return f
     cc = os.environ.get(CC_ENV) or "cc"
     if shutil.which(cc) is None:

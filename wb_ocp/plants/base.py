@@ -210,17 +210,19 @@ class Plant(ABC):
             return self
         raise ProblemError(f"robustness: plant kind {self.kind!r} does not support parameter scales")
 
-    #: The SX symbols of a plant whose parameter scales are symbolic (:meth:`scale_family`), else None.
-    #: Such a plant's step Functions (:meth:`discretize`) take them as a last input.
-    scale_symbols: ca.SX | None = None
+    #: The SX symbols of a plant whose numbers (machine parameters and scales) are symbolic (the family plant of
+    #: :meth:`parameter_family`), else None. Such a plant's step Functions (:meth:`discretize`) take them as a last
+    #: input (named ``params``).
+    family_symbols: ca.SX | None = None
 
-    def scale_family(self) -> tuple[dict[str, Any], "Plant", np.ndarray] | None:
-        """``(family spec, family plant, values)``: the plants that differ from this one only in their
-        parameter scales (:meth:`scaled`) share the family spec; the family plant has the scales as SX
-        symbols (:attr:`scale_symbols`), and ``values`` are this plant's scales in their order. One built
-        (or compiled) derivative Function of the family then serves every scenario of a robust design,
-        the scales passed as parameters (:func:`wb_ocp.front_ends.bang_bang.sampled_nlp.step_blocks`).
-        ``None`` (the default): the plant kind has no symbolic scales; each plant is its own structure."""
+    def parameter_family(self) -> tuple[dict[str, Any], "Plant", np.ndarray] | None:
+        """``(family spec, family plant, values)``: the plants that differ from this one only in their numbers
+        (machine parameters and the scales of :meth:`scaled`) share the family spec; the family plant has those
+        numbers as SX symbols (:attr:`family_symbols`), and ``values`` are this plant's, in their order. One built
+        (or compiled) Function of the family then serves every machine and every scenario of a robust design,
+        the values passed as parameters (:func:`wb_ocp.front_ends.bang_bang.sampled_nlp.step_blocks`, the arc
+        Newton's RK4 step, the worst-case search). ``None`` (the default): the plant kind has no family; each
+        plant is its own structure."""
         return None
 
     def check_position(self, position: float, key: str = "position", deg: bool = False) -> None:
@@ -233,12 +235,12 @@ class Plant(ABC):
 
     # --- CasADi Functions (built once per plant object) ---------------------------
     def _xu_function(self, name: str, outputs: Any, names: list[str]) -> ca.Function:
-        """``(x, u) -> outputs(x, u)`` as a named CasADi Function (``(x, u, scales)`` for a plant with
-        :attr:`scale_symbols`)."""
+        """``(x, u) -> outputs(x, u)`` as a named CasADi Function (``(x, u, params)`` for a plant with
+        :attr:`family_symbols`)."""
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u")
         ins, in_names = [x, u], ["x", "u"]
-        if self.scale_symbols is not None:
-            ins, in_names = ins + [self.scale_symbols], in_names + ["scales"]
+        if self.family_symbols is not None:
+            ins, in_names = ins + [self.family_symbols], in_names + ["params"]
         return ca.Function(name, ins, outputs(x, u), in_names, names)
 
     @cached_property
@@ -276,7 +278,7 @@ class Plant(ABC):
         """
         # the plant's ODE Function inlined (as fast to evaluate as ode_expr, ~100x faster to build: a slider
         # crank's ode_expr re-derives the crank's acceleration, ~1 ms a call, 16 calls a step)
-        extra = [] if self.scale_symbols is None else [self.scale_symbols]
+        extra = [] if self.family_symbols is None else [self.family_symbols]
 
         def rk4(x: ca.SX, u0: ca.SX, u1: ca.SX, h: ca.SX) -> ca.SX:
             def u_at(s: Any) -> Any:  # s in [0, 1] across the interval
@@ -294,8 +296,8 @@ class Plant(ABC):
         stages with the ODE's own sparse Jacobian (:attr:`ode_jacobian`), ``dk = f_x dz + f_u du``: fewer
         operations than differentiating the step's graph with ``ca.jacobian`` (on the robust slider crank with
         the lag, nx = 9, the arc Newton's sensitivity step has ~2430 instructions instead of 4044, a drive-rate
-        sample's Jacobian block 3567 instead of 6505). ``scales``: a scale family's symbols (its Functions'
-        last input); ``h_max``: as :meth:`discretize`'s (a plant with an exact step uses it)."""
+        sample's Jacobian block 3567 instead of 6505). ``scales``: a parameter family's symbols (its Functions'
+        last input, :attr:`family_symbols`); ``h_max``: as :meth:`discretize`'s (a plant with an exact step uses it)."""
         return self._rk4(x, lambda s: u, h, substeps, [] if scales is None else [scales], (dx, du, dh))
 
     def _rk4(self, x: ca.SX, u_at: Any, h: Any, substeps: int, extra: list, tangent: tuple | None = None) -> tuple:
@@ -328,13 +330,13 @@ class Plant(ABC):
 
     def step_function(self, hold: str, step: Any) -> ca.Function:
         """``F(x0, u0, u1, h) -> x1 = step(x0, u0, u1, h)`` (SX) for a ``hold`` of :data:`HOLDS`
-        (``F(x0, u0, u1, h, scales)`` for a plant with :attr:`scale_symbols`)."""
+        (``F(x0, u0, u1, h, params)`` for a plant with :attr:`family_symbols`)."""
         if hold not in HOLDS:
             raise ProblemError(f"hold: unknown value {hold!r}; valid: {', '.join(HOLDS)}")
         x0, u0, u1, h = ca.SX.sym("x0", self.nx), ca.SX.sym("u0"), ca.SX.sym("u1"), ca.SX.sym("h")
         ins, names = [x0, u0, u1, h], ["x0", "u0", "u1", "h"]
-        if self.scale_symbols is not None:  # a scale family's plant: the scales are an input
-            ins, names = ins + [self.scale_symbols], names + ["scales"]
+        if self.family_symbols is not None:  # a parameter family's plant: its numbers are an input
+            ins, names = ins + [self.family_symbols], names + ["params"]
         return ca.Function("F", ins, [step(x0, u0, u1, h)], names, ["x1"])
 
     def __repr__(self) -> str:

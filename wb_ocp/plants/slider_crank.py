@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import kinematics
 from ..errors import ProblemError
-from ..params import THESIS_MACHINE, MachineParams
+from ..params import THESIS_MACHINE, MachineParams, symbolic_params
 from ..validation import boolean, finite, integer, positive
 from .base import Plant, RigidBody
 from .lagrangian import LagrangianSystem
@@ -39,8 +39,13 @@ BASE_STATES = ("theta", "theta_dot", "y", "y_dot")
 #: Derived Lagrangian systems of numeric machines, by parameters and scales
 #: (:meth:`NonlinearWireBonder._crank_lagrangian`).
 _LAGRANGIANS: dict[tuple, LagrangianSystem] = {}
-#: The scale family plants (:meth:`NonlinearWireBonder.scale_family`), by their spec.
+#: The parameter family plants (:meth:`NonlinearWireBonder.parameter_family`), by their spec (at most
+#: 2 lags x (MAX_ROBUST_ORDER + 1) orders).
 _FAMILIES: dict[str, NonlinearWireBonder] = {}
+#: The machine parameters the slider crank's equations (ODE, tip acceleration, rigid motion) use: symbols of its
+#: parameter family (:meth:`NonlinearWireBonder.parameter_family`); the others (gains, limits, range) only
+#: describe the machine.
+FAMILY_PARAMS = ("omega", "zeta", "J", "mP", "b", "tau", "r1", "r2", "l", "g")
 #: Gauss-Legendre nodes for the move-averaged inertia (~1e-15 relative even over the whole operating range).
 _AVERAGE_NODES = 32
 
@@ -87,7 +92,7 @@ class NonlinearWireBonder(Plant):
         self.params = params
         self.amplifier_lag = boolean("amplifier_lag", amplifier_lag)
         values = (omega_scale, zeta_scale, inertia_scale, damping_scale)
-        # SX scales: the plant of a scale family (scale_family), its Functions taking them as parameters
+        # SX scales: the plant of a parameter family (parameter_family), its Functions taking them as inputs
         self.scales = {k: v if isinstance(v, ca.SX) else positive(k, v)
                        for k, v in zip(SCALE_KEYS, values, strict=True)}
         self.omega_eff = params.omega * self.scales["omega_scale"]
@@ -124,7 +129,7 @@ class NonlinearWireBonder(Plant):
         T = 0.5 * self.J_eff * theta_dot**2 + 0.5 * self.mP_eff * x_P_dot**2
         U = -self.mP_eff * p.g * x_P
         R = 0.5 * self.b_eff * theta_dot**2
-        # machine parameters (wb_ocp.identification) and scales (scale_family) given as SX symbols stay free
+        # machine parameters (wb_ocp.identification) and scales (parameter_family) given as SX symbols stay free
         symbols = [v for v in (*vars(p).values(), *self.scales.values()) if isinstance(v, ca.SX)]
         return LagrangianSystem(theta, theta_dot, T, U, R, torque, torque,
                                 parameters=ca.vertcat(*symbols) if symbols else None)
@@ -333,7 +338,7 @@ class NonlinearWireBonder(Plant):
         order = integer("robust", order, 0, MAX_ROBUST_ORDER)
         plant = NonlinearWireBonder(self.params, self.amplifier_lag, **self.scales)
         plant.robust_order = order
-        plant.scale_symbols = self.scale_symbols
+        plant.family_symbols = self.family_symbols
         names = [f"mode0_copy{r + 1}{suffix}" for r in range(order) for suffix in ("", "_rate")]
         plant.state_names = plant._base_states() + tuple(names)
         return plant
@@ -343,19 +348,23 @@ class NonlinearWireBonder(Plant):
         return NonlinearWireBonder(self.params, self.amplifier_lag, **scaled_scales(self.scales, scales)).robustified(
             self.robust_order)
 
-    def scale_family(self) -> tuple[dict[str, Any], NonlinearWireBonder, np.ndarray]:
-        """The plants of this machine, lag and robust order at any scales; the family plant's scales are
-        the SX symbols ``omega_scale, zeta_scale, inertia_scale, damping_scale`` (in that order)."""
-        spec = {k: v for k, v in self.spec().items() if k not in SCALE_KEYS}
+    def parameter_family(self) -> tuple[dict[str, Any], NonlinearWireBonder, np.ndarray]:
+        """The plants of this kind, lag and robust order at any machine numbers: the family plant's
+        :data:`FAMILY_PARAMS` (the machine parameters its equations use) and scales (:data:`SCALE_KEYS`) are
+        SX symbols, in that order; ``values`` are this plant's. Another machine (a fitted one,
+        :mod:`wb_ocp.identification`) or another scenario of a robust design is the same family."""
+        spec = {"kind": self.kind, "amplifier_lag": self.amplifier_lag, "robust_order": self.robust_order,
+                "family": FAMILY_PARAMS + SCALE_KEYS}
         key = repr(sorted(spec.items()))
         if key not in _FAMILIES:  # one symbolic derivation per family and process
-            if len(_FAMILIES) >= 16:
-                _FAMILIES.pop(next(iter(_FAMILIES)))
-            theta = [ca.SX.sym(k) for k in SCALE_KEYS]
-            family = NonlinearWireBonder(self.params, self.amplifier_lag, *theta)
-            family.scale_symbols = ca.vertcat(*theta)
+            symbols = [ca.SX.sym(k) for k in FAMILY_PARAMS + SCALE_KEYS]
+            # the other fields (gains, limits, range) enter no equation: the thesis machine's, whoever asks first
+            params = symbolic_params(THESIS_MACHINE, dict(zip(FAMILY_PARAMS, symbols)))
+            family = NonlinearWireBonder(params, self.amplifier_lag, *symbols[len(FAMILY_PARAMS):])
+            family.family_symbols = ca.vertcat(*symbols)
             _FAMILIES[key] = family.robustified(self.robust_order)
-        return spec, _FAMILIES[key], np.array([self.scales[k] for k in SCALE_KEYS], float)
+        values = [getattr(self.params, k) for k in FAMILY_PARAMS] + [self.scales[k] for k in SCALE_KEYS]
+        return spec, _FAMILIES[key], np.array(values, float)
 
     def with_amplifier_lag(self) -> NonlinearWireBonder:
         """The same plant with the amplifier lag ``1/(tau s + 1)``: an evaluation plant."""

@@ -21,8 +21,9 @@ residual); steps are halved until the KKT residual or an l1 merit decreases (:da
 Why: on the nonlinear descent (48 RK4 steps per arc) one IPOPT iteration of the mapped MX graph
 costs 25-40 ms, almost all of it Hessian and Jacobian evaluation of the mapped RK4 graph (issue 11);
 one chain with its Jacobian is a few ms (one call per arc of a Function that accumulates the arc's
-sensitivities with its states, chained in numpy; with ``WB_OCP_COMPILE=1`` the RK4 step is compiled to C and kept on
-disk, :func:`wb_ocp.ocp.cache.compiled_function`, about 6x faster), and the stage needs no solver build.
+sensitivities with its states, chained in numpy; the RK4 step is compiled to C by default and kept on disk, once per
+parameter family, so every machine and scenario of a structure shares one file: :func:`family_step`, about 3x
+faster than CasADi's virtual machine), and the stage needs no solver build.
 
 The continuity multipliers follow from ``nu`` (``mu_k = -(dx_N/dx_{k+1})^T nu``, IPOPT's convention),
 so the switching-function check (:func:`~.switching.nonlinear_switching_on_intervals`) runs on the
@@ -115,47 +116,76 @@ FINAL_STEP = 1e-8
 SKIP_INDEFINITE = True
 
 
-def _arc_function(plant: Plant, steps: int) -> ca.Function:
-    """``(x0, u, h) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum``), every output
-    dense (for :class:`~wb_ocp.numeric.Buffered`: ``A`` holds the steps' ``dx1/dx`` side by side)."""
-    def build() -> ca.Function:
-        # compiled to C and kept on disk if enabled (wb_ocp.ocp.cache.compiled_function), else CasADi's SX VM
-        F = compiled_function(rk4_substep(plant), optimise="-O2").mapaccum("arc", steps)
-        x0, u, h = ca.MX.sym("x0", plant.nx), ca.MX.sym("u"), ca.MX.sym("h")
-        return ca.Function("arc_steps", [x0, u, h], [ca.densify(v) for v in F(x0, u, h)])
+def _family(plant: Plant) -> tuple[str, Plant, tuple]:
+    """``(structure key, runs, extra)``: the plant whose Functions the arc chain builds, ``plant``'s parameter family
+    (:meth:`~wb_ocp.plants.base.Plant.parameter_family`; ``extra``: the plant's values, those Functions' last input),
+    so one built and compiled Function serves every machine, scale and scenario of that structure; a plant without a
+    family builds its own (``extra`` empty)."""
+    fam = plant.parameter_family()
+    spec, runs, extra = (plant.spec(), plant, ()) if fam is None else (fam[0], fam[1], (fam[2],))
+    return structure_key(spec, "arc-chain"), runs, extra
 
-    return CACHE.get(("arc_chain", structure_key(plant.spec()), steps), build)
+
+def family_step(plant: Plant) -> tuple[ca.Function, tuple]:
+    """``(step, extra)``: the RK4 step ``(x, u, h, *extra) -> (x1, A, b, B)`` (:func:`~.switching.rk4_substep`) of
+    ``plant``'s family (:func:`_family`), compiled to C and kept on disk by default
+    (:func:`~wb_ocp.ocp.cache.compiled_function` ``eager``: ~0.3 s once per structure on a machine;
+    ``WB_OCP_COMPILE=0``, ``WB_OCP_CACHE_DIR=off`` or no C compiler: CasADi's virtual machine)."""
+    key, runs, extra = _family(plant)
+    step = CACHE.get(("arc-step", key), lambda: compiled_function(rk4_substep(runs, key), key, "-O2", eager=True))
+    return step, extra
+
+
+def _arc_function(plant: Plant, steps: int) -> ca.Function:
+    """``(x0, u, h, *extra) -> (X, A, b, B)`` of ``steps`` RK4 steps of length ``h`` (``Function.mapaccum`` of
+    :func:`family_step`), every output dense (for :class:`~wb_ocp.numeric.Buffered`: ``A`` holds the steps'
+    ``dx1/dx`` side by side)."""
+    key, _, extra = _family(plant)
+
+    def build() -> ca.Function:
+        F = family_step(plant)[0].mapaccum("arc", steps)
+        ins = [ca.MX.sym("x0", plant.nx), ca.MX.sym("u"), ca.MX.sym("h")] + [ca.MX.sym("p", e.size) for e in extra]
+        return ca.Function("arc_steps", ins, [ca.densify(v) for v in F(*ins)])
+
+    return CACHE.get(("arc_chain", key, steps), build)
 
 
 def _arc_sensitivity(plant: Plant, steps: int) -> ca.Function:
-    """``(x0, Phi0, w0, u, h) -> (X, Phi, w)`` over ``steps`` RK4 steps, accumulating the arc's transition
+    """``(x0, Phi0, w0, u, h, *extra) -> (X, Phi, w)`` over ``steps`` RK4 steps, accumulating the arc's transition
     ``Phi = dx/dx0`` and ``w = dx/dd`` (``h = d / steps``) with the states: an arc's end state and
-    derivatives in one call, no per-step work in Python."""
+    derivatives in one call, no per-step work in Python (the family's, as :func:`family_step`)."""
+    key, runs, extra = _family(plant)
+
     def build() -> ca.Function:
         nx = plant.nx
         x, Phi, w = ca.SX.sym("x", nx), ca.SX.sym("Phi", nx, nx), ca.SX.sym("w", nx)
         u, h = ca.SX.sym("u"), ca.SX.sym("h")
-        x1, A, b, _ = rk4_substep(plant)(x, u, h)
+        p = [ca.SX.sym("p", e.size) for e in extra]
+        x1, A, b, _ = rk4_substep(runs, key)(x, u, h, *p)
         outs = [x1, ca.mtimes(A, Phi), ca.mtimes(A, w) + b / steps]
-        step = ca.Function("rk4_sensitivity", [x, Phi, w, u, h], ca.cse(outs))  # jointly: 30 % fewer than each
-        return compiled_function(step, optimise="-O2").mapaccum("arc_sensitivity", steps, 3)
+        sens = ca.Function("rk4_sensitivity", [x, Phi, w, u, h, *p], ca.cse(outs))  # jointly: 30 % fewer than each
+        skey = structure_key(key, steps, "arc-sensitivity")
+        return compiled_function(sens, skey, "-O2", eager=True).mapaccum("arc_sensitivity", steps, 3)
 
-    return CACHE.get(("arc_sensitivity", structure_key(plant.spec()), steps), build)
+    return CACHE.get(("arc_sensitivity", key, steps), build)
 
 
 def _arc_end(plant: Plant, steps: int) -> ca.Function:
-    """``(x0, u, h) -> (x, Phi, w, peak)`` at the end of one arc of ``steps`` RK4 steps of length ``h = d / steps``
-    under ``u``: its end state, transition ``dx/dx0``, ``w = dx/dd`` and the largest ``|x|`` per state over its
-    steps. One call per arc; the chain rule over the arcs is in numpy (:meth:`ArcChain.end`), so a new number
-    of arcs builds nothing (an MX graph of the K arc calls was ~40 ms to build per arc count)."""
+    """``(x0, u, h, *extra) -> (x, Phi, w, peak)`` at the end of one arc of ``steps`` RK4 steps of length
+    ``h = d / steps`` under ``u``: its end state, transition ``dx/dx0``, ``w = dx/dd`` and the largest ``|x|`` per
+    state over its steps. One call per arc; the chain rule over the arcs is in numpy (:meth:`ArcChain.end`), so a
+    new number of arcs builds nothing (an MX graph of the K arc calls was ~40 ms to build per arc count)."""
+    key, _, extra = _family(plant)
+
     def build() -> ca.Function:
         nx = plant.nx
         G = _arc_sensitivity(plant, steps)
         x0, u, h = ca.MX.sym("x0", nx), ca.MX.sym("u"), ca.MX.sym("h")
-        X, Phi, w = G(x0, ca.DM.eye(nx), ca.DM.zeros(nx), u, h)
-        return ca.Function("arc_end", [x0, u, h], [X[:, -1], Phi[:, -nx:], w[:, -1], _row_max(X)])
+        p = [ca.MX.sym("p", e.size) for e in extra]
+        X, Phi, w = G(x0, ca.DM.eye(nx), ca.DM.zeros(nx), u, h, *p)
+        return ca.Function("arc_end", [x0, u, h, *p], [X[:, -1], Phi[:, -nx:], w[:, -1], _row_max(X)])
 
-    return CACHE.get(("arc_end", structure_key(plant.spec()), steps), build)
+    return CACHE.get(("arc_end", key, steps), build)
 
 
 def _null_space(J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,7 +236,8 @@ class ArcChain:
         self.n = nodes_per_segment * substeps
         self.F = Buffered(_arc_function(plant, self.n))
         self.arc = Buffered(_arc_end(plant, self.n))
-        self._B_end = Buffered(rk4_substep(plant))
+        step, self.extra = family_step(plant)  # extra: the family's values, the Functions' last input
+        self._B_end = Buffered(step)
         self._memo: OrderedDict[tuple[int, bytes, float], tuple] = OrderedDict()
 
     def _arc(self, j: int, x: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -219,7 +250,7 @@ class ArcChain:
         if rec is not None:
             self._memo.move_to_end(key)
             return rec
-        x1, Phi, w, pk = self.arc(x, self.u[j], d / self.n)
+        x1, Phi, w, pk = self.arc(x, self.u[j], d / self.n, *self.extra)
         rec = (x1, Phi.reshape(self.nx, self.nx, order="F"), w, pk)
         self._memo[key] = rec
         if len(self._memo) > ARC_MEMO:
@@ -254,7 +285,7 @@ class ArcChain:
         x = np.asarray(x0, float)
         X, A, b, B = [x[None]], [], [], []
         for j, dj in enumerate(d):  # the buffers are column-major: a column per step
-            Xj, Aj, bj, Bj = self.F(x, self.u[j], dj / n)
+            Xj, Aj, bj, Bj = self.F(x, self.u[j], dj / n, *self.extra)
             Xj = Xj.reshape(n, nx)
             X.append(Xj)
             A.append(Aj.reshape(n, nx, nx).transpose(0, 2, 1))
@@ -265,7 +296,7 @@ class ArcChain:
         b_all = np.concatenate(b)
         P = suffix_products(A_all)  # P_i = d x_N / d x_{i+1}
         dxd = np.einsum("kij,kj->ki", P, b_all).reshape(len(d), n, nx).sum(axis=1).T
-        B_end = self._B_end(x, self.u[-1], 0.0)[3]
+        B_end = self._B_end(x, self.u[-1], 0.0, *self.extra)[3]
         return {"X": np.concatenate(X), "x_end": x, "dx_dd": dxd, "P": P, "A0": A_all[0],
                 "B": np.concatenate(B + [B_end[None]])}
 

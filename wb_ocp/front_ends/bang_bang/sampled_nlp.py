@@ -317,14 +317,14 @@ def end_rows(p: Any, target: np.ndarray | None, free_rigid: bool, budget: float 
 def step_blocks(p: Any, substeps: int, h: float) -> tuple[Any, Any, Any, np.ndarray | None]:
     """SX Functions of one sample step of ``p`` on scaled states: the continuity residual ``c(z, x1, s, L)``,
     its dense Jacobian block over ``z = (x, v)`` and the upper Hessian block of ``lam' c``, and the
-    scales they take as a last input (or ``None``).
+    family values they take as a last input (or ``None``).
 
-    A plant with a scale family (:meth:`~wb_ocp.plants.base.Plant.scale_family`: the slider crank) gets
-    the family's blocks, ``c(z, x1, s, L, scales)`` etc., built once per family and cached (compiled once
-    when enabled, :func:`wb_ocp.ocp.cache.compiled_function`): every scenario of a robust or box design,
-    every move and every exchange shares them, its scales passed as parameters. Otherwise the blocks are
-    the plant's own (cached per plant)."""
-    fam = p.scale_family()
+    A plant with a parameter family (:meth:`~wb_ocp.plants.base.Plant.parameter_family`: the slider crank) gets
+    the family's blocks, ``c(z, x1, s, L, params)`` etc., built once per family and cached (compiled once
+    when enabled, :func:`wb_ocp.ocp.cache.compiled_function`): every machine, every scenario of a robust or
+    box design, every move and every exchange shares them, its parameters and scales passed as inputs.
+    Otherwise the blocks are the plant's own (cached per plant)."""
+    fam = p.parameter_family()
     if fam is None:
         pk = structure_key(p.spec(), substeps, h, "sampled-step-blocks")
         return (*CACHE.get(("sampled-step-blocks", pk), lambda: _step_blocks(p, substeps, h, pk)), None)
@@ -338,7 +338,7 @@ def _step_blocks(p: Any, substeps: int, h: float, pk: str) -> tuple[Any, Any, An
     F = p.discretize("zoh", substeps, h)
     z, xk1, s, Ls = ca.SX.sym("z", nx + 1), ca.SX.sym("x1", nx), ca.SX.sym("s", nx), ca.SX.sym("L")
     lam = ca.SX.sym("lam", nx)
-    theta = [] if p.scale_symbols is None else [ca.SX.sym("scales", p.scale_symbols.numel())]
+    theta = [] if p.family_symbols is None else [ca.SX.sym("params", p.family_symbols.numel())]
     u = Ls * z[nx]
     cz = F(s * z[:nx], u, u, h, *theta) / s  # the nonlinear part; d c / d x1 = -I
     C = ca.Function("c", [z, xk1, s, Ls, *theta], [cz - xk1])

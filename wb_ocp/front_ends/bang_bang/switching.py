@@ -203,25 +203,27 @@ def switching_function_check(plants: list[Plant], res: NLPResult, cmd: Command, 
 
 
 # -- non-LTI plants: the costate through the transcription's own RK4 steps ---------------------------
-def rk4_substep(plant: Plant) -> ca.Function:
+def rk4_substep(plant: Plant, key: str | None = None) -> ca.Function:
     """``(x, u, h) -> (x1, A, b, B)`` of one classic RK4 step of length ``h`` under a constant ``u``.
 
     ``A = dx1/dx``, ``b = dx1/dh`` and ``B = df/du`` at ``x`` (for ``sigma = B^T lambda``).
     ``substeps`` of these are exactly one shooting interval of the transcription (``h = h_k / substeps``):
     ``x1`` is :meth:`~wb_ocp.plants.base.Plant.discretize`'s step, ``A`` and ``b`` its tangents
     (:meth:`~wb_ocp.plants.base.Plant.step_tangent`). SX with common subexpressions eliminated; cached per
-    plant spec.
+    plant spec (or ``key``). A parameter family's plant (:attr:`~wb_ocp.plants.base.Plant.family_symbols`) takes
+    its values as a last input, ``params``.
     """
     def build() -> ca.Function:
         n = plant.nx
         x, u, h = ca.SX.sym("x", n), ca.SX.sym("u"), ca.SX.sym("h")
+        p = [] if plant.family_symbols is None else [plant.family_symbols]
         x1, T = plant.step_tangent(x, u, h, ca.horzcat(ca.SX.eye(n), ca.SX(n, 1)), ca.SX(1, n + 1),
-                                  ca.horzcat(ca.SX(1, n), ca.SX(1, 1) + 1))
-        B = plant.ode_jacobian(x, u)[1]
-        return ca.Function("rk4_substep", [x, u, h], ca.cse([x1, T[:, :n], T[:, n], B]), ["x", "u", "h"],
-                           ["x1", "A", "b", "B"])
+                                  ca.horzcat(ca.SX(1, n), ca.SX(1, 1) + 1), scales=p[0] if p else None)
+        B = plant.ode_jacobian(x, u, *p)[1]
+        return ca.Function("rk4_substep", [x, u, h, *p], ca.cse([x1, T[:, :n], T[:, n], B]),
+                           ["x", "u", "h", "params"][:3 + len(p)], ["x1", "A", "b", "B"])
 
-    return CACHE.get(("rk4_substep", structure_key(plant.spec())), build)
+    return CACHE.get(("rk4_substep", key or structure_key(plant.spec())), build)
 
 
 def nonlinear_switching_on_intervals(plants: list[Plant], res: NLPResult, u: np.ndarray,
