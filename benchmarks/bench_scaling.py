@@ -20,7 +20,9 @@ nx = 4 + 2r: slope <= 1 means at most linear growth.
 Run ``python benchmarks/bench_scaling.py`` (2 rounds) or ``--quick`` (1 round, fewer points); ``--sweeps``
 and ``--no-peers`` run a part (e.g. ``--sweeps robust --no-peers --rounds 5``);
 ``--render-only`` rewrites ``scaling.md`` from ``scaling.json``. The wb_ocp under test is whatever
-``import wb_ocp`` gives (``PYTHONPATH=/path/to/checkout``).
+``import wb_ocp`` gives (``PYTHONPATH=/path/to/checkout``), in CasADi's virtual machine without a disk cache,
+or with ``--default-config`` as it runs by default (its arc Newton's RK4 step compiled, from a private disk cache
+that one unrecorded round fills first).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -135,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="rebuild the results from the workers' run log (an interrupted run) instead of solving")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--timeout", type=float, default=900.0, help="per-process cap (s); a point over it is recorded")
+    ap.add_argument("--default-config", action="store_true",
+                    help="wb_ocp as it runs by default (the arc Newton's RK4 step compiled, in a private disk cache "
+                         "primed by one unrecorded round) instead of CasADi's virtual machine without a disk cache")
     args = ap.parse_args(argv)
     if args.render_only:
         data = json.loads((RESULTS / f"{args.name}.json").read_text())
@@ -146,6 +152,14 @@ def main(argv: list[str] | None = None) -> int:
     pts = [(b, sw, v, specs) for b in args.benches
            for sw, v, specs in points(b, args.quick, tuple(args.sweeps), not args.no_peers)]
     groups = [[{**s, "warm": 1, "label": f"{b} {sw}={v} {s['method']}"} for s in specs] for b, sw, v, specs in pts]
+    config = "virtual machine: WB_OCP_CACHE_DIR=off (nothing compiled)"
+    if args.default_config and not args.from_runlog:
+        import tempfile
+
+        os.environ["WB_OCP_CACHE_DIR"] = tempfile.mkdtemp(prefix="wb_ocp_scaling_")  # the workers inherit it
+        os.environ.pop("WB_OCP_COMPILE", None)
+        interleaved(Path(__file__), groups, 1, timeout_s=args.timeout)  # priming: compiles, not recorded
+        config = "default: the arc Newton's RK4 step compiled, loaded from a disk cache primed by one unrecorded round"
     runs = runs_from_log(Path(__file__), groups, rounds) if args.from_runlog else interleaved(
         Path(__file__), groups, rounds, timeout_s=args.timeout,
                        log=lambda s: print(s, file=sys.stderr, flush=True))
@@ -157,7 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                          **{k: s[k] for k in ("cold_median_s", "warm_median_s", "move_time_s", "iterations",
                                               "status")}, "runs": x})
     data = {"benchmark": "scaling", "environment": env, "load_average_end": environment().get("load_average_1_5_15"),
-            "rounds": rounds, "quick": args.quick, "timeout_s": args.timeout, "move": MOVE, "rows": rows,
+            "rounds": rounds, "quick": args.quick, "configuration": config, "timeout_s": args.timeout, "move": MOVE,
+            "rows": rows,
             "growth": analyse(rows),
             "invocation": "python benchmarks/bench_scaling.py " + " ".join(argv),
             "wall_time_s": time.perf_counter() - t0}
@@ -178,7 +193,8 @@ def markdown(data: dict[str, Any]) -> str:
           f"{data['wall_time_s'] / 60:.0f} min. Move: {data['move']} (linear: thesis linear model; nonlinear: "
           "slider-crank). One parameter varies at a time; robust order 1 unless it is the varied one. "
           f"Per-process cap {data.get('timeout_s', 900):g} s (a point over it is shown as a timeout)"
-          + ("; `--quick` points only." if data.get("quick") else ".") + "\n",
+          + ("; `--quick` points only." if data.get("quick") else ".")
+          + f" wb_ocp's configuration: {data.get('configuration', 'virtual machine: WB_OCP_CACHE_DIR=off')}.\n",
           "Each point is a fresh process: cold = build + first solve (imports excluded), warm = one re-solve. "
           "The machine was shared with other jobs: single points carry tens of percent of noise; the slopes "
           "over a sweep are what to read. Slope = least-squares slope of log(time) against log(parameter) "
