@@ -163,3 +163,37 @@ def test_s_curve_with_amplifier_lag():
     assert abs(rep.end_position_error) <= 2e-4
     assert rep.residual_vibration_m_s2 <= prob.move.vibration_limit
     assert np.max(np.abs(traj.u)) <= prob.move.torque_limit + 1e-3
+
+
+def test_a_ramped_sinusoid_result_longer_than_its_start_is_a_failed_start(monkeypatch):
+    # The stage-1 start is feasible, so a minimum-time point much longer than it is not the optimum: with OpenBLAS's
+    # Sandybridge kernels IPOPT stopped "Solved_To_Acceptable_Level" at 75.6 ms from the 6.63 ms start of the
+    # ascent to clamp (r = 0) and the design reported it as optimal. Here the first OCP's result is made 10x longer
+    # (its move time), so the design must retry from the longer start and end where the unperturbed design does
+    # (source: that design, whose first start converges; the retry reaches the same optimum here, to 1e-6).
+    import dataclasses
+
+    from wb_ocp.errors import SolveError
+    from wb_ocp.ocp.context import DesignContext
+
+    prob = load_problem(CLAMP)
+    ref = solve(prob.plant, prob.move, "ramped-sinusoid", robust=0)
+    run, calls = DesignContext.run, []
+
+    def wandering(self, tr, data, stage, failure=None, times=1):
+        res = run(self, tr, data, stage, failure)
+        calls.append(float(res.p[0]))
+        if len(calls) <= times:
+            res = dataclasses.replace(res, p=np.concatenate([[10.0 * res.p[0]], res.p[1:]]))
+        return res
+
+    monkeypatch.setattr(DesignContext, "run", wandering)
+    sol = solve(prob.plant, prob.move, "ramped-sinusoid", robust=0)
+    assert len(calls) == 2 and sol.status == "optimal"
+    assert sol.move_time_s == pytest.approx(ref.move_time_s, rel=1e-6)
+    assert sol.move_time_s <= ref.decision.stage1["move_time_s"] * 1.1
+    # both starts longer: an error naming it, not a result
+    calls.clear()
+    monkeypatch.setattr(DesignContext, "run", lambda *a, **k: wandering(*a, **k, times=2))
+    with pytest.raises(SolveError, match="longer_than_start"):
+        solve(prob.plant, prob.move, "ramped-sinusoid", robust=0)

@@ -41,7 +41,8 @@ The OCP's coefficients are acceleration-scaled, ``c = a (t_f / t_ref)^2``, so th
 not change with ``t_f`` (IPOPT converges in tens of iterations instead of thousands). On the nonlinear
 plant the OCP starts from the same design on the linearised wire bonder (move-averaged inertia), a
 warm start from a ramped-sinusoid solution with the same number of harmonics is tried first, and a
-failed start is retried from a 10 % longer stage-1 move.
+failed start is retried from a 10 % longer stage-1 move. A result more than 1 % longer than its start is a
+failed start too (:data:`_LONGER_THAN_START`: the start is feasible, so such a point is not the minimum time).
 """
 
 from __future__ import annotations
@@ -76,6 +77,11 @@ _PEAK_SAMPLES = 600
 _ROBUST_SPACING = 2e-3
 #: Stage 2 retries from a longer stage-1 move by this factor if the OCP fails.
 _RETRY_STRETCH = 1.1
+#: A stage-2 result longer than its start by more than this fraction failed: the start is feasible (up to the
+#: grid's sampling error, which the band floor absorbs), so a minimum-time optimum is never much longer. On the
+#: ascent to clamp (r = 0, the linear model) with OpenBLAS's Sandybridge kernels IPOPT wandered for 278 iterations
+#: and stopped "Solved_To_Acceptable_Level" at 75.6 ms from the 6.63 ms start (6.14 ms with the Haswell kernels).
+_LONGER_THAN_START = 0.01
 
 
 def design_mode(plant: Plant) -> tuple[float, float] | None:
@@ -400,11 +406,14 @@ class RampedSinusoid(FrontEnd):
                 p_scale=np.concatenate([[t_guess], np.maximum(np.abs(fixed), [1e-3 * abs(dtheta)] * 3 + [t_guess]),
                                         np.full(self.harmonics, cs)]), t_scale=t_guess)
             res = ctx.run(tr, data, f"ramped sinusoid ({self.harmonics} harmonics)")
-            if res.success:
+            status = res.return_status if not res.success else (
+                "longer_than_start" if float(res.p[0]) > t_guess * (1.0 + _LONGER_THAN_START) else None)
+            if status is None:
                 break
-            log.info("ramped sinusoid OCP failed (%s); retrying from a longer move", res.return_status)
-        if not res.success:  # starts[:2] holds two starts at least (stage 1 and its longer retry)
-            raise SolveError(f"ramped-sinusoid OCP failed: {res.return_status}", res.return_status)
+            log.info("ramped sinusoid OCP failed (%s%s); retrying from a longer move", status,
+                     f": {float(res.p[0]) * 1e3:.4f} ms from a {t_guess * 1e3:.4f} ms start" if res.success else "")
+        if status is not None:  # starts[:2] holds two starts at least (stage 1 and its longer retry)
+            raise SolveError(f"ramped-sinusoid OCP failed: {status}", status)
         t_f = float(res.p[0])
         c = res.p[5:] * (t_f / res.p[4]) ** 2
         d, ua, ub = tr.schedule_values(res.p, data.p_scale, ctx.limit)
