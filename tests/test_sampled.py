@@ -238,10 +238,16 @@ def test_short_robust_lagged_move_finds_its_structure():
 
 
 def test_scenarios_with_budget_every_scenario_within_limit():
+    # The search is seeded by the nominal plant's rest-to-rest optimum (the LTI fast path: no IPOPT); the LPs over
+    # every scenario's end rows decide N and certify it (N - 1 infeasible). 42 samples is also what the seed of the
+    # IPOPT grid stage on all three scenarios gave (measured 2026-12-21; that stage took 562 iterations and failed
+    # after 3000 with OpenBLAS's Sandybridge kernels, so it is not rerun here)
     prob = load_problem(THESIS / "ascent_clamp.toml")
     scen = [{"omega_scale": 0.97}, {"omega_scale": 1.03}]
     sol = wb_ocp.solve(prob.plant, prob.move, "bang-bang", robust=0, scenarios=scen, drive_rate_hz=10000.0)
-    assert sol.status == "optimal"
+    assert sol.status == "optimal" and sol.checks["drive_rate"]["certified"]
+    assert sol.checks["drive_rate"]["samples"] == 42 and "nominal" in sol.decision["continuous"]["source"]
+    assert all(st.get("solver") in ("highs", "newton") for st in sol.stats["stages"])  # LPs and Newton only
     budget = 0.8 * prob.move.vibration_limit  # solve.SCENARIO_BUDGET_FRACTION
     for sc in [{}] + scen:
         rep, _ = wb_ocp.analysis.evaluate(sol, prob.plant.scaled(**sc)) if sc else wb_ocp.analysis.evaluate(

@@ -227,6 +227,16 @@ class BangBang(FrontEnd):
             fast = design_lti(ctx, self.intervals or ctx.transcription.intervals)
             if fast is not None:
                 return fast
+            if as_seed and (len(ctx.scenarios) > 1 or ctx.end_mode != "rest"):
+                # scenarios or a budget only seed the drive-rate search, whose LPs over every scenario's end rows
+                # decide N from either side: the nominal rest-to-rest optimum (the fast path) seeds it. The grid
+                # stage's IPOPT took 562 iterations (2 s) on the ascent to clamp with omega +-3 % and failed
+                # after 3000 with OpenBLAS's Sandybridge kernels
+                nominal = design_lti(_nominal_rest(ctx), self.intervals or ctx.transcription.intervals)
+                if nominal is not None:
+                    nominal.checks["source"] = ("the nominal plant's rest-to-rest optimum (the scenarios and the "
+                                                "budget are the drive-rate search's)")
+                    return nominal
         seed = ctx.seed
         if seed is not None:
             cold_solver = ctx.solver
@@ -636,3 +646,11 @@ def resolve_nonlinear(solution: Any, design: Any, move: Any) -> FrontEndResult |
                                 warm_from_move_time_s=float(np.sum(dec.durations_s)))
     checks = {"newton": {"switching_function_checked": True}, "switching_function": check}
     return FrontEndResult("newton", cmd, decision, res.node_times, res.x[0], checks, stats)
+
+
+def _nominal_rest(ctx: Any) -> Any:
+    """``ctx`` with its nominal scenario only, from rest to rest (no budget): the design that seeds a scenario or
+    budget design's drive-rate search."""
+    return dataclasses.replace(ctx, scenarios=ctx.scenarios[:1], x_start=ctx.x_start[:1], x_end=ctx.x_end[:1],
+                               move=ctx.move.replace(vibration_budget=None), scenario_scales=(), free_rigid_end=(),
+                               seed=None)
