@@ -41,8 +41,9 @@ The OCP's coefficients are acceleration-scaled, ``c = a (t_f / t_ref)^2``, so th
 not change with ``t_f`` (IPOPT converges in tens of iterations instead of thousands). On the nonlinear
 plant the OCP starts from the same design on the linearised wire bonder (move-averaged inertia), a
 warm start from a ramped-sinusoid solution with the same number of harmonics is tried first, and a
-failed start is retried from a 10 % longer stage-1 move. A result more than 1 % longer than its start is a
-failed start too (:data:`_LONGER_THAN_START`: the start is feasible, so such a point is not the minimum time).
+failed start is retried from a 10 % longer stage-1 move. On LTI plants a result more than 1 % longer than its
+stage-1 start is a failed start too (:data:`_LONGER_THAN_START`: that start is feasible, so such a point is not the
+minimum time).
 """
 
 from __future__ import annotations
@@ -77,8 +78,9 @@ _PEAK_SAMPLES = 600
 _ROBUST_SPACING = 2e-3
 #: Stage 2 retries from a longer stage-1 move by this factor if the OCP fails.
 _RETRY_STRETCH = 1.1
-#: A stage-2 result longer than its start by more than this fraction failed: the start is feasible (up to the
-#: grid's sampling error, which the band floor absorbs), so a minimum-time optimum is never much longer. On the
+#: A stage-2 result longer than its stage-1 start by more than this fraction failed, on LTI plants: that start is
+#: feasible (up to the grid's sampling error, which the band floor absorbs), so a minimum-time optimum is never much
+#: longer (the linear-model start of a nonlinear design is not feasible there: its optimum is 16 % longer). On the
 #: ascent to clamp (r = 0, the linear model) with OpenBLAS's Sandybridge kernels IPOPT wandered for 278 iterations
 #: and stopped "Solved_To_Acceptable_Level" at 75.6 ms from the 6.63 ms start (6.14 ms with the Haswell kernels).
 _LONGER_THAN_START = 0.01
@@ -381,18 +383,20 @@ class RampedSinusoid(FrontEnd):
         tr = ctx.transcription_for(fe, M, nodes_per_segment=1)
         theta0, dtheta = ctx.move.start, ctx.move.end - ctx.move.start
         t1, c1 = self.stage1(ctx)
-        starts = [(t1, c1)]
+        stage1_starts = ((t1, c1), (t1 * _RETRY_STRETCH, self.coefficients(t1 * _RETRY_STRETCH, mode, ctx.robust)))
+        starts = list(stage1_starts)
         linear = self._linear_design(ctx)
         if linear is not None:  # nonlinear plant: start from the design on its linearisation
             starts.insert(0, linear)
         if ctx.seed is not None:
             starts.insert(0, ctx.seed)
-        starts.append((t1 * _RETRY_STRETCH, self.coefficients(t1 * _RETRY_STRETCH, mode, ctx.robust)))
+        lti = all(p.is_lti for p in ctx.scenarios)
         b1 = self.band_measure(t1, c1, mode)
         # the floor keeps the grid's sampling error (a few 0.01 %) from making stage 1 infeasible
         floor = self.band_floor / 100.0 * peak_shape_acceleration(c1, self.harmonics)
         band_stage1 = max(b1 * (1.0 + self.band_slack), floor, 1e-12)
-        for t_guess, c0 in starts[:2]:
+        for start in starts[:2]:
+            t_guess, c0 = start
             # the bound is stage 1's unless a start needs more (the longer retry): one problem per move
             band_max = max(band_stage1, self.band_measure(t_guess, c0, mode) * (1.0 + 1e-9))
             u0 = self.torque_samples(ctx.plant, theta0, dtheta, t_guess, c0, np.arange(M + 1) / M)
@@ -406,8 +410,11 @@ class RampedSinusoid(FrontEnd):
                 p_scale=np.concatenate([[t_guess], np.maximum(np.abs(fixed), [1e-3 * abs(dtheta)] * 3 + [t_guess]),
                                         np.full(self.harmonics, cs)]), t_scale=t_guess)
             res = ctx.run(tr, data, f"ramped sinusoid ({self.harmonics} harmonics)")
+            # a stage-1 start on LTI plants is feasible (its torque bounded, its residual zero on the design mode)
+            feasible_start = lti and any(start is s1 for s1 in stage1_starts)
             status = res.return_status if not res.success else (
-                "longer_than_start" if float(res.p[0]) > t_guess * (1.0 + _LONGER_THAN_START) else None)
+                "longer_than_start" if feasible_start and float(res.p[0]) > t_guess * (1.0 + _LONGER_THAN_START)
+                else None)
             if status is None:
                 break
             log.info("ramped sinusoid OCP failed (%s%s); retrying from a longer move", status,
