@@ -94,6 +94,38 @@ def test_robust_scenarios_within_limit_at_every_scenario(robust_design):
         assert abs(rep.end_position_error) <= END_TOL_RAD
 
 
+def test_omega_scenarios_leave_out_the_rigid_end_rows_they_repeat(robust_design):
+    # A series mode never acts back on the crank, so an omega/zeta scenario lands where the nominal lands and its
+    # rows that must vanish (the left eigenvectors of the rigid modes) are the nominal's: repeated, they made the
+    # constraint Jacobian rank-deficient, and IPOPT on the 10 arcs stopped "Solved_To_Acceptable_Level" after 41
+    # iterations (3000 without converging with OpenBLAS's Prescott kernels). Sources: the rows of each scaled plant's
+    # own linearisation (numpy's eigendecomposition) against the nominal's, to 1e-9; the move time of the design with
+    # the rows repeated, 7.976278580715774 ms (measured 2026-12-21, Haswell kernels), to 1e-9
+    from wb_ocp.ocp.constraints import modal_rows
+    from wb_ocp.ocp.context import make_context
+    from wb_ocp.plants import LinearWireBonder
+
+    prob, sol = robust_design
+    arcs = [st for st in sol.stats["stages"] if "arcs" in st["stage"]]
+    assert arcs[-1]["return_status"] == "Solve_Succeeded"
+    assert sol.move_time_s == pytest.approx(7.976278580715774e-3, rel=1e-9)
+    ctx = make_context(prob.plant, prob.move, robust=0, scenarios=prob.scenarios)
+    assert ctx.implied_rigid_end == (False, True, True)
+    for plant in (NonlinearWireBonder(amplifier_lag=True).robustified(1), LinearWireBonder(amplifier_lag=True)):
+        target = plant.rest_state(0.2)
+
+        def rigid_rows(p, target=target):
+            return [r / r[np.argmax(np.abs(r))] for r in modal_rows(*p.linearization(target))[0]]
+
+        r0 = rigid_rows(plant)
+        for sc in ({"omega_scale": 1.05}, {"omega_scale": 0.95, "zeta_scale": 0.8}):
+            r1 = rigid_rows(plant.scaled(**sc))
+            assert len(r1) == len(r0) >= 2
+            for r in r1:
+                assert min(np.abs(r - q).max() for q in r0) <= 1e-9
+        assert plant.series_modes
+
+
 def test_robust_scenarios_beat_robust_order_one_at_the_edges(designs, robust_design):
     # the r = 1 design rings far above the limit at omega +-5 %; the scenario design does not
     prob, sol = robust_design

@@ -164,11 +164,19 @@ class EndWithinBudget(Constraint):
 
     targets: list[np.ndarray]
     free_rigid: tuple[bool, ...] = ()
+    #: per scenario: its rigid body lands with the nominal's (an omega/zeta scenario of a plant with
+    #: :attr:`~wb_ocp.plants.base.Plant.series_modes`), so its rows that must vanish are the nominal's again and
+    #: are left out: repeated, they made the constraint Jacobian rank-deficient, and IPOPT on the 10 arcs of the
+    #: nonlinear descent over omega x 0.95 / 1 / 1.05 stopped "acceptable" after 41 iterations (3000 without
+    #: converging with OpenBLAS's Prescott kernels) where it now converges in 16
+    implied_rigid: tuple[bool, ...] = ()
     key: str = "budget"
 
     def __post_init__(self) -> None:
         if any(self.free_rigid):
             self.key = "budget-free" + "".join("1" if f else "0" for f in self.free_rigid)
+        if any(self.implied_rigid):
+            self.key += "-implied" + "".join("1" if f else "0" for f in self.implied_rigid)
 
     def _parts(self, plant, s, X, x_end) -> dict[str, Any]:
         """The end error's pieces: ``{"response": tip rows}`` of a free-rigid scenario with a sampled free
@@ -184,7 +192,7 @@ class EndWithinBudget(Constraint):
                 return {"response": ca.mtimes(ca.DM(rows), d[:n]) / FREE_RESPONSE_MARGIN}
         d = d[:n]
         real, cplx = modal_rows(A, c, n)
-        if free:
+        if free or (s < len(self.implied_rigid) and self.implied_rigid[s]):
             real = []
         zero = [ca.mtimes(ca.DM(np.real(r) / max(np.abs(r).max(), 1e-300)).T, d) for r in real]
         terms = [(ca.mtimes(ca.DM(np.real(co)).T, d), ca.mtimes(ca.DM(np.imag(co)).T, d)) for co in cplx]
@@ -248,8 +256,10 @@ def _response_rows(tip: Any, budget: float) -> tuple[Any, list[float], list[floa
     return g, [-np.inf] * g.shape[0], [0.0] * g.shape[0]
 
 
-def end_constraints(budget_targets: list[np.ndarray] | None, free_rigid: tuple[bool, ...] = ()) -> list[Constraint]:
+def end_constraints(budget_targets: list[np.ndarray] | None, free_rigid: tuple[bool, ...] = (),
+                    implied_rigid: tuple[bool, ...] = ()) -> list[Constraint]:
     """The constraint list of a design: rest/steady end, or the budget when ``budget_targets`` are given
-    (``free_rigid``: see :class:`EndWithinBudget`)."""
-    end: Constraint = EndWithinBudget(budget_targets, tuple(free_rigid)) if budget_targets is not None else FixedEnd()
+    (``free_rigid``, ``implied_rigid``: see :class:`EndWithinBudget`)."""
+    end: Constraint = (EndWithinBudget(budget_targets, tuple(free_rigid), tuple(implied_rigid))
+                       if budget_targets is not None else FixedEnd())
     return [FixedStart(), end, PositionRange()]

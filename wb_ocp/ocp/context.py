@@ -96,6 +96,8 @@ class DesignContext:
     at_rest: bool = True
     #: per scenario: its rigid body may end elsewhere (an inertia or damping error; budget designs only)
     free_rigid_end: tuple[bool, ...] = ()
+    #: per scenario: its rigid body lands with the nominal's (:attr:`EndWithinBudget.implied_rigid`)
+    implied_rigid_end: tuple[bool, ...] = ()
     build_time_s: float = 0.0
     solve_log: list[dict[str, Any]] = field(default_factory=list)
 
@@ -120,7 +122,8 @@ class DesignContext:
 
     def constraints(self) -> list[Constraint]:
         """Path and terminal constraints of this design (:func:`~wb_ocp.ocp.constraints.end_constraints`)."""
-        return end_constraints(self.x_end if self.end_mode == "budget" else None, self.free_rigid_end)
+        return end_constraints(self.x_end if self.end_mode == "budget" else None, self.free_rigid_end,
+                               self.implied_rigid_end)
 
     @property
     def hold_after(self) -> float:
@@ -246,6 +249,7 @@ def make_context(
     kept = [sc for sc in scales if any(v != 1.0 for v in sc.values())]
     plants = [design] + [design.scaled(**sc) for sc in kept]
     free_rigid = (False,) + tuple(any(sc.get(k, 1.0) != 1.0 for k in RIGID_SCALE_KEYS) for sc in kept)
+    implied_rigid = (False,) + tuple(design.series_modes and not f for f in free_rigid[1:])
     if len(plants) > 1 and move.vibration_budget is None:
         # several scenarios cannot all end exactly at rest under one command without a much
         # longer move: each must end within the vibration limit instead (with a margin for
@@ -262,6 +266,7 @@ def make_context(
         transcription=default_transcription(plant, transcription), solver=solver or SolverOptions(),
         robust=robust, scenario_scales=scales, guess_time_s=guess, time_scale_s=scale, at_rest=at_rest,
         free_rigid_end=free_rigid if any(free_rigid) else (),
+        implied_rigid_end=implied_rigid if any(implied_rigid) else (),
     )
 
 

@@ -57,6 +57,11 @@ class Plant(ABC):
     robust_order: int = 0
     #: ``True`` when the ODE is ``A x + B u`` with constant ``A``, ``B`` (:meth:`exact_step` exists)
     is_lti: bool = False
+    #: ``True`` when the flexible modes (robust copies included) are driven by the rigid body and never act back on
+    #: it, so that scaling their ``omega`` or ``zeta`` leaves the rigid motion unchanged (the wire bonders' series
+    #: mode): a budget design's omega/zeta scenarios then land on the target with the nominal one, and their rigid
+    #: end rows, the nominal's again, are left out (:class:`~wb_ocp.ocp.constraints.EndWithinBudget`)
+    series_modes: bool = False
 
     @property
     def nx(self) -> int:

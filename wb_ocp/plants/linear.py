@@ -69,6 +69,7 @@ def wire_bonder_matrices(w: Any, z: Any, J: Any, b: Any, k_tip: Any, tau: Any = 
 class LinearWireBonder(LTIPlant):
     """Linear 4th-order wire-bonder model (5th order with the amplifier lag)."""
 
+    series_modes = True  # the flexible mode is driven by the crank and does not act back
     kind = "wire-bonder-linear"
 
     @classmethod

@@ -63,6 +63,7 @@ class NonlinearWireBonder(Plant):
     damping_scale : multiply the viscous damping ``b``
     """
 
+    series_modes = True  # the flexible mode is driven by the crank and does not act back
     kind = "wire-bonder-nonlinear"
     position_index = 0
     position_unit = "rad"

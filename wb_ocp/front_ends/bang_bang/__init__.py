@@ -653,4 +653,4 @@ def _nominal_rest(ctx: Any) -> Any:
     budget design's drive-rate search."""
     return dataclasses.replace(ctx, scenarios=ctx.scenarios[:1], x_start=ctx.x_start[:1], x_end=ctx.x_end[:1],
                                move=ctx.move.replace(vibration_budget=None), scenario_scales=(), free_rigid_end=(),
-                               seed=None)
+                               implied_rigid_end=(), seed=None)
