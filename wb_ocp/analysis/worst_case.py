@@ -125,8 +125,8 @@ def _after(plant: Plant, cmd: Command, after_s: float | None) -> float:
 
 
 def _search_step(plant: Plant, hold: str) -> tuple[Any, Any, bool, str]:
-    """``(step Function, tip Function, family, structure key)`` of the search's RK4 (one substep): the plant's scale
-    family's (:meth:`~wb_ocp.plants.base.Plant.parameter_family`: the values a last input), else the plant's
+    """``(step Function, tip Function, family, structure key)`` of the search's RK4 (one substep): the plant's
+    parameter family's (:meth:`~wb_ocp.plants.base.Plant.parameter_family`: the values a last input), else the plant's
     own; cached by structure (compiled where enabled: :func:`~wb_ocp.ocp.cache.compiled_function`)."""
     from ..ocp.cache import CACHE, compiled_function, structure_key
 
